@@ -1,0 +1,163 @@
+"""The bus: one Zenoh session per process, typed publish and subscribe, liveliness and counters.
+
+Opened from the `[zenoh]` config section: a client of the supervisor's router by default, endpoints
+overridable, multicast scouting off (a stack finds its router by address, never by accident).
+Zenoh callbacks run on Zenoh's threads; here they only copy the sample and hand it on (see common/node.py,
+which queues them for the service's own loop). Decode errors are counted per key and logged once per key.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections import defaultdict
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from common import keys as K
+from common import messages
+from common.config import ZenohParams
+
+log = logging.getLogger("quadscout.bus")
+
+
+def zenoh_config(params: ZenohParams, *, mode: str | None = None, connect: list[str] | None = None,
+                 listen: list[str] | None = None) -> zenoh.Config:
+    """A zenoh.Config for a session of `mode` ('client', 'peer' or 'router')."""
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode or params.mode))
+    c.insert_json5("connect/endpoints", json.dumps(params.connect if connect is None else connect))
+    if listen is not None:
+        c.insert_json5("listen/endpoints", json.dumps(listen))
+    elif (mode or params.mode) != "router":
+        c.insert_json5("listen/endpoints", "[]")
+    c.insert_json5("scouting/multicast/enabled", "false")
+    return c
+
+
+def open_session(params: ZenohParams, *, connect: list[str] | None = None) -> zenoh.Session:
+    """Open a service or tool session (client of the router unless the config says otherwise)."""
+    try:
+        return zenoh.open(zenoh_config(params, connect=connect))
+    except zenoh.ZError as e:
+        endpoints = ", ".join(connect or params.connect)
+        raise ConnectionError(f"cannot open a Zenoh session to {endpoints}: {e}") from None
+
+
+class Bus:
+    """Typed publish/subscribe for one service on one vehicle's keys."""
+
+    def __init__(self, service: str, vehicle: str, session: zenoh.Session) -> None:
+        self.service = K.check_name("service", service)
+        self.keys = K.Keys(vehicle)
+        self.session = session
+        self._publishers: dict[str, Any] = {}
+        self._latched: dict[str, tuple[bytes, str]] = {}
+        self._queryables: list[Any] = []
+        self._subscribers: list[Any] = []
+        self._seq: dict[str, int] = defaultdict(int)
+        self.msgs_in: dict[str, int] = defaultdict(int)
+        self.msgs_out: dict[str, int] = defaultdict(int)
+        self.decode_errors: dict[str, int] = defaultdict(int)
+        self._token = None
+        self._lock = threading.Lock()
+
+    # --- publishing ---------------------------------------------------------------------------------
+    def publisher(self, key: str, encoding: str) -> Any:
+        pub = self._publishers.get(key)
+        if pub is None:
+            # BLOCK, not DROP: the lockstep runtime relies on every message arriving, in order
+            pub = self.session.declare_publisher(
+                key, encoding=zenoh.Encoding(encoding), congestion_control=zenoh.CongestionControl.BLOCK)
+            self._publishers[key] = pub
+        return pub
+
+    def publish(self, topic: str, msg: Any, *, latched: bool = False) -> None:
+        """Publish a message on this vehicle's `topic`. A latched topic also answers late joiners' queries."""
+        self._seq[topic] += 1
+        msg.header.seq = self._seq[topic]  # the lockstep runtime matches progress reports against these
+        payload, encoding = messages.encode(msg)
+        self.publish_raw(self.keys.data(topic), payload, encoding, latched=latched)
+        self.msgs_out[topic] += 1
+
+    def last_seqs(self) -> dict[str, int]:
+        """topic → seq of the last message published on it."""
+        return dict(self._seq)
+
+    def publish_raw(self, key: str, payload: bytes, encoding: str, *, latched: bool = False) -> None:
+        self.publisher(key, encoding).put(payload)
+        if latched:
+            with self._lock:
+                first = key not in self._latched
+                self._latched[key] = (payload, encoding)
+            if first:
+                self._queryables.append(self.session.declare_queryable(key, self._answer_latched))
+
+    def _answer_latched(self, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        with self._lock:
+            item = self._latched.get(key)
+        if item is not None:
+            query.reply(key, item[0], encoding=zenoh.Encoding(item[1]))
+
+    # --- subscribing --------------------------------------------------------------------------------
+    def subscribe_raw(self, key_expr: str, callback: Callable[[str, bytes, str], None], *,
+                      latched: bool = False) -> None:
+        """Call `callback(key, payload, encoding)` for every sample on `key_expr` (on a Zenoh thread).
+
+        With `latched`, first ask the publishers' queryables for the latest value (for late joiners).
+        """
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding))
+
+        self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
+        if latched:
+            def on_reply(reply: zenoh.Reply) -> None:
+                ok = reply.ok
+                if ok is not None:
+                    on_sample(ok)
+
+            self.session.get(key_expr, on_reply, timeout=2.0)
+
+    def decode(self, key: str, payload: bytes, encoding: str, expected: type | None = None) -> Any | None:
+        """Decode a sample, or count and log (once per key) a bad one and return None."""
+        try:
+            return messages.decode(key, payload, encoding, expected)
+        except messages.DecodeError as e:
+            with self._lock:
+                self.decode_errors[key] += 1
+                first = self.decode_errors[key] == 1
+            if first:
+                log.warning("%s: dropped a bad message (further ones on this key are only counted): %s",
+                            self.service, e)
+            return None
+
+    # --- liveliness and health ----------------------------------------------------------------------
+    def declare_alive(self) -> None:
+        self._token = self.session.liveliness().declare_token(self.keys.liveliness(self.service))
+
+    def subscribe_liveliness(self, callback: Callable[[str, bool], None]) -> None:
+        """callback(service, alive) for every service of this vehicle that appears or disappears."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(K.service_of_liveliness(str(sample.key_expr)), sample.kind == zenoh.SampleKind.PUT)
+
+        self._subscribers.append(
+            self.session.liveliness().declare_subscriber(self.keys.liveliness_all(), on_sample, history=True))
+
+    def close(self) -> None:
+        for ent in [self._token, *self._queryables, *self._subscribers, *self._publishers.values()]:
+            if ent is not None:
+                try:
+                    ent.undeclare()
+                except zenoh.ZError:
+                    pass
+        self._token = None
+        self._publishers.clear()
+        self._subscribers.clear()
+        self._queryables.clear()
+        self.session.close()

@@ -1,0 +1,70 @@
+"""2D grid conventions shared by the mapper, navigation and metrics.
+
+A grid covers the rectangle [origin_x, origin_x + width*resolution) × [origin_y, origin_y + height*resolution)
+in the world (= map) frame. Arrays are shaped (height, width) and indexed [iy, ix]; cell (ix, iy) spans
+[origin + i*res, origin + (i+1)*res). Occupancy as ROS's OccupancyGrid: int8, −1 unknown, 0–100 the
+probability (percent) that the cell is occupied.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+UNKNOWN = -1
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """Geometry of a grid: metres, world frame."""
+
+    origin_x: float
+    origin_y: float
+    resolution: float
+    width: int
+    height: int
+
+    def world_to_cell(self, x: np.ndarray | float, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Integer cell indices (ix, iy) of world points; may fall outside the grid."""
+        ix = np.floor((np.asarray(x) - self.origin_x) / self.resolution).astype(np.int64)
+        iy = np.floor((np.asarray(y) - self.origin_y) / self.resolution).astype(np.int64)
+        return ix, iy
+
+    def cell_to_world(self, ix: np.ndarray | int, iy: np.ndarray | int) -> tuple[np.ndarray, np.ndarray]:
+        """World coordinates of cell centres."""
+        x = self.origin_x + (np.asarray(ix) + 0.5) * self.resolution
+        y = self.origin_y + (np.asarray(iy) + 0.5) * self.resolution
+        return x, y
+
+    def contains(self, ix: np.ndarray | int, iy: np.ndarray | int) -> np.ndarray:
+        ix, iy = np.asarray(ix), np.asarray(iy)
+        return (ix >= 0) & (ix < self.width) & (iy >= 0) & (iy < self.height)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.height, self.width)
+
+    @staticmethod
+    def covering(xmin: float, ymin: float, xmax: float, ymax: float, resolution: float, margin: float = 0.0) -> GridSpec:
+        """The smallest grid at `resolution` that covers the box grown by `margin` (m)."""
+        x0, y0 = xmin - margin, ymin - margin
+        w = int(np.ceil((xmax + margin - x0) / resolution))
+        h = int(np.ceil((ymax + margin - y0) / resolution))
+        return GridSpec(x0, y0, resolution, max(w, 1), max(h, 1))
+
+
+def log_odds_to_occupancy(log_odds: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """int8 OccupancyGrid data from log-odds; cells never observed are −1."""
+    p = 1.0 / (1.0 + np.exp(-log_odds))
+    out = np.rint(p * 100.0).astype(np.int8)
+    out[~observed] = UNKNOWN
+    return out
+
+
+def occupancy_to_classes(data: np.ndarray, occupied_threshold: int = 65, free_threshold: int = 25) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Boolean masks (free, occupied, unknown) of an int8 occupancy array, with ROS map_server's thresholds."""
+    unknown = data < 0
+    occupied = (data >= occupied_threshold) & ~unknown
+    free = (data <= free_threshold) & ~unknown
+    return free, occupied, unknown

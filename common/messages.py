@@ -1,0 +1,677 @@
+"""Message schemas and the msgpack codec.
+
+Every message is a dataclass registered with a type name and a version. On the wire it is a msgpack map of
+its fields; the header is a map {stamp, seq, frame}; a numpy array is a map {dtype, shape, data} with `data`
+little-endian bytes (and `zlib: true` where the field is compressed). The type name and version travel in the
+Zenoh encoding: ``application/msgpack;quadscout.LaserScan/1``.
+
+`decode` validates everything a receiver relies on — msgpack well-formed, the type the key carries, the
+version, every field present and no unknown one, scalar types, array dtype and shape, finiteness — and raises
+one `DecodeError` naming the key, the type and the field. Units are SI, angles in radians, frames as in
+common/geometry.py; each field's docstring line says which.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import zlib
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, get_type_hints
+
+import msgpack
+import numpy as np
+
+from common import keys
+
+ENCODING_PREFIX = "application/msgpack;quadscout."
+
+
+class DecodeError(ValueError):
+    """A payload that is not a valid message for its key. Names the key, the type and the field."""
+
+    def __init__(self, key: str, type_name: str, field_name: str, reason: str) -> None:
+        self.key, self.type_name, self.field_name, self.reason = key, type_name, field_name, reason
+        super().__init__(f"{key}: {type_name}.{field_name}: {reason}")
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    dtype: str  # little-endian numpy dtype string, e.g. "<f4"
+    shape: tuple[int | None, ...]  # None = any length on that axis
+    finite: bool = True
+    compress: bool = False
+
+
+def array(dtype: str, shape: tuple[int | None, ...], *, finite: bool = True, compress: bool = False) -> Any:
+    """A numpy-array field of fixed dtype and shape (None = any size on that axis)."""
+    spec = ArraySpec(np.dtype(dtype).newbyteorder("<").str, tuple(shape), finite, compress)
+    empty = tuple(0 if n is None else n for n in shape)
+    return field(default_factory=lambda: np.zeros(empty, dtype=spec.dtype), metadata={"array": spec})
+
+
+def nonfinite(default: float = math.nan) -> Any:
+    """A float field that may be NaN or ±inf (say why where it is used)."""
+    return field(default=default, metadata={"nonfinite": True})
+
+
+@dataclass(slots=True)
+class Header:
+    stamp: float = 0.0  # sim time, s
+    seq: int = 0
+    frame: str = "world"
+
+
+REGISTRY: dict[str, type] = {}
+
+
+def message(type_name: str, version: int = 1):
+    """Class decorator: register a dataclass as a message type."""
+
+    def wrap(cls: type) -> type:
+        cls = dataclass(cls)
+        cls.TYPE = type_name
+        cls.VERSION = version
+        cls.ENCODING = f"{ENCODING_PREFIX}{type_name}/{version}"
+        cls._FIELDS = _compile(cls)
+        REGISTRY[type_name] = cls
+        return cls
+
+    return wrap
+
+
+# field kinds of the compiled schema
+_FLOAT, _FLOAT_ANY, _INT, _BOOL, _STR, _ARRAY, _HEADER, _DICT, _STRLIST = range(9)
+
+
+def _compile(cls: type) -> tuple[tuple[str, int, Any], ...]:
+    hints = get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        t = hints[f.name]
+        if "array" in f.metadata:
+            out.append((f.name, _ARRAY, f.metadata["array"]))
+        elif t is Header:
+            out.append((f.name, _HEADER, None))
+        elif t is float:
+            out.append((f.name, _FLOAT_ANY if f.metadata.get("nonfinite") else _FLOAT, None))
+        elif t is bool:
+            out.append((f.name, _BOOL, None))
+        elif t is int:
+            out.append((f.name, _INT, None))
+        elif t is str:
+            out.append((f.name, _STR, None))
+        elif t == dict[str, Any]:
+            out.append((f.name, _DICT, None))
+        elif t == list[str]:
+            out.append((f.name, _STRLIST, None))
+        else:
+            raise TypeError(f"{cls.__name__}.{f.name}: unsupported field type {t!r}")
+    return tuple(out)
+
+
+# --- encoding ---------------------------------------------------------------------------------------
+
+
+def _encode_array(value: Any, spec: ArraySpec) -> dict:
+    a = np.ascontiguousarray(value, dtype=spec.dtype)
+    data = a.tobytes()
+    if spec.compress:
+        return {"dtype": spec.dtype, "shape": list(a.shape), "data": zlib.compress(data, 1), "zlib": True}
+    return {"dtype": spec.dtype, "shape": list(a.shape), "data": data}
+
+
+def to_dict(msg: Any) -> dict:
+    """The wire map of a message (before msgpack)."""
+    d = {}
+    for name, kind, spec in msg._FIELDS:
+        v = getattr(msg, name)
+        if kind == _ARRAY:
+            d[name] = _encode_array(v, spec)
+        elif kind == _HEADER:
+            d[name] = {"stamp": float(v.stamp), "seq": int(v.seq), "frame": v.frame}
+        elif kind in (_FLOAT, _FLOAT_ANY):
+            d[name] = float(v)
+        elif kind == _INT:
+            d[name] = int(v)
+        elif kind == _STRLIST:
+            d[name] = list(v)
+        else:
+            d[name] = v
+    return d
+
+
+def encode(msg: Any) -> tuple[bytes, str]:
+    """(payload, encoding) of a message."""
+    return msgpack.packb(to_dict(msg), use_bin_type=True), msg.ENCODING
+
+
+# --- decoding ---------------------------------------------------------------------------------------
+
+
+def parse_encoding(encoding: str | None) -> tuple[str, int] | None:
+    """(type name, version) from 'application/msgpack;quadscout.<Type>/<version>', else None."""
+    if not encoding or not encoding.startswith(ENCODING_PREFIX):
+        return None
+    rest = encoding[len(ENCODING_PREFIX):]
+    name, _, ver = rest.partition("/")
+    try:
+        return name, int(ver)
+    except ValueError:
+        return None
+
+
+def _decode_array(raw: Any, spec: ArraySpec, err) -> np.ndarray:
+    if not isinstance(raw, dict):
+        raise err("expected an array map {dtype, shape, data}")
+    extra = raw.keys() - {"dtype", "shape", "data", "zlib"}
+    if extra:
+        raise err(f"unknown array keys {sorted(extra)}")
+    dtype, shape, data = raw.get("dtype"), raw.get("shape"), raw.get("data")
+    if dtype != spec.dtype:
+        raise err(f"dtype {dtype!r}, expected {spec.dtype!r}")
+    if not isinstance(shape, list) or not all(isinstance(n, int) and n >= 0 for n in shape):
+        raise err(f"shape {shape!r} is not a list of sizes")
+    if len(shape) != len(spec.shape) or any(w is not None and w != n for w, n in zip(spec.shape, shape, strict=True)):
+        raise err(f"shape {tuple(shape)}, expected {tuple('N' if w is None else w for w in spec.shape)}")
+    if not isinstance(data, bytes):
+        raise err("data is not bytes")
+    if raw.get("zlib"):
+        try:
+            data = zlib.decompress(data)
+        except zlib.error as e:
+            raise err(f"zlib data is corrupt ({e})") from None
+    a = np.frombuffer(data, dtype=spec.dtype)
+    if a.size != math.prod(shape):
+        raise err(f"{a.size} elements for shape {tuple(shape)} (truncated?)")
+    a = a.reshape(shape)
+    if spec.finite and a.dtype.kind == "f" and not np.isfinite(a).all():
+        raise err("contains NaN or inf")
+    return a
+
+
+def _scalar_ok(v: Any) -> bool:
+    if isinstance(v, float):
+        return math.isfinite(v)
+    return isinstance(v, int | str | bool)
+
+
+def from_dict(cls: type, d: Any, key: str = "?") -> Any:
+    """Validate a wire map and build the message; raises DecodeError."""
+    tname = cls.TYPE
+
+    def error(name: str):
+        return lambda reason: DecodeError(key, tname, name, reason)
+
+    if not isinstance(d, dict):
+        raise DecodeError(key, tname, "<payload>", f"expected a map, got {type(d).__name__}")
+    if len(d) != len(cls._FIELDS) or any(k not in d for k, _, _ in cls._FIELDS):
+        names = {n for n, _, _ in cls._FIELDS}
+        missing = sorted(names - d.keys())
+        if missing:
+            raise DecodeError(key, tname, missing[0], "missing field")
+        unknown = sorted(str(k) for k in d.keys() - names)
+        raise DecodeError(key, tname, unknown[0], "unknown field")
+    kwargs = {}
+    for name, kind, spec in cls._FIELDS:
+        v = d[name]
+        if kind == _FLOAT:
+            if type(v) is float:
+                if v - v != 0.0:  # NaN or inf
+                    raise DecodeError(key, tname, name, "NaN or inf")
+            elif type(v) is int:
+                v = float(v)
+            else:
+                raise DecodeError(key, tname, name, f"expected a number, got {type(v).__name__}")
+        elif kind == _FLOAT_ANY:
+            if type(v) not in (float, int):
+                raise DecodeError(key, tname, name, f"expected a number, got {type(v).__name__}")
+            v = float(v)
+        elif kind == _ARRAY:
+            v = _decode_array(v, spec, error(name))
+        elif kind == _HEADER:
+            if not isinstance(v, dict) or v.keys() != {"stamp", "seq", "frame"}:
+                raise DecodeError(key, tname, name, "expected {stamp, seq, frame}")
+            st, sq, fr = v["stamp"], v["seq"], v["frame"]
+            if type(st) not in (float, int) or not math.isfinite(st):
+                raise DecodeError(key, tname, "header.stamp", "expected a finite number")
+            if type(sq) is not int or type(fr) is not str:
+                raise DecodeError(key, tname, "header.seq/frame", "expected an int seq and a str frame")
+            v = Header(float(st), sq, fr)
+        elif kind == _INT:
+            if type(v) is not int:
+                raise DecodeError(key, tname, name, f"expected an integer, got {type(v).__name__}")
+        elif kind == _BOOL:
+            if type(v) is not bool:
+                raise DecodeError(key, tname, name, f"expected a bool, got {type(v).__name__}")
+        elif kind == _STR:
+            if type(v) is not str:
+                raise DecodeError(key, tname, name, f"expected a string, got {type(v).__name__}")
+        elif kind == _DICT:
+            if not isinstance(v, dict) or not all(
+                isinstance(k, str) and (_scalar_ok(x) or (isinstance(x, dict) and all(
+                    isinstance(k2, str) and _scalar_ok(x2) for k2, x2 in x.items()))) for k, x in v.items()):
+                raise DecodeError(key, tname, name, "expected a map of names to finite scalars (or maps of them)")
+        elif kind == _STRLIST:
+            if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+                raise DecodeError(key, tname, name, "expected a list of strings")
+        kwargs[name] = v
+    msg = cls(**kwargs)
+    check = getattr(msg, "check", None)
+    if check is not None:
+        try:
+            check()
+        except ValueError as e:
+            fname, _, reason = str(e).partition(": ")
+            raise DecodeError(key, tname, fname, reason or str(e)) from None
+    return msg
+
+
+def expected_type(topic: str) -> type | None:
+    """The message type a topic carries, or None for a topic no schema covers."""
+    t = TOPIC_TYPES.get(topic)
+    if t is None:
+        group = topic.split("/", 1)[0]
+        t = GROUP_TYPES.get(group)
+    return t
+
+
+def decode(key: str, payload: bytes, encoding: str | None, expected: type | None = None) -> Any:
+    """Decode and validate a payload received on `key`.
+
+    `expected` is the type the key carries (looked up from the key's topic when None). Raises DecodeError.
+    """
+    if expected is None:
+        try:
+            _, topic = keys.split_key(key)
+        except ValueError:
+            topic = ""
+        expected = expected_type(topic)
+    parsed = parse_encoding(encoding)
+    if parsed is None:
+        if expected is None:
+            raise DecodeError(key, "?", "<encoding>", f"not a quadscout encoding: {encoding!r}")
+        raise DecodeError(key, expected.TYPE, "<encoding>", f"not a quadscout encoding: {encoding!r}")
+    name, version = parsed
+    cls = REGISTRY.get(name)
+    if cls is None:
+        raise DecodeError(key, name, "<encoding>", "unknown message type")
+    if expected is not None and cls is not expected:
+        raise DecodeError(key, name, "<encoding>", f"this key carries {expected.TYPE}, not {name}")
+    if version != cls.VERSION:
+        raise DecodeError(key, name, "<encoding>", f"version {version}, this build reads version {cls.VERSION}")
+    try:
+        d = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as e:  # msgpack raises several unrelated classes for bad input
+        raise DecodeError(key, name, "<payload>", f"not valid msgpack ({type(e).__name__}: {e})") from None
+    return from_dict(cls, d, key)
+
+
+def summarize(msg: Any) -> dict:
+    """A JSON-friendly view of a message: arrays summarised by shape and min/max (for `quadscout echo`)."""
+    out: dict[str, Any] = {}
+    for name, kind, _ in msg._FIELDS:
+        v = getattr(msg, name)
+        if kind == _ARRAY:
+            a = np.asarray(v)
+            if a.size == 0:
+                out[name] = f"{a.dtype.str}{list(a.shape)}"
+            elif a.size <= 9:
+                out[name] = np.round(a.astype(float), 4).tolist()
+            else:
+                out[name] = f"{a.dtype.str}{list(a.shape)} min={a.min():.4g} max={a.max():.4g}"
+        elif kind == _HEADER:
+            out[name] = {"stamp": round(v.stamp, 6), "seq": v.seq, "frame": v.frame}
+        else:
+            out[name] = v
+    return out
+
+
+def from_json(cls: type, obj: dict, key: str = "<json>") -> Any:
+    """Build a message from JSON-like input (lists for arrays, header optional), validated like the wire."""
+    d: dict[str, Any] = {}
+    for name, kind, spec in cls._FIELDS:
+        if name not in obj:
+            if kind == _HEADER:
+                h = cls().header  # the type's own default frame
+                d[name] = {"stamp": h.stamp, "seq": h.seq, "frame": h.frame}
+                continue
+            raise DecodeError(key, cls.TYPE, name, "missing field")
+        v = obj[name]
+        if kind == _ARRAY:
+            try:
+                a = np.asarray(v, dtype=spec.dtype)
+            except (TypeError, ValueError) as e:
+                raise DecodeError(key, cls.TYPE, name, f"not an array of {spec.dtype} ({e})") from None
+            d[name] = _encode_array(a, spec)
+        elif kind == _HEADER:
+            h = cls().header
+            d[name] = {"stamp": float(v.get("stamp", h.stamp)), "seq": int(v.get("seq", h.seq)),
+                       "frame": str(v.get("frame", h.frame))}
+        else:
+            d[name] = v
+    unknown = sorted(set(obj) - {n for n, _, _ in cls._FIELDS})
+    if unknown:
+        raise DecodeError(key, cls.TYPE, unknown[0], "unknown field")
+    return from_dict(cls, d, key)
+
+
+# --- the message types ------------------------------------------------------------------------------
+
+
+def _vec(n: int) -> Any:
+    return array("<f8", (n,))
+
+
+@message("Clock")
+class Clock:
+    """sim/clock: sim time (header.stamp) and the real-time factor achieved over the last second."""
+
+    header: Header = field(default_factory=Header)
+    real_time_factor: float = 0.0
+
+
+@message("Progress")
+class Progress:
+    """sync/<service>: the service has finished every input stamped ≤ header.stamp (lockstep)."""
+
+    header: Header = field(default_factory=Header)
+    service: str = ""
+    # topic → header.seq of the last message the service published on it before this report. Zenoh keeps
+    # order per key, not across keys, so a receiver applies the report only once it has those messages.
+    seqs: dict[str, Any] = field(default_factory=dict)
+
+
+@message("ArmCommand")
+class ArmCommand:
+    """cmd/arm: motors on (true) or off."""
+
+    header: Header = field(default_factory=Header)
+    arm: bool = False
+
+
+@message("VelocityCommand")
+class VelocityCommand:
+    """cmd/vel and nav/velocity: linear velocity (m/s) and yaw rate (rad/s).
+
+    header.frame is "body" (FLU, yaw-only heading frame, like hector's cmd_vel: the default for cmd/vel) or
+    "world" (ENU; reactive navigators may use it on nav/velocity).
+    """
+
+    header: Header = field(default_factory=lambda: Header(frame="body"))
+    vx: float = 0.0
+    vy: float = 0.0
+    vz: float = 0.0
+    yaw_rate: float = 0.0
+
+    def check(self) -> None:
+        if self.header.frame not in ("body", "world"):
+            raise ValueError(f"header.frame: {self.header.frame!r}, expected 'body' or 'world'")
+
+
+@message("Truth")
+class Truth:
+    """sim/truth (ground truth, read by sensors and metrics only)."""
+
+    header: Header = field(default_factory=Header)
+    position: np.ndarray = _vec(3)  # world, m
+    orientation: np.ndarray = array("<f8", (4,))  # quaternion (x, y, z, w), body→world
+    velocity: np.ndarray = _vec(3)  # world, m/s
+    acceleration: np.ndarray = _vec(3)  # world, m/s² (true linear acceleration, gravity not included)
+    angular_rate: np.ndarray = _vec(3)  # body FLU, rad/s
+    armed: bool = False
+
+
+@message("Collision")
+class Collision:
+    """sim/collision: one contact of the vehicle with the world."""
+
+    header: Header = field(default_factory=Header)
+    position: np.ndarray = _vec(3)  # world, m
+    other: str = ""  # what was hit, e.g. "wall 3"
+    speed: float = 0.0  # m/s at the moment of contact
+    count: int = 0  # collisions so far in this run
+
+
+@message("Imu")
+class Imu:
+    """sensor/imu: specific force (m/s², body FLU) and angular rate (rad/s, body FLU), plus AHRS attitude (rad)."""
+
+    header: Header = field(default_factory=lambda: Header(frame="body"))
+    specific_force: np.ndarray = _vec(3)
+    angular_rate: np.ndarray = _vec(3)
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw: float = 0.0  # AHRS yaw: drifts
+
+
+@message("LaserScan")
+class LaserScan:
+    """sensor/scan: ranges (m) of beams at angle_min + i * angle_increment (rad, laser frame ≈ body FLU).
+
+    A beam with no return reads range_max.
+    """
+
+    header: Header = field(default_factory=lambda: Header(frame="laser"))
+    angle_min: float = 0.0
+    angle_increment: float = 0.0
+    range_min: float = 0.0
+    range_max: float = 0.0
+    ranges: np.ndarray = array("<f4", (None,))
+
+    def check(self) -> None:
+        if not self.range_max > self.range_min >= 0.0:
+            raise ValueError(f"range_max: {self.range_max} must exceed range_min {self.range_min} ≥ 0")
+        if self.angle_increment <= 0.0 and len(self.ranges) > 1:
+            raise ValueError("angle_increment: must be positive")
+
+
+@message("Range")
+class Range:
+    """sensor/sonar: one range (m) along the sensor axis (down), with the sensor's limits."""
+
+    header: Header = field(default_factory=lambda: Header(frame="sonar"))
+    range: float = 0.0
+    min_range: float = 0.0
+    max_range: float = 0.0
+    field_of_view: float = 0.0  # rad, full cone angle
+
+
+@message("UwbRanges")
+class UwbRanges:
+    """sensor/uwb: two-way ranges (m) to the anchors heard this cycle."""
+
+    header: Header = field(default_factory=Header)
+    anchor_ids: np.ndarray = array("<i4", (None,))
+    ranges: np.ndarray = array("<f8", (None,))
+
+    def check(self) -> None:
+        if self.anchor_ids.shape != self.ranges.shape:
+            raise ValueError(f"ranges: {len(self.ranges)} ranges for {len(self.anchor_ids)} anchor ids")
+
+
+@message("UwbAnchors")
+class UwbAnchors:
+    """sensor/uwb_anchors (latched): anchor ids and positions (world, m)."""
+
+    header: Header = field(default_factory=Header)
+    anchor_ids: np.ndarray = array("<i4", (None,))
+    positions: np.ndarray = array("<f8", (None, 3))
+
+    def check(self) -> None:
+        if len(self.anchor_ids) != len(self.positions):
+            raise ValueError(f"positions: {len(self.positions)} positions for {len(self.anchor_ids)} ids")
+
+
+@message("PoseEstimate")
+class PoseEstimate:
+    """state/pose: the estimator's state. Position (m) and velocity (m/s) in the world, attitude (rad).
+
+    covariance is the filter's full state covariance; `state_names` names its rows (e.g. "x", "vx", "yaw").
+    """
+
+    header: Header = field(default_factory=Header)
+    position: np.ndarray = _vec(3)
+    velocity: np.ndarray = _vec(3)
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw: float = 0.0
+    covariance: np.ndarray = array("<f8", (None, None))
+    state_names: list[str] = field(default_factory=list)
+
+    def check(self) -> None:
+        n = len(self.state_names)
+        if self.covariance.shape != (n, n):
+            raise ValueError(f"covariance: shape {self.covariance.shape} for {n} state names")
+
+
+@message("UwbFix")
+class UwbFix:
+    """state/uwb_fix: the trilateration position fix (world, m) with its covariance, for debugging."""
+
+    header: Header = field(default_factory=Header)
+    position: np.ndarray = _vec(3)
+    covariance: np.ndarray = array("<f8", (3, 3))
+    n_ranges: int = 0
+    residual: float = 0.0  # RMS range residual, m
+
+
+@message("SlamPose")
+class SlamPose:
+    """slam/pose: the scan-matched pose (world, m / rad) and its 3x3 covariance over (x, y, yaw)."""
+
+    header: Header = field(default_factory=Header)
+    x: float = 0.0
+    y: float = 0.0
+    yaw: float = 0.0
+    covariance: np.ndarray = array("<f8", (3, 3))
+    score: float = 0.0  # match quality in [0, 1]
+
+
+@message("OccupancyGrid")
+class OccupancyGrid:
+    """map/grid: int8 occupancy (−1 unknown, 0–100), shape (height, width), indexed [iy, ix]; zlib-compressed."""
+
+    header: Header = field(default_factory=Header)
+    resolution: float = 0.05  # m per cell
+    origin_x: float = 0.0  # world x of cell (0, 0)'s corner, m
+    origin_y: float = 0.0
+    data: np.ndarray = array("<i1", (None, None), compress=True)
+
+    def check(self) -> None:
+        if self.resolution <= 0:
+            raise ValueError("resolution: must be positive")
+
+
+@message("NavGoal")
+class NavGoal:
+    """nav/goal: fly through `waypoints` (world x, y in m; the last is the destination) at `altitude` (m)."""
+
+    header: Header = field(default_factory=Header)
+    goal_id: int = 0
+    waypoints: np.ndarray = array("<f8", (None, 2))
+    altitude: float = 0.5
+    final_yaw: float = nonfinite()  # rad; NaN = any heading
+
+
+@message("NavStatus")
+class NavStatus:
+    """nav/status: what the navigator is doing, and whether exploration is done (with the reason)."""
+
+    header: Header = field(default_factory=Header)
+    algorithm: str = ""
+    state: str = ""
+    done: bool = False
+    reason: str = ""
+    goal_id: int = 0
+    visited: int = 0
+    to_visit: int = 0
+    dropped: int = 0
+
+
+@message("FlightStatus")
+class FlightStatus:
+    """flight/status: the flight controller's state machine, its destination and the last outcome."""
+
+    header: Header = field(default_factory=Header)
+    state: str = "GroundAtRest"
+    goal_id: int = 0
+    outcome: str = ""  # "", "DestinationReached" or "DestinationNotReached"
+    destination: np.ndarray = array("<f8", (3,), finite=False)  # NaN when none
+    armed: bool = False
+
+
+@message("MissionCommand")
+class MissionCommand:
+    """mission/command: what the flight controller should do next."""
+
+    COMMANDS: ClassVar[tuple[str, ...]] = ("takeoff", "explore", "goto", "hold", "land")
+    header: Header = field(default_factory=Header)
+    command: str = "hold"
+    target: np.ndarray = array("<f8", (3,), finite=False)  # for goto: world x, y, z (m); NaN otherwise
+    altitude: float = 0.5
+
+    def check(self) -> None:
+        if self.command not in self.COMMANDS:
+            raise ValueError(f"command: {self.command!r}, expected one of {self.COMMANDS}")
+
+
+@message("MissionStatus")
+class MissionStatus:
+    """mission/status: the mission's phase and, once it has ended, why."""
+
+    header: Header = field(default_factory=Header)
+    phase: str = "idle"
+    ended: bool = False
+    success: bool = False
+    reason: str = ""
+    elapsed: float = 0.0  # s of sim time since take-off
+
+
+@message("Heartbeat")
+class Heartbeat:
+    """status/<service>: health at 1 Hz: message counts per topic, decode errors per key, service counters."""
+
+    header: Header = field(default_factory=Header)
+    service: str = ""
+    pid: int = 0
+    uptime: float = 0.0  # wall s
+    last_stamp: float = nonfinite()  # the last sim stamp processed (NaN before the first)
+    msgs_in: dict[str, Any] = field(default_factory=dict)
+    msgs_out: dict[str, Any] = field(default_factory=dict)
+    decode_errors: dict[str, Any] = field(default_factory=dict)
+    counters: dict[str, Any] = field(default_factory=dict)
+
+
+@message("MetricsReport")
+class MetricsReport:
+    """metrics/*: named metric values of the run so far."""
+
+    header: Header = field(default_factory=Header)
+    values: dict[str, Any] = field(default_factory=dict)
+
+
+TOPIC_TYPES: dict[str, type] = {
+    keys.CMD_VEL: VelocityCommand,
+    keys.CMD_ARM: ArmCommand,
+    keys.SIM_TRUTH: Truth,
+    keys.SIM_CLOCK: Clock,
+    keys.SIM_COLLISION: Collision,
+    keys.SENSOR_IMU: Imu,
+    keys.SENSOR_SCAN: LaserScan,
+    keys.SENSOR_SONAR: Range,
+    keys.SENSOR_UWB: UwbRanges,
+    keys.SENSOR_UWB_ANCHORS: UwbAnchors,
+    keys.STATE_POSE: PoseEstimate,
+    keys.STATE_UWB_FIX: UwbFix,
+    keys.STATE_VEHICLE_POSE: PoseEstimate,
+    keys.SLAM_POSE: SlamPose,
+    keys.MAP_GRID: OccupancyGrid,
+    keys.NAV_GOAL: NavGoal,
+    keys.NAV_VELOCITY: VelocityCommand,
+    keys.NAV_STATUS: NavStatus,
+    keys.FLIGHT_STATUS: FlightStatus,
+    keys.MISSION_COMMAND: MissionCommand,
+    keys.MISSION_STATUS: MissionStatus,
+}
+GROUP_TYPES: dict[str, type] = {keys.STATUS_GROUP: Heartbeat, keys.SYNC_GROUP: Progress, "metrics": MetricsReport}

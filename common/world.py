@@ -1,0 +1,573 @@
+"""World (map) files: walls, obstacles, UWB anchors, start poses — and the ground truth derived from them.
+
+A world is a TOML file in maps/ (format in maps/README.md). Everything is in the world frame (ENU, metres;
+yaw counter-clockwise from +x, radians once loaded — the file gives angles in degrees as `yaw_deg`).
+
+Geometry is 2.5-D: every solid is a vertical prism standing on (or floating above) the floor z = 0:
+  - a Wall is a segment (its centre line) with a thickness and a height; as a solid it is the box around the
+    segment, lengthened by thickness/2 at both ends so that walls meeting at a corner close it;
+  - a Box has a footprint size_x × size_y rotated by yaw about its centre (x, y), from z to z + height;
+  - a Cylinder is vertical, from z to z + height.
+The floor is the plane z = 0; there is no ceiling.
+
+Ground truth for metrics (read only by sim, sensors and metrics — see docs/contributing.md):
+  - `World.occupancy(resolution, z)`: the cells whose square touches any solid that spans height z
+    (conservative: a 0.2 m wall always makes a closed line of cells, at any resolution);
+  - `World.reachable_free(start, resolution, clearance, z)`: the free cells whose centre is at least
+    `clearance` m from every solid spanning z, 4-connected to the start's cell — the space coverage is
+    measured against.
+For the simulator and the sensors: `World.static_boxes()` (walls and boxes as pybullet-ready boxes) and
+`World.static_cylinders()`.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.grids import GridSpec
+
+MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
+
+DEFAULT_WALL_THICKNESS = 0.2  # m
+DEFAULT_WALL_HEIGHT = 2.5  # m
+
+
+class WorldError(ValueError):
+    """A world file is missing, unreadable or wrong; the message names file, field, expectation."""
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A wall's centre line from (x0, y0) to (x1, y1), metres; standing on the floor."""
+
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+    thickness: float = DEFAULT_WALL_THICKNESS
+    height: float = DEFAULT_WALL_HEIGHT
+
+    @property
+    def length(self) -> float:
+        return math.hypot(self.x1 - self.x0, self.y1 - self.y0)
+
+    def as_box(self) -> Box:
+        """The wall as a solid box, lengthened by thickness/2 at each end (corners close)."""
+        yaw = math.atan2(self.y1 - self.y0, self.x1 - self.x0)
+        return Box(
+            x=0.5 * (self.x0 + self.x1),
+            y=0.5 * (self.y0 + self.y1),
+            size_x=self.length + self.thickness,
+            size_y=self.thickness,
+            height=self.height,
+            yaw=yaw,
+            z=0.0,
+        )
+
+
+@dataclass(frozen=True)
+class Box:
+    """A box obstacle: footprint centre (x, y), sizes along its own axes, rotated by yaw (rad); base at z."""
+
+    x: float
+    y: float
+    size_x: float
+    size_y: float
+    height: float
+    yaw: float = 0.0
+    z: float = 0.0
+
+    def corners(self) -> np.ndarray:
+        """(4, 2) footprint corners in the world frame, counter-clockwise."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        hx, hy = 0.5 * self.size_x, 0.5 * self.size_y
+        local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+        return local @ np.array([[c, s], [-s, c]]) + np.array([self.x, self.y])
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """A vertical cylinder: axis at (x, y), base at z."""
+
+    x: float
+    y: float
+    radius: float
+    height: float
+    z: float = 0.0
+
+
+@dataclass(frozen=True)
+class Anchor:
+    """A UWB anchor: id and position (m)."""
+
+    id: int
+    x: float
+    y: float
+    z: float
+
+
+@dataclass(frozen=True)
+class StartPose:
+    """Where the vehicle is released: position on the floor (m) and yaw (rad)."""
+
+    x: float
+    y: float
+    yaw: float
+
+
+StaticBox = tuple[tuple[float, float, float], tuple[float, float, float], float]
+StaticCylinder = tuple[tuple[float, float, float], float, float]
+
+
+@dataclass(frozen=True)
+class World:
+    """A loaded world file. `bounds` = (xmin, ymin, xmax, ymax) of all solids (m); `floor_area` in m²."""
+
+    name: str
+    floor_area: float
+    walls: tuple[Wall, ...]
+    boxes: tuple[Box, ...]
+    cylinders: tuple[Cylinder, ...]
+    anchors: tuple[Anchor, ...]
+    starts: tuple[StartPose, ...]
+    bounds: tuple[float, float, float, float]
+    path: str
+    _cache: dict = field(default_factory=dict, compare=False, repr=False, hash=False)
+
+    # ---- geometry for the simulator and the sensors ---------------------------------------------
+
+    def solid_boxes(self) -> tuple[Box, ...]:
+        """Every wall (as a box) and every box obstacle."""
+        return tuple(w.as_box() for w in self.walls) + self.boxes
+
+    def static_boxes(self) -> list[StaticBox]:
+        """All walls and box obstacles as pybullet-ready boxes: (centre_xyz, half_extents_xyz, yaw_rad).
+
+        Build each with createCollisionShape(GEOM_BOX, halfExtents=...) at basePosition=centre_xyz,
+        baseOrientation=getQuaternionFromEuler((0, 0, yaw)). The floor (z = 0) is not included."""
+        out: list[StaticBox] = []
+        for b in self.solid_boxes():
+            out.append(
+                (
+                    (b.x, b.y, b.z + 0.5 * b.height),
+                    (0.5 * b.size_x, 0.5 * b.size_y, 0.5 * b.height),
+                    b.yaw,
+                )
+            )
+        return out
+
+    def static_cylinders(self) -> list[StaticCylinder]:
+        """All cylinders as (centre_xyz, radius, height); pybullet GEOM_CYLINDER (axis z)."""
+        return [((c.x, c.y, c.z + 0.5 * c.height), c.radius, c.height) for c in self.cylinders]
+
+    def anchor_positions(self) -> np.ndarray:
+        """(N, 3) anchor positions (m), in the order of `anchors`."""
+        return np.array([[a.x, a.y, a.z] for a in self.anchors], dtype=float).reshape(-1, 3)
+
+    # ---- ground truth for metrics ---------------------------------------------------------------
+
+    def grid_spec(self, resolution: float, margin: float | None = None) -> GridSpec:
+        """A grid over `bounds` grown by `margin` (default one cell), origin on a multiple of resolution."""
+        if not resolution > 0:
+            raise ValueError(f"resolution must be > 0 m, got {resolution}")
+        m = resolution if margin is None else margin
+        xmin, ymin, xmax, ymax = self.bounds
+        x0 = math.floor((xmin - m) / resolution + 1e-9) * resolution
+        y0 = math.floor((ymin - m) / resolution + 1e-9) * resolution
+        w = int(math.ceil((xmax + m - x0) / resolution - 1e-9))
+        h = int(math.ceil((ymax + m - y0) / resolution - 1e-9))
+        return GridSpec(x0, y0, resolution, max(w, 1), max(h, 1))
+
+    def _solids_at(self, z: float) -> tuple[list[Box], list[Cylinder]]:
+        boxes = [b for b in self.solid_boxes() if b.z <= z <= b.z + b.height]
+        cyls = [c for c in self.cylinders if c.z <= z <= c.z + c.height]
+        return boxes, cyls
+
+    def occupancy(self, resolution: float, z: float = 0.5) -> tuple[GridSpec, np.ndarray]:
+        """Cells (bool, shape (height, width)) whose square touches a solid that spans height z (m)."""
+        key = ("occ", float(resolution), float(z))
+        if key not in self._cache:
+            spec = self.grid_spec(resolution)
+            occ = np.zeros(spec.shape, dtype=bool)
+            boxes, cyls = self._solids_at(z)
+            h = 0.5 * resolution
+            for b in boxes:
+                _raster_box(spec, occ, b, h)
+            for c in cyls:
+                _raster_cylinder(spec, occ, c, h)
+            occ.setflags(write=False)
+            self._cache[key] = (spec, occ)
+        spec, occ = self._cache[key]
+        return spec, occ.copy()
+
+    def distance_field(self, resolution: float, z: float = 0.5) -> tuple[GridSpec, np.ndarray]:
+        """Distance (m) from each cell centre to the nearest solid spanning z (0 inside one)."""
+        key = ("dist", float(resolution), float(z))
+        if key not in self._cache:
+            spec = self.grid_spec(resolution)
+            xs, ys = spec.cell_to_world(np.arange(spec.width), np.arange(spec.height))
+            px, py = np.meshgrid(xs, ys)
+            d = np.full(spec.shape, np.inf)
+            boxes, cyls = self._solids_at(z)
+            for b in boxes:
+                np.minimum(d, _dist_to_box(px, py, b), out=d)
+            for c in cyls:
+                np.minimum(d, np.maximum(np.hypot(px - c.x, py - c.y) - c.radius, 0.0), out=d)
+            d.setflags(write=False)
+            self._cache[key] = (spec, d)
+        spec, d = self._cache[key]
+        return spec, d.copy()
+
+    def free_space(
+        self, resolution: float, clearance: float = 0.0, z: float = 0.5
+    ) -> tuple[GridSpec, np.ndarray]:
+        """Cells not occupied and whose centre is at least `clearance` m from any solid spanning z."""
+        spec, occ = self.occupancy(resolution, z)
+        free = ~occ
+        if clearance > 0.0:
+            _, d = self.distance_field(resolution, z)
+            free &= d >= clearance
+        return spec, free
+
+    def reachable_free(
+        self, start: tuple[float, float], resolution: float, clearance: float = 0.0, z: float = 0.5
+    ) -> tuple[GridSpec, np.ndarray]:
+        """Free cells (see `free_space`) 4-connected to the cell of `start` (x, y) (m). Raises WorldError when
+        the start is outside the grid or not free."""
+        from scipy import ndimage
+
+        spec, free = self.free_space(resolution, clearance, z)
+        ix, iy = spec.world_to_cell(start[0], start[1])
+        ix, iy = int(ix), int(iy)
+        if not bool(spec.contains(ix, iy)) or not free[iy, ix]:
+            raise WorldError(
+                f"{self.path}: start ({start[0]:.3f}, {start[1]:.3f}) is not in free space at resolution "
+                f"{resolution} m, clearance {clearance} m, z {z} m"
+            )
+        labels, _ = ndimage.label(free, structure=np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]]))
+        return spec, labels == labels[iy, ix]
+
+
+# ---- rasterisation helpers ---------------------------------------------------------------------
+
+
+def _cell_window(spec: GridSpec, xmin: float, ymin: float, xmax: float, ymax: float):
+    ix0, iy0 = spec.world_to_cell(xmin, ymin)
+    ix1, iy1 = spec.world_to_cell(xmax, ymax)
+    ix0, iy0 = max(int(ix0), 0), max(int(iy0), 0)
+    ix1, iy1 = min(int(ix1), spec.width - 1), min(int(iy1), spec.height - 1)
+    if ix1 < ix0 or iy1 < iy0:
+        return None
+    xs, _ = spec.cell_to_world(np.arange(ix0, ix1 + 1), 0)
+    _, ys = spec.cell_to_world(0, np.arange(iy0, iy1 + 1))
+    px, py = np.meshgrid(xs, ys)
+    return (slice(iy0, iy1 + 1), slice(ix0, ix1 + 1)), px, py
+
+
+def _raster_box(spec: GridSpec, occ: np.ndarray, b: Box, h: float) -> None:
+    """Mark cells (half size h) whose square overlaps the box footprint: separating-axis test on 4 axes."""
+    c, s = math.cos(b.yaw), math.sin(b.yaw)
+    a, bb = 0.5 * b.size_x, 0.5 * b.size_y
+    ex = a * abs(c) + bb * abs(s)  # the footprint's half extent along world x
+    ey = a * abs(s) + bb * abs(c)
+    win = _cell_window(spec, b.x - ex - h, b.y - ey - h, b.x + ex + h, b.y + ey + h)
+    if win is None:
+        return
+    sl, px, py = win
+    dx, dy = px - b.x, py - b.y
+    eps = 1e-9
+    hit = (np.abs(dx) <= ex + h + eps) & (np.abs(dy) <= ey + h + eps)
+    proj = h * (abs(c) + abs(s))  # the cell square's half extent along the box's own axes
+    hit &= np.abs(dx * c + dy * s) <= a + proj + eps
+    hit &= np.abs(-dx * s + dy * c) <= bb + proj + eps
+    occ[sl] |= hit
+
+
+def _raster_cylinder(spec: GridSpec, occ: np.ndarray, cy: Cylinder, h: float) -> None:
+    win = _cell_window(
+        spec, cy.x - cy.radius - h, cy.y - cy.radius - h, cy.x + cy.radius + h, cy.y + cy.radius + h
+    )
+    if win is None:
+        return
+    sl, px, py = win
+    # nearest point of each cell square to the axis
+    qx = np.clip(cy.x, px - h, px + h)
+    qy = np.clip(cy.y, py - h, py + h)
+    occ[sl] |= np.hypot(qx - cy.x, qy - cy.y) <= cy.radius + 1e-9
+
+
+def _dist_to_box(px: np.ndarray, py: np.ndarray, b: Box) -> np.ndarray:
+    """Euclidean distance (m) from points to a box footprint (0 inside)."""
+    c, s = math.cos(b.yaw), math.sin(b.yaw)
+    dx, dy = px - b.x, py - b.y
+    u = np.abs(dx * c + dy * s) - 0.5 * b.size_x
+    v = np.abs(-dx * s + dy * c) - 0.5 * b.size_y
+    return np.hypot(np.maximum(u, 0.0), np.maximum(v, 0.0))
+
+
+# ---- loading -----------------------------------------------------------------------------------
+
+
+def resolve_world_path(name_or_path: str | Path) -> Path:
+    """A bare name (no '/' and no '.toml') is <repo>/maps/<name>.toml; anything else is a path."""
+    s = str(name_or_path)
+    if "/" not in s and "\\" not in s and not s.endswith(".toml"):
+        return MAPS_DIR / f"{s}.toml"
+    return Path(s)
+
+
+class _Reader:
+    """Reads typed fields from a TOML table and names file and field on every error."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def fail(self, where: str, expected: str, got: Any = None) -> WorldError:
+        got_s = "" if got is None else f", got {got!r}"
+        return WorldError(f"{self.path}: field '{where}': expected {expected}{got_s}")
+
+    def table(self, t: Any, where: str) -> dict:
+        if not isinstance(t, dict):
+            raise self.fail(where, "a table", t)
+        return t
+
+    def number(
+        self,
+        t: dict,
+        key: str,
+        where: str,
+        default: float | None = None,
+        minimum: float | None = None,
+        positive: bool = False,
+    ) -> float:
+        name = f"{where}.{key}" if where else key
+        if key not in t:
+            if default is None:
+                raise self.fail(name, "a number (missing)")
+            return float(default)
+        v = t[key]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
+            raise self.fail(name, "a finite number", v)
+        v = float(v)
+        if positive and not v > 0:
+            raise self.fail(name, "a number > 0", v)
+        if minimum is not None and v < minimum:
+            raise self.fail(name, f"a number >= {minimum}", v)
+        return v
+
+    def point(self, t: dict, key: str, where: str) -> tuple[float, float]:
+        v = t.get(key)
+        ok = (
+            isinstance(v, list)
+            and len(v) == 2
+            and all(
+                isinstance(e, int | float) and not isinstance(e, bool) and math.isfinite(float(e)) for e in v
+            )
+        )
+        if not ok:
+            raise self.fail(f"{where}.{key}", "[x, y] (two finite numbers, m)", v)
+        return float(v[0]), float(v[1])
+
+    def array(self, doc: dict, key: str) -> list[dict]:
+        v = doc.get(key, [])
+        if not isinstance(v, list):
+            raise self.fail(key, f"an array of tables ([[{key}]])", v)
+        return [self.table(e, f"{key}[{i}]") for i, e in enumerate(v)]
+
+    def check_keys(self, t: dict, allowed: set[str], where: str) -> None:
+        extra = sorted(set(t) - allowed)
+        if extra:
+            raise self.fail(
+                f"{where}.{extra[0]}" if where else extra[0], f"one of {sorted(allowed)} (unknown key)"
+            )
+
+
+_TOP_KEYS = {
+    "name",
+    "floor_area",
+    "extends",
+    "defaults",
+    "walls",
+    "boxes",
+    "cylinders",
+    "anchors",
+    "starts",
+    "description",
+}
+
+
+def _read_doc(path: Path, depth: int = 0) -> dict:
+    if depth > 4:
+        raise WorldError(f"{path}: field 'extends': expected a chain of at most 4 files")
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except FileNotFoundError:
+        raise WorldError(f"{path}: file not found (expected a world TOML file)") from None
+    except tomllib.TOMLDecodeError as e:
+        raise WorldError(f"{path}: not valid TOML: {e}") from None
+    return doc
+
+
+def load_world(name_or_path: str | Path) -> World:
+    """Load and validate a world file. A bare name resolves to <repo>/maps/<name>.toml. Raises WorldError."""
+    path = resolve_world_path(name_or_path)
+    return _load(path, 0)
+
+
+def _load(path: Path, depth: int) -> World:
+    r = _Reader(path)
+    doc = _read_doc(path, depth)
+    r.check_keys(doc, _TOP_KEYS, "")
+
+    base: World | None = None
+    if "extends" in doc:
+        ext = doc["extends"]
+        if not isinstance(ext, str) or not ext:
+            raise r.fail("extends", "the name or path of another world file", ext)
+        ext_path = resolve_world_path(ext)
+        if not ext_path.is_absolute() and ("/" in ext or ext.endswith(".toml")):
+            ext_path = path.parent / ext_path
+        if depth >= 4:
+            raise r.fail("extends", "a chain of at most 4 files")
+        base = _load(ext_path, depth + 1)
+
+    name = doc.get("name")
+    if not isinstance(name, str) or not name.strip():
+        raise r.fail("name", "a non-empty string", name)
+    if "floor_area" not in doc and base is None:
+        raise r.fail("floor_area", "the floor area to explore, a number > 0 (m^2) (missing)")
+    floor_area = r.number(doc, "floor_area", "", default=base.floor_area if base else None, positive=True)
+
+    defaults = r.table(doc.get("defaults", {}), "defaults")
+    r.check_keys(defaults, {"wall_thickness", "wall_height"}, "defaults")
+    d_thick = r.number(defaults, "wall_thickness", "defaults", default=DEFAULT_WALL_THICKNESS, positive=True)
+    d_height = r.number(defaults, "wall_height", "defaults", default=DEFAULT_WALL_HEIGHT, positive=True)
+
+    walls: list[Wall] = list(base.walls) if base else []
+    for i, t in enumerate(r.array(doc, "walls")):
+        w = f"walls[{i}]"
+        r.check_keys(t, {"from", "to", "thickness", "height", "note"}, w)
+        x0, y0 = r.point(t, "from", w)
+        x1, y1 = r.point(t, "to", w)
+        if math.hypot(x1 - x0, y1 - y0) <= 0:
+            raise r.fail(f"{w}.to", "a point different from 'from' (a wall of length > 0)", [x1, y1])
+        walls.append(
+            Wall(
+                x0,
+                y0,
+                x1,
+                y1,
+                r.number(t, "thickness", w, d_thick, positive=True),
+                r.number(t, "height", w, d_height, positive=True),
+            )
+        )
+
+    boxes: list[Box] = list(base.boxes) if base else []
+    for i, t in enumerate(r.array(doc, "boxes")):
+        w = f"boxes[{i}]"
+        r.check_keys(t, {"center", "size", "height", "yaw_deg", "z", "note"}, w)
+        x, y = r.point(t, "center", w)
+        sx, sy = r.point(t, "size", w)
+        if not (sx > 0 and sy > 0):
+            raise r.fail(f"{w}.size", "[size_x, size_y] both > 0 (m)", [sx, sy])
+        boxes.append(
+            Box(
+                x,
+                y,
+                sx,
+                sy,
+                r.number(t, "height", w, positive=True),
+                math.radians(r.number(t, "yaw_deg", w, 0.0)),
+                r.number(t, "z", w, 0.0, minimum=0.0),
+            )
+        )
+
+    cylinders: list[Cylinder] = list(base.cylinders) if base else []
+    for i, t in enumerate(r.array(doc, "cylinders")):
+        w = f"cylinders[{i}]"
+        r.check_keys(t, {"center", "radius", "height", "z", "note"}, w)
+        x, y = r.point(t, "center", w)
+        cylinders.append(
+            Cylinder(
+                x,
+                y,
+                r.number(t, "radius", w, positive=True),
+                r.number(t, "height", w, positive=True),
+                r.number(t, "z", w, 0.0, minimum=0.0),
+            )
+        )
+
+    anchors: list[Anchor]
+    if "anchors" in doc or base is None:
+        anchors = []
+        for i, t in enumerate(r.array(doc, "anchors")):
+            w = f"anchors[{i}]"
+            r.check_keys(t, {"id", "position", "note"}, w)
+            aid = t.get("id")
+            if isinstance(aid, bool) or not isinstance(aid, int) or aid < 0:
+                raise r.fail(f"{w}.id", "an integer >= 0", aid)
+            pos = t.get("position")
+            if not (
+                isinstance(pos, list)
+                and len(pos) == 3
+                and all(
+                    isinstance(e, int | float) and not isinstance(e, bool) and math.isfinite(float(e))
+                    for e in pos
+                )
+            ):
+                raise r.fail(f"{w}.position", "[x, y, z] (three finite numbers, m)", pos)
+            if any(a.id == aid for a in anchors):
+                raise r.fail(f"{w}.id", "an id not used by another anchor", aid)
+            anchors.append(Anchor(aid, float(pos[0]), float(pos[1]), float(pos[2])))
+    else:
+        anchors = list(base.anchors)
+
+    starts: list[StartPose]
+    if "starts" in doc or base is None:
+        starts = []
+        for i, t in enumerate(r.array(doc, "starts")):
+            w = f"starts[{i}]"
+            r.check_keys(t, {"position", "yaw_deg", "note"}, w)
+            x, y = r.point(t, "position", w)
+            starts.append(StartPose(x, y, math.radians(r.number(t, "yaw_deg", w, 0.0))))
+    else:
+        starts = list(base.starts)
+
+    if not walls and not boxes and not cylinders:
+        raise r.fail("walls", "at least one wall, box or cylinder")
+    if not starts:
+        raise r.fail("starts", "at least one [[starts]] entry")
+
+    # bounds of every solid's footprint
+    pts = [Box.corners(w.as_box()) for w in walls] + [b.corners() for b in boxes]
+    pts += [np.array([[c.x - c.radius, c.y - c.radius], [c.x + c.radius, c.y + c.radius]]) for c in cylinders]
+    allp = np.vstack(pts)
+    bounds = (
+        float(allp[:, 0].min()),
+        float(allp[:, 1].min()),
+        float(allp[:, 0].max()),
+        float(allp[:, 1].max()),
+    )
+
+    for i, s in enumerate(starts):
+        if not (bounds[0] < s.x < bounds[2] and bounds[1] < s.y < bounds[3]):
+            raise r.fail(f"starts[{i}].position", f"a point inside the bounds {bounds}", [s.x, s.y])
+
+    return World(
+        name=name.strip(),
+        floor_area=float(floor_area),
+        walls=tuple(walls),
+        boxes=tuple(boxes),
+        cylinders=tuple(cylinders),
+        anchors=tuple(anchors),
+        starts=tuple(starts),
+        bounds=bounds,
+        path=str(path),
+    )

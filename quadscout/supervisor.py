@@ -1,0 +1,256 @@
+"""`quadscout up`: a Zenoh router, then every service of the stack as its own OS process.
+
+Services start in the config's order; each must show its liveliness token before the next one starts.
+Output lines are prefixed with the service's name. A service that dies is restarted with exponential
+backoff up to a limit; a required one that keeps dying stops the stack. Stopping goes in reverse order:
+SIGINT, then SIGTERM after the grace period, then SIGKILL. Children get PR_SET_PDEATHSIG, so they die with
+the supervisor even when it is killed with SIGKILL.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+import zenoh
+
+from common import keys as K
+from common.bus import zenoh_config
+from common.config import REPO_ROOT, Config
+
+log = logging.getLogger("quadscout.supervisor")
+
+_COLORS = ["36", "32", "33", "35", "34", "31", "96", "92", "93", "95", "94"]
+_PR_SET_PDEATHSIG = 1
+
+
+class StackError(RuntimeError):
+    """The stack could not start or had to stop (the message says which service and why)."""
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+@dataclass
+class _Child:
+    name: str
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    next_start: float = 0.0
+    started_at: float = 0.0
+    gave_up: bool = False
+    readers: list[threading.Thread] = field(default_factory=list)
+
+
+class Supervisor:
+    """Runs one stack. Use start(), then poll() in a loop (or run()), then stop()."""
+
+    def __init__(self, cfg: Config, *, config_path: str | None = None, overrides: list[str] | None = None,
+                 log_dir: str | Path | None = None, out: IO[str] | None = None, color: bool | None = None) -> None:
+        self.cfg = cfg
+        self.config_path = config_path or cfg.source
+        self.overrides = list(overrides or [])
+        self.log_dir = Path(log_dir) if log_dir else None
+        self.out = out or sys.stdout
+        self.color = self.out.isatty() if color is None else color
+        self.children: dict[str, _Child] = {n: _Child(n) for n in cfg.stack.services}
+        self.keys = K.Keys(cfg.stack.vehicle)
+        self._alive: set[str] = set()
+        self._alive_cv = threading.Condition()
+        self._print_lock = threading.Lock()
+        self._stopping = False
+        self.session: zenoh.Session | None = None
+        self._liveliness_sub = None
+        self.failure: str | None = None
+
+    # --- output -------------------------------------------------------------------------------------
+    def _prefix(self, name: str) -> str:
+        width = max(len(n) for n in [*self.children, "supervisor"])
+        tag = f"{name:<{width}} |"
+        if self.color:
+            idx = list(self.children).index(name) if name in self.children else len(_COLORS) - 1
+            tag = f"\x1b[{_COLORS[idx % len(_COLORS)]}m{tag}\x1b[0m"
+        return tag
+
+    def say(self, name: str, line: str) -> None:
+        with self._print_lock:
+            print(f"{self._prefix(name)} {line}", file=self.out, flush=True)
+
+    def _pipe_reader(self, name: str, stream: IO[bytes]) -> None:
+        logf = open(self.log_dir / f"{name}.log", "ab") if self.log_dir else None  # noqa: SIM115
+        try:
+            for raw in iter(stream.readline, b""):
+                if logf:
+                    logf.write(raw)
+                    logf.flush()
+                self.say(name, raw.decode("utf-8", "replace").rstrip("\n"))
+        finally:
+            if logf:
+                logf.close()
+
+    # --- router and liveliness ----------------------------------------------------------------------
+    def _open_router(self) -> None:
+        z = self.cfg.zenoh
+        try:
+            self.session = zenoh.open(zenoh_config(z, mode="router", connect=z.router_connect, listen=z.router_listen))
+        except zenoh.ZError as e:
+            raise StackError(f"cannot start the Zenoh router on {', '.join(z.router_listen)}: {e}") from None
+
+        def on_token(sample: zenoh.Sample) -> None:
+            name = K.service_of_liveliness(str(sample.key_expr))
+            with self._alive_cv:
+                (self._alive.add if sample.kind == zenoh.SampleKind.PUT else self._alive.discard)(name)
+                self._alive_cv.notify_all()
+
+        self._liveliness_sub = self.session.liveliness().declare_subscriber(
+            self.keys.liveliness_all(), on_token, history=True)
+
+    def is_alive(self, name: str) -> bool:
+        with self._alive_cv:
+            return name in self._alive
+
+    # --- children -----------------------------------------------------------------------------------
+    def _command(self, name: str) -> list[str]:
+        cmd = [sys.executable, "-m", f"services.{name}", "--config", str(self.config_path)]
+        for o in self.overrides:
+            cmd += ["--set", o]
+        return cmd
+
+    def _spawn(self, child: _Child) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        child.proc = subprocess.Popen(
+            self._command(child.name), cwd=REPO_ROOT, env=env, stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=_die_with_parent)
+        child.started_at = time.monotonic()
+        t = threading.Thread(target=self._pipe_reader, args=(child.name, child.proc.stdout), daemon=True)
+        t.start()
+        child.readers = [t]
+
+    def _wait_alive(self, child: _Child, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        with self._alive_cv:
+            while child.name not in self._alive:
+                if child.proc is not None and child.proc.poll() is not None:
+                    raise StackError(f"{child.name} exited with code {child.proc.returncode} before it came up "
+                                     f"(see its output above)")
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise StackError(f"{child.name} did not come up within {timeout:.0f} s "
+                                     f"(no liveliness token {self.keys.liveliness(child.name)})")
+                self._alive_cv.wait(min(left, 0.1))
+
+    def start(self) -> None:
+        """Start the router and the services in order. Raises StackError (after stopping what started)."""
+        if self.log_dir:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+        self._open_router()
+        self.say("supervisor", f"router listening on {', '.join(self.cfg.zenoh.router_listen)}; "
+                                f"vehicle {self.cfg.stack.vehicle}")
+        try:
+            for child in self.children.values():
+                self._spawn(child)
+                self._wait_alive(child, self.cfg.supervisor.start_timeout)
+                self.say("supervisor", f"{child.name} is up (pid {child.proc.pid})")
+        except StackError:
+            self.stop()
+            raise
+
+    def poll(self) -> bool:
+        """Restart dead services; returns False once the stack must stop (see `failure`)."""
+        if self._stopping:
+            return False
+        now = time.monotonic()
+        sp = self.cfg.supervisor
+        for child in self.children.values():
+            if child.gave_up or child.proc is None:
+                continue
+            code = child.proc.poll()
+            if code is None:
+                continue
+            if child.next_start == 0.0:
+                if child.restarts >= sp.restart_limit:
+                    child.gave_up = True
+                    msg = f"{child.name} died (exit code {code}) {child.restarts + 1} times; giving up"
+                    if child.name in self.cfg.stack.required:
+                        self.failure = f"required service {msg}; stopping the stack"
+                        self.say("supervisor", self.failure)
+                        return False
+                    self.say("supervisor", msg)
+                    continue
+                delay = sp.restart_backoff * (2 ** child.restarts)
+                child.next_start = now + delay
+                self.say("supervisor", f"{child.name} exited with code {code}; restarting in {delay:.1f} s")
+            elif now >= child.next_start:
+                child.restarts += 1
+                child.next_start = 0.0
+                self._spawn(child)
+                self.say("supervisor", f"{child.name} restarted (pid {child.proc.pid}, restart {child.restarts})")
+        return True
+
+    def run(self) -> int:
+        """Run until SIGINT/SIGTERM or a required service fails; returns an exit code."""
+        stop = threading.Event()
+        old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            self.start()
+            while not stop.wait(0.1):
+                if not self.poll():
+                    break
+        except StackError as e:
+            self.failure = str(e)
+            self.say("supervisor", f"error: {e}")
+        finally:
+            self.stop()
+            for s, h in old.items():
+                signal.signal(s, h)
+        return 1 if self.failure else 0
+
+    def _terminate(self, child: _Child) -> None:
+        proc = child.proc
+        if proc is None or proc.poll() is not None:
+            return
+        grace = self.cfg.supervisor.grace_period
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                proc.wait(timeout=grace)
+                break
+            except subprocess.TimeoutExpired:
+                self.say("supervisor", f"{child.name} still running after {signal.Signals(sig).name}")
+        try:
+            proc.wait(timeout=grace)
+        except subprocess.TimeoutExpired:
+            pass
+
+    def stop(self) -> None:
+        """Stop every service in reverse order, then the router. Safe to call twice."""
+        if self._stopping and self.session is None:
+            return
+        self._stopping = True
+        for child in reversed(list(self.children.values())):
+            self._terminate(child)
+        for child in self.children.values():
+            for t in child.readers:
+                t.join(timeout=1.0)
+        if self._liveliness_sub is not None:
+            self._liveliness_sub.undeclare()
+            self._liveliness_sub = None
+        if self.session is not None:
+            self.session.close()
+            self.session = None

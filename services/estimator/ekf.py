@@ -1,0 +1,544 @@
+"""The estimator's EKF: IMU prediction, UWB / sonar / scan-matched-pose corrections (docs/estimator.md).
+
+State (world ENU, 11):
+    x = [px, py, pz, vx, vy, vz, yaw, bax, bay, baz, bgz]
+position (m), velocity (m/s), yaw (rad), accelerometer bias (body FLU, m/s^2), gyro-z bias (rad/s).
+Roll and pitch are not estimated: they come from the vehicle's AHRS with every IMU sample and are passed
+through. Yaw is a state because nothing on board measures it absolutely (the AHRS yaw drifts); the
+scan-matched pose holds it, and with motion the UWB makes it observable through the accelerations.
+
+Prediction, at every IMU sample (dt to the previous one), with f the specific force (body FLU, m/s^2) and
+omega the angular rate (body, rad/s):
+    a   = R(roll, pitch, yaw) (f - b_a) - [0, 0, g]
+    p  += v dt + a dt^2 / 2
+    v  += a dt
+    yaw += dt (q sin(roll) + (r - b_g) cos(roll)) / cos(pitch)     (thesis eq. 3.42, psi-dot)
+Process noise from the noise densities (white acceleration noise of density s integrated twice):
+    Q_pp = s^2 dt^3/3,  Q_pv = s^2 dt^2/2,  Q_vv = s^2 dt,  Q_yaw = s_g^2 dt,  Q_b = rw^2 dt
+
+Measurements, each gated by its Mahalanobis distance d^2 = y^T S^-1 y <= chi2.ppf(gate_prob, dof):
+    UWB range  r_i = |p - a_i|                          ('ranges' mode, one scalar update per range)
+    UWB fix    (x, y) from trilateration.trilaterate      ('trilateration' mode, the fix's covariance as R)
+    sonar      range cos(roll) cos(pitch) + ground_offset = pz
+    slam/pose  (x, y, yaw) with the mapper's 3x3 covariance
+A measurement stamped dt_m before the last IMU sample is compared with the state carried back by the
+estimated velocity and yaw rate: h(x) uses p - v dt_m and yaw - yaw_rate dt_m (the Jacobian includes the
+velocity and the gyro bias terms), good to a*dt_m^2/2 (~1 mm for 50 ms at 1 m/s^2).
+
+No method raises on bad input: each on_* returns True when the measurement was used and counts the reason
+in ``counters`` when it was not.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from common.geometry import GRAVITY, wrap_angle
+from services.estimator.params import EstimatorParams
+from services.estimator.trilateration import UwbFix, chi2_threshold, range_sigma, trilaterate
+
+STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "yaw", "bax", "bay", "baz", "bgz")
+NX = len(STATE_NAMES)
+IP, IV, IYAW, IBA, IBG = 0, 3, 6, 7, 10
+
+COUNTER_NAMES = (
+    "imu", "imu_out_of_order", "imu_bad", "imu_gap", "imu_before_init",
+    "uwb_epochs", "uwb_bad", "uwb_unknown_anchor", "uwb_bad_range", "uwb_before_init",
+    "uwb_range_used", "uwb_range_gated", "uwb_fix_used", "uwb_fix_gated", "uwb_fix_failed", "uwb_resets",
+    "sonar_used", "sonar_gated", "sonar_bad", "sonar_steps", "sonar_step_pending", "sonar_tilted",
+    "slam_used", "slam_gated", "slam_bad", "slam_too_old", "slam_before_init",
+    "numerical",
+)
+
+
+@dataclass
+class EstimatorState:
+    """The estimate at ``stamp`` (s, sim time): world ENU, SI units.
+
+    covariance is the full 11 x 11 covariance in STATE_NAMES order; roll and pitch are the AHRS's, passed
+    through (not in the covariance).
+    """
+
+    stamp: float
+    position: np.ndarray
+    velocity: np.ndarray
+    roll: float
+    pitch: float
+    yaw: float
+    covariance: np.ndarray
+    accel_bias: np.ndarray
+    gyro_bias: float
+
+
+class _InsEKF(ExtendedKalmanFilter):
+    """filterpy's EKF with the nonlinear mean propagation done by the caller (passed as ``u``)."""
+
+    def predict_x(self, u=0):
+        self.x = u
+
+
+def _finite(*values) -> bool:
+    return all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in values)
+
+
+class Estimator:
+    """Drive it with on_imu / on_uwb / on_sonar / on_slam_pose in stamp order (slam/pose may lag)."""
+
+    def __init__(self, params: EstimatorParams | None = None) -> None:
+        self.params = params or EstimatorParams()
+        if self.params.uwb_mode not in ("ranges", "trilateration"):
+            raise ValueError(f"uwb_mode must be 'ranges' or 'trilateration', not {self.params.uwb_mode!r}")
+        self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
+        self.initialized = False
+        self._ekf = _InsEKF(NX, 1)
+        self._ekf.x = np.zeros(NX)
+        self._anchors: dict[int, np.ndarray] = {}
+        self._stamp: float | None = None  # last IMU stamp
+        self._roll = 0.0
+        self._pitch = 0.0
+        self._ahrs_yaw: float | None = None
+        self._yaw_rate = 0.0  # world yaw rate of the last prediction (bias removed)
+        self._dyaw_dbg = -1.0  # d(yaw rate)/d(b_g) = -cos(roll)/cos(pitch)
+        self._sonar_alt: float | None = None  # last tilt-compensated sonar altitude (before init)
+        self._ground_offset = 0.0
+        self._ground_offset_var = 0.0
+        self._step_candidates: list[float] = []
+        self._uwb_bad_epochs = 0
+        self._last_fix: UwbFix | None = None
+        self._last_fix_stamp: float | None = None
+        self._pending_fix: tuple | None = None
+        self._q_dt = -1.0
+        self._Q = np.zeros((NX, NX))
+        self._gate = {k: chi2_threshold(self.params.gate_prob, k) for k in (1, 2, 3)}
+
+    # ------------------------------------------------------------------------------------------ inputs
+    def set_anchors(self, ids, positions) -> None:
+        """Anchor ids (ints) and their world positions (N x 3, m). Replaces the previous set."""
+        positions = np.asarray(positions, dtype=float).reshape(-1, 3)
+        ids = [int(i) for i in ids]
+        if len(ids) != len(positions) or not _finite(positions):
+            raise ValueError("set_anchors: ids and N x 3 finite positions expected")
+        self._anchors = {i: positions[k].copy() for k, i in enumerate(ids)}
+
+    def on_imu(self, stamp: float, specific_force, angular_rate, roll: float, pitch: float,
+               ahrs_yaw: float) -> bool:
+        """One IMU sample: specific force (body FLU, m/s^2), angular rate (body, rad/s), AHRS attitude (rad).
+
+        Predicts the state to ``stamp``; the first sample after start (or before initialisation) only
+        records the stamp and the attitude."""
+        try:
+            f = np.asarray(specific_force, dtype=float).reshape(3)
+            w = np.asarray(angular_rate, dtype=float).reshape(3)
+            stamp = float(stamp)
+            roll, pitch, ahrs_yaw = float(roll), float(pitch), float(ahrs_yaw)
+        except (TypeError, ValueError):
+            self.counters["imu_bad"] += 1
+            return False
+        if not (_finite(f, w) and math.isfinite(stamp + roll + pitch + ahrs_yaw)):
+            self.counters["imu_bad"] += 1
+            return False
+        if self._stamp is not None and stamp <= self._stamp:
+            self.counters["imu_out_of_order"] += 1
+            return False
+        prev = self._stamp
+        self._stamp, self._roll, self._pitch, self._ahrs_yaw = stamp, roll, pitch, ahrs_yaw
+        self.counters["imu"] += 1
+        if not self.initialized or prev is None:
+            if not self.initialized:
+                self.counters["imu_before_init"] += 1
+            return self.initialized
+        dt = stamp - prev
+        if dt > self.params.imu_max_dt:
+            self.counters["imu_gap"] += 1
+            dt = self.params.imu_max_dt
+        return self._predict(dt, f, w)
+
+    def on_uwb(self, stamp: float, anchor_ids, ranges) -> bool:
+        """One UWB epoch: ranges (m) to the anchors named by anchor_ids, measured at stamp (s)."""
+        try:
+            stamp = float(stamp)
+            ids = list(anchor_ids)
+            r = np.asarray(ranges, dtype=float).ravel()
+        except (TypeError, ValueError):
+            self.counters["uwb_bad"] += 1
+            return False
+        if len(ids) != len(r) or not math.isfinite(stamp):
+            self.counters["uwb_bad"] += 1
+            return False
+        self.counters["uwb_epochs"] += 1
+        apos, rr, seen = [], [], set()
+        for i, ri in zip(ids, r, strict=True):
+            try:
+                key = int(i)
+            except (TypeError, ValueError):
+                key = None
+            if key is None or key not in self._anchors or key in seen:
+                self.counters["uwb_unknown_anchor"] += 1
+                continue
+            if not (math.isfinite(ri) and 0.0 < ri <= self.params.uwb_max_range):
+                self.counters["uwb_bad_range"] += 1
+                continue
+            seen.add(key)
+            apos.append(self._anchors[key])
+            rr.append(ri)
+        if not rr:
+            return False
+        A = np.array(apos)
+        rr = np.array(rr)
+        if not self.initialized:
+            self.counters["uwb_before_init"] += 1
+            return self._try_init(stamp, A, rr)
+        try:
+            if self.params.uwb_mode == "ranges":
+                used = self._uwb_ranges(stamp, A, rr)
+            else:
+                used = self._uwb_fix(stamp, A, rr)
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            self.counters["numerical"] += 1
+            return False
+        # an epoch in which most of what UWB said was gated is a sign that the estimate walked off (a few
+        # ranges can still pass the gate then, along directions where the error happens to be small)
+        if used >= 0.5 * len(rr):
+            self._uwb_bad_epochs = 0
+        else:
+            self._uwb_bad_epochs += 1
+            if self._uwb_bad_epochs >= self.params.uwb_reset_after:
+                self._reset_from_fix(stamp, A, rr)
+        return used > 0
+
+    def on_sonar(self, stamp: float, range_m: float) -> bool:
+        """One down-looking sonar range (m, along body -z) at stamp (s)."""
+        p = self.params
+        try:
+            stamp, rng = float(stamp), float(range_m)
+        except (TypeError, ValueError):
+            self.counters["sonar_bad"] += 1
+            return False
+        in_span = p.sonar_min_range <= rng <= p.sonar_max_range
+        if not (math.isfinite(stamp) and math.isfinite(rng)) or not in_span:
+            self.counters["sonar_bad"] += 1
+            return False
+        c = math.cos(self._roll) * math.cos(self._pitch)
+        if math.acos(max(-1.0, min(1.0, c))) > p.sonar_max_tilt:
+            self.counters["sonar_tilted"] += 1
+            return False
+        h = rng * c  # tilt-compensated height above the surface under the vehicle
+        if not self.initialized:
+            self._sonar_alt = h
+            return False
+        return self._sonar_update(stamp, h)
+
+    def on_slam_pose(self, stamp: float, x: float, y: float, yaw: float, cov) -> bool:
+        """Scan-matched pose (world = map frame, m, rad) with its 3x3 covariance, measured at stamp (s)."""
+        try:
+            stamp = float(stamp)
+            z = np.array([float(x), float(y), float(yaw)])
+            R = np.asarray(cov, dtype=float).reshape(3, 3)
+        except (TypeError, ValueError):
+            self.counters["slam_bad"] += 1
+            return False
+        if not (math.isfinite(stamp) and _finite(z, R)):
+            self.counters["slam_bad"] += 1
+            return False
+        R = 0.5 * (R + R.T)
+        try:
+            np.linalg.cholesky(R)
+        except np.linalg.LinAlgError:
+            self.counters["slam_bad"] += 1
+            return False
+        if not self.initialized:
+            self.counters["slam_before_init"] += 1
+            return False
+        lag = self._lag(stamp)
+        if lag > self.params.slam_max_latency:
+            self.counters["slam_too_old"] += 1
+            return False
+        x_ = self._ekf.x
+        H = np.zeros((3, NX))
+        H[0, IP], H[1, IP + 1] = 1.0, 1.0
+        H[0, IV], H[1, IV + 1] = -lag, -lag
+        H[2, IYAW] = 1.0
+        H[2, IBG] = -lag * self._dyaw_dbg
+        hx = np.array([x_[IP] - lag * x_[IV], x_[IP + 1] - lag * x_[IV + 1], x_[IYAW] - lag * self._yaw_rate])
+        ok = self._gated_update(z, hx, H, R, angle_row=2)
+        if ok:
+            self.counters["slam_used"] += 1
+        elif ok is False:
+            self.counters["slam_gated"] += 1
+        return bool(ok)
+
+    # ------------------------------------------------------------------------------------------ outputs
+    def state(self) -> EstimatorState | None:
+        """The current estimate, or None before initialisation."""
+        if not self.initialized:
+            return None
+        x = self._ekf.x
+        return EstimatorState(
+            stamp=float(self._stamp), position=x[IP:IP + 3].copy(), velocity=x[IV:IV + 3].copy(),
+            roll=self._roll, pitch=self._pitch, yaw=float(x[IYAW]), covariance=self._ekf.P.copy(),
+            accel_bias=x[IBA:IBA + 3].copy(), gyro_bias=float(x[IBG]),
+        )
+
+    def last_fix(self) -> tuple[float, UwbFix] | None:
+        """(stamp, fix) of the latest trilateration, for state/uwb_fix (debugging).
+
+        In 'ranges' mode the fix is solved here, on demand, from the latest epoch with >= 3 ranges."""
+        if self._pending_fix is not None:
+            pending, self._pending_fix = self._pending_fix, None
+            self._fix(*pending)
+        if self._last_fix is None:
+            return None
+        return self._last_fix_stamp, self._last_fix
+
+    @property
+    def ground_offset(self) -> float:
+        """Height (m) of the surface under the vehicle that the sonar is referenced to (0 = the floor)."""
+        return self._ground_offset
+
+    # ------------------------------------------------------------------------------------------ internals
+    def _lag(self, stamp: float) -> float:
+        """How long before the last IMU sample the measurement was taken (s); negative if after."""
+        return max(-self.params.imu_max_dt, self._stamp - stamp) if self._stamp is not None else 0.0
+
+    def _process_noise(self, dt: float) -> np.ndarray:
+        if abs(dt - self._q_dt) > 1e-9:
+            p = self.params
+            Q = np.zeros((NX, NX))
+            for k in range(3):
+                # the AHRS tilt error (g * d_tilt) is horizontal; vertically only the sensor noise counts
+                s2 = p.accel_noise_density**2 + (p.accel_unmodelled_density**2 if k < 2 else 0.0)
+                Q[IP + k, IP + k] = s2 * dt**3 / 3.0
+                Q[IP + k, IV + k] = Q[IV + k, IP + k] = s2 * dt**2 / 2.0
+                Q[IV + k, IV + k] = s2 * dt
+                Q[IBA + k, IBA + k] = p.accel_bias_rw**2 * dt
+            Q[IYAW, IYAW] = p.gyro_noise_density**2 * dt
+            Q[IBG, IBG] = p.gyro_bias_rw**2 * dt
+            self._Q, self._q_dt = Q, dt
+        return self._Q
+
+    def _predict(self, dt: float, f: np.ndarray, w: np.ndarray) -> bool:
+        ekf = self._ekf
+        x = ekf.x
+        yaw = x[IYAW]
+        cr, sr = math.cos(self._roll), math.sin(self._roll)
+        cp, sp = math.cos(self._pitch), math.sin(self._pitch)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        # R = Rz(yaw) Ry(pitch) Rx(roll), written out (common.geometry.rpy_to_matrix) to save the call
+        R = np.array([
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ])
+        fb = f - x[IBA:IBA + 3]
+        aw = R @ fb
+        acc = aw.copy()
+        acc[2] -= GRAVITY
+        if abs(cp) < 1e-3:
+            self.counters["imu_bad"] += 1
+            return False
+        yaw_rate = (w[1] * sr + (w[2] - x[IBG]) * cr) / cp
+        self._yaw_rate = yaw_rate
+        self._dyaw_dbg = -cr / cp
+        xn = x.copy()
+        xn[IP:IP + 3] += x[IV:IV + 3] * dt + 0.5 * dt * dt * acc
+        xn[IV:IV + 3] += acc * dt
+        xn[IYAW] = wrap_angle(yaw + yaw_rate * dt)
+        # Jacobian: dR/dyaw (f - b) = [-aw_y, aw_x, 0]
+        F = np.eye(NX)
+        dt2 = 0.5 * dt * dt
+        for k in range(3):
+            F[IP + k, IV + k] = dt
+        F[IP, IYAW], F[IP + 1, IYAW] = -aw[1] * dt2, aw[0] * dt2
+        F[IV, IYAW], F[IV + 1, IYAW] = -aw[1] * dt, aw[0] * dt
+        F[IP:IP + 3, IBA:IBA + 3] = -dt2 * R
+        F[IV:IV + 3, IBA:IBA + 3] = -dt * R
+        F[IYAW, IBG] = -dt * cr / cp
+        ekf.F = F
+        ekf.Q = self._process_noise(dt)
+        ekf.predict(u=xn)
+        if not (np.all(np.isfinite(ekf.x)) and np.all(np.isfinite(ekf.P))):
+            # cannot happen with finite inputs; keep the filter alive if it does
+            ekf.x, ekf.P = x, ekf.P_post.copy()
+            self.counters["numerical"] += 1
+            return False
+        return True
+
+    def _gated_update(self, z, hx, H, R, angle_row: int | None = None) -> bool | None:
+        """Mahalanobis-gated EKF update through filterpy. True used, False gated, None numerical failure."""
+        ekf = self._ekf
+        y = z - hx
+        if angle_row is not None:
+            y[angle_row] = wrap_angle(float(y[angle_row]))
+        S = H @ ekf.P @ H.T + R
+        try:
+            # scalar fast path: numpy's solve costs ~20 us of overhead on a 1x1 matrix
+            d2 = float(y[0] * y[0] / S[0, 0]) if len(y) == 1 else float(y @ np.linalg.solve(S, y))
+        except (np.linalg.LinAlgError, ZeroDivisionError):
+            self.counters["numerical"] += 1
+            return None
+        if not math.isfinite(d2):
+            self.counters["numerical"] += 1
+            return None
+        if d2 > self._gate[len(y)]:
+            return False
+        x0, P0 = ekf.x.copy(), ekf.P.copy()
+        if angle_row is None:
+            ekf.update(z, lambda _x: H, lambda _x: hx, R=R)
+        else:
+            # the residual is the wrapped one computed above
+            ekf.update(z, lambda _x: H, lambda _x: hx, R=R, residual=lambda _a, _b: y)
+            ekf.x[IYAW] = wrap_angle(float(ekf.x[IYAW]))
+        ekf.P = 0.5 * (ekf.P + ekf.P.T)
+        if not (np.all(np.isfinite(ekf.x)) and np.all(np.isfinite(ekf.P))):
+            ekf.x, ekf.P = x0, P0
+            self.counters["numerical"] += 1
+            return None
+        return True
+
+    def _range_sigma(self, r: np.ndarray) -> np.ndarray:
+        return range_sigma(r, self.params.uwb_sigma, self.params.uwb_sigma_per_m)
+
+    def _fix(self, stamp: float, A: np.ndarray, r: np.ndarray, z: float) -> UwbFix | None:
+        p = self.params
+        if len(r) < 3:
+            return None
+        fix = trilaterate(A, r, p.uwb_sigma, p.uwb_sigma_per_m, p.trilat_weight_power,
+                          z if p.trilat_fix_z else None, p.trilat_iterations, p.trilat_residual_prob)
+        if fix is not None:
+            self._last_fix, self._last_fix_stamp, self._pending_fix = fix, stamp, None
+        return fix
+
+    def _uwb_ranges(self, stamp: float, A: np.ndarray, r: np.ndarray) -> int:
+        """Sequential scalar range updates; returns how many ranges were used."""
+        lag = self._lag(stamp)
+        sig = self._range_sigma(r)
+        used = 0
+        for k in range(len(r)):
+            x = self._ekf.x
+            p = x[IP:IP + 3] - lag * x[IV:IV + 3]
+            d = p - A[k]
+            dist = math.sqrt(float(d @ d))
+            if dist < 1e-3:
+                self.counters["numerical"] += 1
+                continue
+            H = np.zeros((1, NX))
+            u = d / dist
+            H[0, IP:IP + 3] = u
+            H[0, IV:IV + 3] = -lag * u
+            ok = self._gated_update(np.array([r[k]]), np.array([dist]), H, np.array([[sig[k] ** 2]]))
+            if ok:
+                used += 1
+                self.counters["uwb_range_used"] += 1
+            elif ok is False:
+                self.counters["uwb_range_gated"] += 1
+        if len(r) >= 3:  # the debug fix (state/uwb_fix) is solved only when last_fix() asks for it
+            self._pending_fix = (stamp, A, r, float(self._ekf.x[IP + 2]))
+        return used
+
+    def _uwb_fix(self, stamp: float, A: np.ndarray, r: np.ndarray) -> int:
+        """The trilateration fix as one position update; returns the number of ranges it used (0 if gated)."""
+        fix = self._fix(stamp, A, r, float(self._ekf.x[IP + 2]))
+        if fix is None or not fix.ok:
+            self.counters["uwb_fix_failed"] += 1
+            return 0
+        lag = self._lag(stamp)
+        n = fix.dim
+        x = self._ekf.x
+        H = np.zeros((n, NX))
+        for k in range(n):
+            H[k, IP + k] = 1.0
+            H[k, IV + k] = -lag
+        hx = x[IP:IP + n] - lag * x[IV:IV + n]
+        ok = self._gated_update(fix.position[:n].copy(), hx, H, fix.cov)
+        if ok:
+            self.counters["uwb_fix_used"] += 1
+        elif ok is False:
+            self.counters["uwb_fix_gated"] += 1
+        return len(r) if ok else 0
+
+    def _sonar_update(self, stamp: float, h: float) -> bool:
+        p = self.params
+        lag = self._lag(stamp)
+        x = self._ekf.x
+        zpred = x[IP + 2] - lag * x[IV + 2]
+        H = np.zeros((1, NX))
+        H[0, IP + 2] = 1.0
+        H[0, IV + 2] = -lag
+        R = np.array([[p.sonar_sigma**2 + self._ground_offset_var]])
+        z = np.array([h + self._ground_offset])
+        ok = self._gated_update(z, np.array([zpred]), H, R)
+        if ok:
+            self.counters["sonar_used"] += 1
+            self._step_candidates.clear()
+            return True
+        if ok is None:
+            return False
+        innov = float(z[0] - zpred)
+        if abs(innov) <= p.sonar_step:
+            self.counters["sonar_gated"] += 1
+            return False
+        # a jump in the range: an obstacle edge passing under the vehicle (or a spike). Only a new ground
+        # level that several consecutive samples agree on re-references the sonar.
+        self.counters["sonar_step_pending"] += 1
+        self._step_candidates.append(float(zpred) - h)
+        cand = self._step_candidates
+        if max(cand) - min(cand) > p.sonar_step:
+            del cand[:-1]
+        if len(cand) >= p.sonar_step_confirm:
+            off = float(np.median(cand))
+            if abs(off) < p.sonar_step:  # back over the floor: the absolute reference again
+                self._ground_offset, self._ground_offset_var = 0.0, 0.0
+            else:  # over an obstacle: relative altitude, as uncertain as the altitude was when it began
+                self._ground_offset = off
+                # (its error is the altitude error then plus about one sample's noise, from the median)
+                self._ground_offset_var = float(self._ekf.P[IP + 2, IP + 2]) + p.sonar_sigma**2
+            self.counters["sonar_steps"] += 1
+            cand.clear()
+        return False
+
+    def _try_init(self, stamp: float, A: np.ndarray, r: np.ndarray) -> bool:
+        p = self.params
+        z0 = self._sonar_alt if self._sonar_alt is not None else p.init_altitude
+        fix = self._fix(stamp, A, r, z0)
+        if fix is None or not fix.ok or self._ahrs_yaw is None:
+            return False
+        if math.sqrt(max(fix.cov[0, 0], fix.cov[1, 1])) > p.init_max_pos_sigma:
+            return False
+        x = np.zeros(NX)
+        x[IP:IP + 3] = fix.position
+        x[IYAW] = wrap_angle(self._ahrs_yaw)
+        P = np.zeros((NX, NX))
+        n = fix.dim
+        P[IP:IP + n, IP:IP + n] = fix.cov
+        if n == 2:
+            P[IP + 2, IP + 2] = p.sonar_sigma**2 if self._sonar_alt is not None else p.init_z_sigma**2
+        for k in range(3):
+            P[IV + k, IV + k] = p.init_vel_sigma**2
+            P[IBA + k, IBA + k] = p.init_accel_bias_sigma**2
+        P[IYAW, IYAW] = p.init_yaw_sigma**2
+        P[IBG, IBG] = p.init_gyro_bias_sigma**2
+        self._ekf.x, self._ekf.P = x, P
+        self.initialized = True
+        return True
+
+    def _reset_from_fix(self, stamp: float, A: np.ndarray, r: np.ndarray) -> None:
+        """Most of what UWB said was gated for a while: the estimate walked off. Restart position from a fix."""
+        p = self.params
+        fix = self._fix(stamp, A, r, float(self._ekf.x[IP + 2]))
+        if fix is None or not fix.ok or math.sqrt(max(fix.cov[0, 0], fix.cov[1, 1])) > p.init_max_pos_sigma:
+            return
+        ekf = self._ekf
+        n = fix.dim
+        ekf.x[IP:IP + n] = fix.position[:n]
+        for i in list(range(IP, IP + n)) + list(range(IV, IV + 3)):
+            ekf.P[i, :] = 0.0
+            ekf.P[:, i] = 0.0
+        ekf.P[IP:IP + n, IP:IP + n] = fix.cov
+        for k in range(3):
+            ekf.P[IV + k, IV + k] = p.init_vel_sigma**2
+        self._uwb_bad_epochs = 0
+        self.counters["uwb_resets"] += 1

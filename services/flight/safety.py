@@ -1,0 +1,152 @@
+"""Stopping-distance speed limit from a LIDAR scan.
+
+The vehicle must be able to stop before the nearest obstacle on its way. With reaction time t_r and
+braking deceleration a, the distance needed to stop from speed v is
+
+    d_stop(v) = v t_r + v² / (2 a)
+
+so the largest safe speed for a free distance d is the positive root
+
+    v_max(d) = -a t_r + sqrt((a t_r)² + 2 a d)          (= sqrt(2 a d) when t_r = 0)
+
+The free distance d is how far a disc of radius c = radius + margin can move along the direction of
+travel u before it touches a scan point p (body frame, LIDAR at the body origin): p is on the way when
+its along-track offset p·u > 0 and its lateral offset l = |p × u| < c, and the disc touches it after
+
+    d = p·u − sqrt(c² − l²)
+
+(the swept-disc distance: a point just beside the path, l ≈ c, does not stop the vehicle — it can pass
+a door edge it clears). d is the minimum over the points on the way.
+Beams that returned nothing (inf, NaN, outside [range_min, range_max]) are free space.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def free_distance(
+    ranges: np.ndarray,
+    angles: np.ndarray,
+    direction: float,
+    clearance: float,
+    range_min: float = 0.0,
+    range_max: float = math.inf,
+) -> float:
+    """Free distance (m) along `direction` (rad, scan/body frame) for a body of half-width `clearance` (m).
+
+    Returns the distance a disc of radius `clearance` can advance before touching the nearest scan point
+    (may be negative: already too close); inf when nothing is on the way.
+    """
+    r = np.asarray(ranges, dtype=float)
+    a = np.asarray(angles, dtype=float)
+    valid = np.isfinite(r) & (r >= range_min) & (r <= range_max)
+    if not np.any(valid):
+        return math.inf
+    r, a = r[valid], a[valid]
+    px, py = r * np.cos(a), r * np.sin(a)
+    ux, uy = math.cos(direction), math.sin(direction)
+    along = px * ux + py * uy
+    lateral = np.abs(px * uy - py * ux)
+    on_way = (along > 1e-9) & (lateral < clearance)
+    if not np.any(on_way):
+        return math.inf
+    return float(np.min(along[on_way] - np.sqrt(clearance**2 - lateral[on_way] ** 2)))
+
+
+def stopping_speed_limit(
+    ranges: np.ndarray,
+    angles: np.ndarray,
+    direction: float,
+    max_deceleration: float,
+    reaction_time: float,
+    vehicle_radius: float,
+    margin: float,
+    range_min: float = 0.0,
+    range_max: float = math.inf,
+) -> float:
+    """Largest speed (m/s) along `direction` (rad, body frame) from which the vehicle stops in time.
+
+    0 when an obstacle is already within vehicle_radius + margin on the way; inf when nothing is on the way.
+    """
+    d = free_distance(ranges, angles, direction, vehicle_radius + margin, range_min, range_max)
+    if math.isinf(d):
+        return math.inf
+    if d <= 0.0:
+        return 0.0
+    a, tr = max_deceleration, reaction_time
+    return -a * tr + math.sqrt((a * tr) ** 2 + 2.0 * a * d)
+
+
+def slide_off_contacts(
+    vx: float,
+    vy: float,
+    ranges: np.ndarray,
+    angles: np.ndarray,
+    clearance: float,
+    range_min: float = 0.0,
+    range_max: float = math.inf,
+    iterations: int = 4,
+) -> tuple[float, float]:
+    """Remove the velocity components towards scan points already within `clearance` (m), nearest first.
+
+    Without this a vehicle that drifted within the margin of a door edge would be held at zero speed (every
+    direction with a forward component "hits" the point); with it, it slides along and away.
+    """
+    r = np.asarray(ranges, dtype=float)
+    a = np.asarray(angles, dtype=float)
+    close = np.isfinite(r) & (r >= range_min) & (r <= range_max) & (r < clearance)
+    if not np.any(close):
+        return vx, vy
+    order = np.argsort(r[close])
+    nx, ny = np.cos(a[close])[order], np.sin(a[close])[order]
+    for _ in range(iterations):
+        dots = nx * vx + ny * vy
+        bad = np.nonzero(dots > 1e-9)[0]
+        if bad.size == 0:
+            break
+        k = bad[0]
+        vx, vy = vx - dots[k] * nx[k], vy - dots[k] * ny[k]
+    else:
+        if np.any(nx * vx + ny * vy > 1e-9):
+            return 0.0, 0.0  # boxed in: no direction that approaches nothing; stop
+    return float(vx), float(vy)
+
+
+def limit_velocity(
+    vx: float,
+    vy: float,
+    ranges: np.ndarray,
+    angles: np.ndarray,
+    max_deceleration: float,
+    reaction_time: float,
+    vehicle_radius: float,
+    margin: float,
+    range_min: float = 0.0,
+    range_max: float = math.inf,
+) -> tuple[float, float, float]:
+    """Slide off points within the margin, then scale a body-frame velocity (m/s) to the stopping limit.
+
+    Returns (vx, vy, limit) where limit is the speed limit in the velocity's direction (inf if none).
+    """
+    vx, vy = slide_off_contacts(vx, vy, ranges, angles, vehicle_radius + margin, range_min, range_max)
+    speed = math.hypot(vx, vy)
+    if speed < 1e-9:
+        return 0.0, 0.0, math.inf
+    vmax = stopping_speed_limit(
+        ranges,
+        angles,
+        math.atan2(vy, vx),
+        max_deceleration,
+        reaction_time,
+        vehicle_radius,
+        margin,
+        range_min,
+        range_max,
+    )
+    if speed <= vmax:
+        return vx, vy, vmax
+    s = vmax / speed
+    return vx * s, vy * s, vmax

@@ -1,0 +1,180 @@
+"""Parameters of the mapper (Hector-style SLAM). The one place for their defaults."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class MapperParams:
+    """Occupancy grid, scan matcher and scan filter of the mapper.
+
+    Defaults are Hector SLAM's (Kohlbrecher et al. 2011, hector_mapping's launch defaults) where it has them;
+    the
+    others are documented in docs/mapper.md with the measurement that chose them.
+    """
+
+    # --- grid ---
+    resolution: float = field(
+        default=0.05, metadata={"doc": "cell size of the finest level", "unit": "m", "min": 0.01, "max": 1.0}
+    )
+    levels: int = field(
+        default=3,
+        metadata={
+            "doc": "number of resolution levels (each twice the cell of the previous)",
+            "min": 1,
+            "max": 6,
+        },
+    )
+    initial_size: float = field(
+        default=20.0,
+        metadata={
+            "doc": "side of the grid at start; it grows as needed",
+            "unit": "m",
+            "min": 1.0,
+            "max": 1000.0,
+        },
+    )
+    grow_margin: float = field(
+        default=5.0,
+        metadata={
+            "doc": "space added beyond a scan's end points when the grid grows",
+            "unit": "m",
+            "min": 0.5,
+            "max": 100.0,
+        },
+    )
+    max_size: float = field(
+        default=400.0,
+        metadata={"doc": "the grid never grows beyond this side", "unit": "m", "min": 5.0, "max": 5000.0},
+    )
+    p_occupied: float = field(
+        default=0.9,
+        metadata={"doc": "occupancy probability a hit adds (as log-odds)", "min": 0.5, "max": 0.99},
+    )
+    p_free: float = field(
+        default=0.4,
+        metadata={"doc": "occupancy probability a pass-through adds (as log-odds)", "min": 0.01, "max": 0.5},
+    )
+    log_odds_clamp: float = field(
+        default=50.0, metadata={"doc": "log-odds are clamped to +-this", "min": 1.0, "max": 1000.0}
+    )
+
+    # --- map update policy ---
+    update_distance: float = field(
+        default=0.4,
+        metadata={
+            "doc": "map is updated after the pose moved this far since the last update",
+            "unit": "m",
+            "min": 0.0,
+            "max": 10.0,
+        },
+    )
+    update_angle: float = field(
+        default=0.06, metadata={"doc": "... or turned this much", "unit": "rad", "min": 0.0, "max": 3.15}
+    )
+
+    # --- matcher ---
+    iterations_coarse: int = field(
+        default=3, metadata={"doc": "Gauss-Newton iterations on each coarser level", "min": 0, "max": 50}
+    )
+    iterations_fine: int = field(
+        default=20, metadata={"doc": "Gauss-Newton iterations on the finest level", "min": 1, "max": 50}
+    )
+    max_step: float = field(
+        default=0.5,
+        metadata={
+            "doc": "largest translation one Gauss-Newton step may take",
+            "unit": "m",
+            "min": 0.01,
+            "max": 5.0,
+        },
+    )
+    max_rot_step: float = field(
+        default=0.2,
+        metadata={
+            "doc": "largest rotation one Gauss-Newton step may take",
+            "unit": "rad",
+            "min": 0.001,
+            "max": 1.0,
+        },
+    )
+    prior_weight_xy: float = field(
+        default=0.0,
+        metadata={
+            "doc": "weight of the motion prior's translation per end point",
+            "unit": "1/m^2",
+            "min": 0.0,
+            "max": 1e6,
+        },
+    )
+    prior_weight_yaw: float = field(
+        default=0.0,
+        metadata={
+            "doc": "weight of the motion prior's yaw per end point",
+            "unit": "1/rad^2",
+            "min": 0.0,
+            "max": 1e6,
+        },
+    )
+    min_beams: int = field(
+        default=20,
+        metadata={
+            "doc": "fewer valid beams than this: the prior is returned with a large covariance",
+            "min": 3,
+            "max": 10000,
+        },
+    )
+    cov_floor: float = field(
+        default=1e-4,
+        metadata={
+            "doc": "floor of the residual variance used to scale the covariance",
+            "min": 0.0,
+            "max": 1.0,
+        },
+    )
+
+    # --- scan filter ---
+    range_min: float = field(
+        default=0.1, metadata={"doc": "shorter readings are dropped", "unit": "m", "min": 0.0, "max": 10.0}
+    )
+    range_max: float = field(
+        default=30.0,
+        metadata={"doc": "readings at or beyond this are no returns", "unit": "m", "min": 0.5, "max": 200.0},
+    )
+    sensor_height: float = field(
+        default=0.5,
+        metadata={
+            "doc": "LIDAR height above the floor when the caller gives none",
+            "unit": "m",
+            "min": 0.0,
+            "max": 100.0,
+        },
+    )
+    floor_margin: float = field(
+        default=0.15,
+        metadata={
+            "doc": "an end point lower than floor + this is a floor hit and is dropped",
+            "unit": "m",
+            "min": 0.0,
+            "max": 5.0,
+        },
+    )
+    wall_height: float = field(
+        default=2.5,
+        metadata={
+            "doc": "an end point higher than this above the floor is dropped (over the walls)",
+            "unit": "m",
+            "min": 0.1,
+            "max": 100.0,
+        },
+    )
+    sensor_offset_z: float = field(
+        default=-0.05,
+        metadata={
+            "doc": "LIDAR origin below (negative) the body origin, body frame",
+            "unit": "m",
+            "min": -2.0,
+            "max": 2.0,
+        },
+    )

@@ -1,0 +1,369 @@
+"""MetricsAccumulator: all of one run's metrics, fed message by message; report() gives the run report.
+
+The service main feeds it truth (sim/truth), collisions (sim/collision), the mapper's grid (map/grid), the
+estimator's and the mapper's poses (state/pose, slam/pose) and mission/status; it knows nothing of Zenoh.
+Stamps are sim seconds; positions world ENU metres; yaw radians, counter-clockwise from +x.
+
+The mission window (the same rule for every algorithm): take-off is the first truth sample more than
+`takeoff_height` above the first sample's height; landing is the stamp of the first mission/status with a
+phase in `landed_phases` after take-off. d, t, H, stops and clearance are taken over that window (up to the
+last truth sample if the mission never landed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from common.grids import GridSpec
+from services.metrics import coverage as cov
+from services.metrics import entropy as ent
+from services.metrics import trajectory as trj
+from services.metrics.localisation import pose_error
+from services.metrics.params import MetricsParams
+
+
+@dataclass(frozen=True)
+class TruthGrids:
+    """Ground truth on one grid: occupied cells and the reachable free cells (both (height, width) bool)."""
+
+    spec: GridSpec
+    occupied: np.ndarray
+    reachable: np.ndarray
+    floor_area: float  # m², the map's A of thesis eq. 4.1
+    bounds: tuple[float, float, float, float]  # xmin, ymin, xmax, ymax (m): the entropy histogram's box
+    clearance: np.ndarray | None = (
+        None  # m from each cell centre to the nearest solid (None: from `occupied`)
+    )
+
+    def __post_init__(self) -> None:
+        shapes = {self.occupied.shape, self.reachable.shape}
+        if self.clearance is not None:
+            shapes.add(self.clearance.shape)
+        if shapes != {self.spec.shape}:
+            raise ValueError(f"truth grids of shapes {sorted(shapes)} do not match spec {self.spec.shape}")
+        if not self.reachable.any():
+            raise ValueError("the ground-truth reachable free space is empty (start inside an obstacle?)")
+
+    @classmethod
+    def from_world(
+        cls, world, start_xy: tuple[float, float], params: MetricsParams | None = None
+    ) -> TruthGrids:
+        """From a common.world.World: occupancy() and reachable_free() at params.coverage_resolution."""
+        p = params or MetricsParams()
+        spec, occupied = world.occupancy(p.coverage_resolution, z=p.truth_z)
+        rspec, reachable = world.reachable_free(
+            tuple(start_xy), p.coverage_resolution, clearance=p.reachable_clearance, z=p.truth_z
+        )
+        if rspec != spec:  # bring reachable onto the occupancy grid by cell-centre lookup
+            ix, iy = np.meshgrid(np.arange(spec.width), np.arange(spec.height))
+            wx, wy = spec.cell_to_world(ix, iy)
+            rx, ry = rspec.world_to_cell(wx, wy)
+            inside = rspec.contains(rx, ry)
+            r = np.zeros(spec.shape, bool)
+            r[inside] = np.asarray(reachable, bool)[ry[inside], rx[inside]]
+            reachable = r
+        clearance = None
+        if hasattr(
+            world, "distance_field"
+        ):  # exact distances to the solids, better than a distance transform
+            dspec, dist = world.distance_field(p.coverage_resolution, z=p.truth_z)
+            clearance = np.asarray(dist, float) if dspec == spec else None
+        return cls(
+            spec,
+            np.asarray(occupied, bool),
+            np.asarray(reachable, bool),
+            float(world.floor_area),
+            tuple(world.bounds),
+            clearance,
+        )
+
+
+@dataclass
+class _PoseStream:
+    t: list = field(default_factory=list)
+    x: list = field(default_factory=list)
+    y: list = field(default_factory=list)
+    yaw: list = field(default_factory=list)
+
+    def add(self, stamp: float, position, yaw: float) -> None:
+        self.t.append(float(stamp))
+        self.x.append(float(position[0]))
+        self.y.append(float(position[1]))
+        self.yaw.append(float(yaw))
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.asarray(self.t)
+        order = np.argsort(t, kind="stable")
+        return (
+            t[order],
+            np.column_stack([self.x, self.y])[order] if self.t else np.zeros((0, 2)),
+            np.asarray(self.yaw)[order],
+        )
+
+
+def _json_safe(v):
+    """NaN/inf → None, numpy scalars → Python, recursively: the report goes to JSON as is."""
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_safe(x) for x in v]
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    if isinstance(v, np.ndarray):
+        return _json_safe(v.tolist())
+    return v
+
+
+class MetricsAccumulator:
+    """Accumulates one run. Not thread-safe: call from one thread (the service's callback loop)."""
+
+    def __init__(self, truth: TruthGrids, params: MetricsParams | None = None) -> None:
+        self.truth = truth
+        self.params = params or MetricsParams()
+        self._t: list[float] = []
+        self._x: list[float] = []
+        self._y: list[float] = []
+        self._z: list[float] = []
+        self._yaw: list[float] = []
+        self._z0: float | None = None
+        self.takeoff_stamp: float | None = None
+        self.landing_stamp: float | None = None
+        self._distance = 0.0  # m, horizontal, while airborne (online, for progress)
+        self._cov_t: list[float] = []
+        self._cov: list[float] = []
+        self._last_map: tuple[GridSpec, np.ndarray, float] | None = None
+        self._collisions: list[dict] = []
+        self.estimate = _PoseStream()
+        self.slam = _PoseStream()
+        self.phase: str | None = None
+        self.mission_reason: str | None = None
+        self.mission_success: bool | None = None
+
+    # ----- feeding -----
+    def on_truth(self, stamp: float, position, yaw: float) -> None:
+        """Ground-truth pose: position (x, y, z) m, yaw rad. Older stamps than the last are dropped."""
+        stamp = float(stamp)
+        if self._t and stamp < self._t[-1]:
+            return
+        x, y, z = float(position[0]), float(position[1]), float(position[2])
+        if self._z0 is None:
+            self._z0 = z
+        if self._t and self.airborne:  # the same samples as the report's window: from take-off on
+            self._distance += math.hypot(x - self._x[-1], y - self._y[-1])
+        if self.takeoff_stamp is None and z > self._z0 + self.params.takeoff_height:
+            self.takeoff_stamp = stamp
+        self._t.append(stamp)
+        self._x.append(x)
+        self._y.append(y)
+        self._z.append(z)
+        self._yaw.append(float(yaw))
+
+    @property
+    def airborne(self) -> bool:
+        """Inside the mission window: took off and not yet landed."""
+        return self.takeoff_stamp is not None and self.landing_stamp is None
+
+    def on_collision(self, stamp: float, position=None, other: str | None = None) -> None:
+        """A contact event from sim/collision: where (x, y, z) m and what was hit."""
+        pos = None if position is None else [float(v) for v in position]
+        self._collisions.append({"stamp": float(stamp), "position": pos, "other": other})
+
+    def on_map(self, spec: GridSpec, occupancy: np.ndarray, stamp: float) -> float:
+        """The mapper's grid (int8 (height, width), −1 unknown, 0–100 %). Returns the coverage now (0..1)."""
+        occupancy = np.asarray(occupancy, dtype=np.int8)
+        p = self.params
+        free, _ = cov.resample_map(
+            spec, occupancy, self.truth.spec, p.occupied_threshold, p.free_threshold, p.free_majority
+        )
+        c = cov.coverage(self.truth.reachable, free)
+        self._cov_t.append(float(stamp))
+        self._cov.append(c)
+        self._last_map = (spec, occupancy, float(stamp))
+        return c
+
+    def on_estimate(self, stamp: float, position, yaw: float) -> None:
+        """The estimator's pose (state/pose): position (x, y[, z]) m, yaw rad."""
+        self.estimate.add(stamp, position, yaw)
+
+    def on_slam_pose(self, stamp: float, position, yaw: float) -> None:
+        """The mapper's scan-matched pose (slam/pose): position (x, y[, z]) m, yaw rad."""
+        self.slam.add(stamp, position, yaw)
+
+    def on_mission_status(
+        self, stamp: float, phase: str, reason: str | None = None, success: bool | None = None
+    ) -> None:
+        """mission/status: its phase (e.g. "Landed"), why it ended and whether it succeeded, once known."""
+        self.phase = phase
+        if reason:
+            self.mission_reason = reason
+        if success is not None:
+            self.mission_success = bool(success)
+        if (
+            self.landing_stamp is None
+            and self.takeoff_stamp is not None
+            and stamp >= self.takeoff_stamp
+            and phase.lower() in tuple(s.lower() for s in self.params.landed_phases)
+        ):
+            self.landing_stamp = float(stamp)
+
+    # ----- progress -----
+    @property
+    def coverage_now(self) -> float:
+        return self._cov[-1] if self._cov else 0.0
+
+    @property
+    def distance_now(self) -> float:
+        return self._distance
+
+    def live_values(self) -> dict:
+        """The run so far, for metrics/* (MetricsReport.values) and the progress bar: coverage (0..1),
+        distance (m), elapsed since take-off (s, 0 before), collisions, airborne, the mission phase."""
+        last = self._t[-1] if self._t else 0.0
+        elapsed = 0.0 if self.takeoff_stamp is None else (self.landing_stamp or last) - self.takeoff_stamp
+        return {
+            "coverage": self.coverage_now,
+            "distance": self._distance,
+            "elapsed": max(elapsed, 0.0),
+            "collisions": self.collision_count(),
+            "airborne": self.airborne,
+            "phase": self.phase or "",
+        }
+
+    # ----- results -----
+    @property
+    def last_map(self) -> tuple[GridSpec, np.ndarray, float] | None:
+        """(spec, int8 occupancy, stamp) of the last map received, for figures and the PGM."""
+        return self._last_map
+
+    def mission_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """(stamps (N,), xy (N, 2)) of the truth in the mission window (all of it if no take-off)."""
+        t = np.asarray(self._t)
+        xy = np.column_stack([self._x, self._y]) if self._t else np.zeros((0, 2))
+        if self.takeoff_stamp is None:
+            return t, xy
+        end = self.landing_stamp if self.landing_stamp is not None else math.inf
+        m = (t >= self.takeoff_stamp) & (t <= end)
+        return t[m], xy[m]
+
+    def min_clearance(self, xy: np.ndarray) -> float:
+        """Smallest distance (m) from the points to a truth obstacle: the world's exact distance field when
+        the truth has one, else the distance transform of the occupancy (within a cell)."""
+        tg = self.truth
+        if tg.clearance is None:
+            return trj.min_clearance(tg.spec, tg.occupied, xy)
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        if len(xy) == 0:
+            return float("nan")
+        return float(np.min(trj.sample_field(tg.spec, tg.clearance, xy)))
+
+    def collision_count(self) -> int:
+        stamps = sorted(c["stamp"] for c in self._collisions)
+        count, last = 0, -math.inf
+        for s in stamps:
+            if s - last > self.params.collision_merge_gap or self.params.collision_merge_gap == 0.0:
+                count += 1
+            last = s
+        return count
+
+    def report(self, end_reason: str | None = None) -> dict:
+        """The run's metrics as a JSON-ready dict (NaN → None); end_reason overrides the mission's."""
+        p, truth = self.params, self.truth
+        t, xy = self.mission_trajectory()
+        d = trj.path_length(xy)
+        if self.takeoff_stamp is None or len(t) == 0:
+            mission_time = float("nan")
+        else:
+            end = self.landing_stamp if self.landing_stamp is not None else float(t[-1])
+            mission_time = end - self.takeoff_stamp
+        entropy = ent.entropy_metrics(xy, t, truth.bounds, p.entropy_bin_size, p.entropy_hist3_bins)
+
+        # coverage curve against time (from take-off) and distance flown by then
+        cov_t = np.asarray(self._cov_t)
+        cov_v = np.asarray(self._cov)
+        t0 = self.takeoff_stamp if self.takeoff_stamp is not None else (self._t[0] if self._t else 0.0)
+        cum = trj.cumulative_distance(xy)
+        cov_d = np.interp(cov_t, t, cum) if len(t) else np.zeros(len(cov_t))
+        cov_d = np.where(cov_t < t0, 0.0, cov_d)
+        cov_time = np.maximum(cov_t - t0, 0.0)
+        n_reach = int(truth.reachable.sum())
+        coverage = {
+            "final": float(cov_v[-1]) if len(cov_v) else 0.0,
+            "max": float(cov_v.max()) if len(cov_v) else 0.0,
+            "resolution_m": truth.spec.resolution,
+            "reachable_cells": n_reach,
+            "reachable_area_m2": n_reach * truth.spec.resolution**2,
+            "time_to": cov.first_reaching(cov_v, cov_time, p.coverage_thresholds),
+            "distance_to": cov.first_reaching(cov_v, cov_d, p.coverage_thresholds),
+            "curve": {
+                "stamp": cov_t.tolist(),
+                "time_s": cov_time.tolist(),
+                "distance_m": cov_d.tolist(),
+                "coverage": cov_v.tolist(),
+            },
+        }
+        if self._last_map is not None:
+            spec, occ, _ = self._last_map
+            mfree, mocc = cov.resample_map(
+                spec, occ, truth.spec, p.occupied_threshold, p.free_threshold, p.free_majority
+            )
+            iou = cov.map_iou(truth.occupied, truth.reachable, mfree, mocc, p.iou_tolerance_cells)
+        else:
+            iou = {
+                "occupied": None,
+                "occupied_strict": None,
+                "free": None,
+                "tolerance_cells": p.iou_tolerance_cells,
+            }
+
+        stops = trj.detect_stops(t, xy, p.stop_speed, p.stop_min_duration)
+        tt = np.asarray(self._t)
+        txy = np.column_stack([self._x, self._y]) if self._t else np.zeros((0, 2))
+        tyaw = np.asarray(self._yaw)
+        loc = {}
+        for name, stream in (("estimator", self.estimate), ("slam", self.slam)):
+            et, exy, eyaw = stream.arrays()
+            loc[name] = pose_error(tt, txy, tyaw, et, exy, eyaw, p.max_truth_gap)
+
+        if end_reason is None:
+            end_reason = self.mission_reason or (
+                "landed"
+                if self.landing_stamp is not None
+                else ("no take-off" if self.takeoff_stamp is None else "did not land")
+            )
+        rep = {
+            # the thesis's table (§4.2.2, Tables 5.1-5.4)
+            "d": d,
+            "P_d": trj.effective_distance(d, truth.floor_area),
+            "t": mission_time,
+            "H": entropy["H"],
+            # details
+            "floor_area_m2": truth.floor_area,
+            "takeoff_stamp": self.takeoff_stamp,
+            "landing_stamp": self.landing_stamp,
+            "landed": self.landing_stamp is not None,
+            "mission_phase": self.phase,
+            "mission_success": self.mission_success,
+            "end_reason": end_reason,
+            "entropy": entropy,
+            "coverage": coverage,
+            "map_iou": iou,
+            "collisions": {"count": self.collision_count(), "events": self._collisions},
+            "min_clearance_m": self.min_clearance(xy),
+            "stops": stops,
+            "n_stops": len(stops),
+            "localisation": loc,
+            "params": asdict(p),
+            "samples": {
+                "truth": len(self._t),
+                "maps": len(self._cov),
+                "estimates": len(self.estimate.t),
+                "slam_poses": len(self.slam.t),
+            },
+        }
+        return _json_safe(rep)

@@ -1,0 +1,139 @@
+"""Parameters of the metrics service. The one place for their defaults (docs/metrics.md)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class MetricsParams:
+    """How a run is measured: the thesis's metrics (§4.2.2) and ours (coverage, IoU, clearance, ...)."""
+
+    # --- mission time (§4.2.2.3) ---
+    takeoff_height: float = field(
+        default=0.1,
+        metadata={
+            "doc": "take-off is the first truth sample this far above the resting height of the first sample",
+            "unit": "m",
+            "min": 0.01,
+            "max": 2.0,
+        },
+    )
+    landed_phases: tuple[str, ...] = field(
+        default=("landed",),
+        metadata={"doc": "mission/status phases (case-insensitive) that mean the mission has landed"},
+    )
+
+    # --- entropy (§4.2.2.4) ---
+    entropy_bin_size: float = field(
+        default=0.5,
+        metadata={
+            "doc": "side of a trajectory-histogram bin, over the map's bounding box",
+            "unit": "m",
+            "min": 0.05,
+            "max": 10.0,
+        },
+    )
+    entropy_hist3_bins: int = field(
+        default=10,
+        metadata={
+            "doc": "bins per axis of the MATLAB hist3() default variant (over the trajectory's own extent)",
+            "min": 2,
+            "max": 1000,
+        },
+    )
+
+    # --- coverage and map quality (ours) ---
+    coverage_resolution: float = field(
+        default=0.1,
+        metadata={
+            "doc": "cell size of the ground-truth grids (coverage, IoU, clearance)",
+            "unit": "m",
+            "min": 0.02,
+            "max": 1.0,
+        },
+    )
+    coverage_thresholds: tuple[float, ...] = field(
+        default=(0.9, 0.95, 0.99),
+        metadata={"doc": "coverage fractions whose first time and distance are reported"},
+    )
+    reachable_clearance: float = field(
+        default=0.0,
+        metadata={
+            "doc": "ground-truth free cells closer than this to an obstacle are not counted as reachable",
+            "unit": "m",
+            "min": 0.0,
+            "max": 2.0,
+        },
+    )
+    truth_z: float = field(
+        default=0.5,
+        metadata={"doc": "height of the ground-truth occupancy slice", "unit": "m", "min": 0.0, "max": 10.0},
+    )
+    occupied_threshold: int = field(
+        default=65,
+        metadata={
+            "doc": "map cells at or above this percent are occupied (map_server's default)",
+            "min": 1,
+            "max": 100,
+        },
+    )
+    free_threshold: int = field(
+        default=25,
+        metadata={
+            "doc": "map cells at or below this percent are free (map_server's default)",
+            "min": 0,
+            "max": 99,
+        },
+    )
+    free_majority: float = field(
+        default=0.5,
+        metadata={
+            "doc": "a truth cell is mapped free when more than this fraction of the map cells in it are free",
+            "min": 0.0,
+            "max": 0.99,
+        },
+    )
+    iou_tolerance_cells: int = field(
+        default=1,
+        metadata={
+            "doc": "occupied IoU counts a cell as matched within this many truth cells (8-neighbourhood)",
+            "min": 0,
+            "max": 10,
+        },
+    )
+
+    # --- collisions, stops ---
+    collision_merge_gap: float = field(
+        default=0.0,
+        metadata={
+            "doc": "collision events closer in time than this count as one (0: every event counts)",
+            "unit": "s",
+            "min": 0.0,
+            "max": 60.0,
+        },
+    )
+    stop_speed: float = field(
+        default=0.1,
+        metadata={
+            "doc": "the vehicle is stopped while its horizontal speed is below this",
+            "unit": "m/s",
+            "min": 0.0,
+            "max": 5.0,
+        },
+    )
+    stop_min_duration: float = field(
+        default=2.0,
+        metadata={"doc": "a stop lasts at least this long", "unit": "s", "min": 0.0, "max": 600.0},
+    )
+
+    # --- localisation error ---
+    max_truth_gap: float = field(
+        default=0.25,
+        metadata={
+            "doc": "an estimate is compared only when the truth samples around its stamp are this close",
+            "unit": "s",
+            "min": 0.001,
+            "max": 10.0,
+        },
+    )

@@ -1,0 +1,204 @@
+"""The "search and rescue" mission (thesis §3.4.3.3, the Mission Controller) as a phase machine.
+
+    Idle --flight reports a pose on the ground--> TakingOff        (command takeoff; home = that position)
+    TakingOff --flight Hovering--> Exploring                        (command navigate: flight follows nav)
+    Exploring --nav done / failed, or time_limit--> Returning       (command goto home)
+    Returning --flight DestinationReached for that goto--> Landing  (command land)
+    Returning --return_timeout, or no progress for return_stuck_time--> Landing
+    Landing --flight Landed--> Landed (finished)
+    TakingOff --takeoff_timeout--> Landing
+
+The way home is the navigation's `return_path` (waypoints, world m) when its final status carries one (the
+target planner can give an A* path home); otherwise a straight goto home, which the flight controller's
+stopping-distance limit keeps safe but may leave blocked (then the return times out and it lands there).
+`reason` says why exploring ended and anything that went wrong after it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from services.flight import interface as fi
+from services.flight.interface import MissionCommand
+from services.mission.params import MissionParams
+
+IDLE = "Idle"
+TAKING_OFF = "TakingOff"
+EXPLORING = "Exploring"
+RETURNING = "Returning"
+LANDING = "Landing"
+LANDED = "Landed"
+PHASES = (IDLE, TAKING_OFF, EXPLORING, RETURNING, LANDING, LANDED)
+
+
+def _get(obj: Any, name: str, default: Any = None) -> Any:
+    """Field of a dataclass-like object or a dict (a decoded message)."""
+    if obj is None:
+        return default
+    if isinstance(obj, dict):
+        return obj.get(name, default)
+    return getattr(obj, name, default)
+
+
+def nav_finished(nav_status: Any) -> bool:
+    """A navigation status has ended: `done` true, or `state` one of done / finished / failed."""
+    if nav_status is None:
+        return False
+    return bool(_get(nav_status, "done", False)) or _get(nav_status, "state") in (
+        "done",
+        "finished",
+        "failed",
+    )
+
+
+@dataclass(frozen=True)
+class MissionStatus:
+    """mission/status."""
+
+    stamp: float
+    phase: str
+    elapsed: float  # s since the mission started
+    finished: bool  # landed after the mission, or ended
+    reason: str  # why exploring ended (and what happened after), "" while exploring
+    home: tuple[float, float] | None  # world, m
+    command_seq: int  # seq of the last command issued
+    flight_lost: bool  # flight/status older than flight_status_timeout
+
+
+class Mission:
+    """step(stamp, nav_status, flight_status) -> (MissionCommand or None, MissionStatus)."""
+
+    def __init__(self, params: MissionParams | None = None) -> None:
+        self.p = params or MissionParams()
+        self.phase = IDLE
+        self.reason = ""
+        self.home: tuple[float, float] | None = None
+        self._t0: float | None = None
+        self._phase_t = 0.0
+        self._seq = 0
+        self._cmd: MissionCommand | None = None
+        self._sent_t = -math.inf
+        self._new = False
+        self._flight_t: float | None = None
+        self._best_home = math.inf
+        self._best_home_t = 0.0
+
+    def _issue(self, stamp: float, kind: str, **kw: Any) -> None:
+        self._seq += 1
+        self._cmd = MissionCommand(kind, self._seq, **kw)
+        self._new = True
+
+    def _enter(self, stamp: float, phase: str) -> None:
+        self.phase, self._phase_t = phase, stamp
+
+    def _add_reason(self, text: str) -> None:
+        self.reason = f"{self.reason}; {text}" if self.reason else text
+
+    def _start_return(self, stamp: float, why: str, nav_status: Any) -> None:
+        self._add_reason(why)
+        path = _get(nav_status, "return_path") or ()
+        path = tuple((float(x), float(y)) for x, y in path)
+        if self.home is not None and (not path or math.dist(path[-1], self.home) > 1e-6):
+            path = path + (self.home,)
+        if not path:
+            self._land(stamp, "no home position: landing here")
+            return
+        self._issue(stamp, "goto", waypoints=path)
+        self._best_home, self._best_home_t = math.inf, stamp
+        self._enter(stamp, RETURNING)
+
+    def _land(self, stamp: float, why: str | None = None) -> None:
+        if why:
+            self._add_reason(why)
+        self._issue(stamp, "land")
+        self._enter(stamp, LANDING)
+
+    def step(
+        self, stamp: float, nav_status: Any, flight_status: Any
+    ) -> tuple[MissionCommand | None, MissionStatus]:
+        """Advance to sim time stamp (s). nav_status: nav/status (object or dict with `done`/`state`,
+        `reason`, optional `return_path`); flight_status: flight/status (FlightStatus or dict). Either may be
+        None (not received yet). Returns the command to publish on mission/command (new, or the current one
+        repeated every resend_period; None otherwise) and the status."""
+        p = self.p
+        if self._t0 is None:
+            self._t0 = stamp
+        elapsed = stamp - self._t0
+        if flight_status is not None:
+            self._flight_t = float(_get(flight_status, "stamp", stamp))
+        lost = self._flight_t is None or stamp - self._flight_t > p.flight_status_timeout
+        fstate = _get(flight_status, "state")
+        fpos = _get(flight_status, "position")
+        fseq = _get(flight_status, "mission_seq")
+        accepted = fseq is not None and int(fseq) >= self._seq
+
+        if self.phase == IDLE:
+            if not lost and fpos is not None and not _get(flight_status, "pose_stale", False):
+                self.home = (float(fpos[0]), float(fpos[1]))
+                self._issue(stamp, "takeoff", altitude=p.operating_altitude)
+                self._enter(stamp, TAKING_OFF)
+            elif elapsed > p.time_limit:
+                self.reason = "time limit before takeoff (no flight status with a pose)"
+                self._enter(stamp, LANDED)
+        elif self.phase == TAKING_OFF:
+            if accepted and fstate == fi.HOVERING:
+                self._issue(stamp, "navigate")
+                self._enter(stamp, EXPLORING)
+            elif stamp - self._phase_t > p.takeoff_timeout:
+                self._land(stamp, f"takeoff timeout ({p.takeoff_timeout:.0f} s)")
+            elif elapsed > p.time_limit:
+                self._land(stamp, "time limit")
+        elif self.phase == EXPLORING:
+            if fstate in (fi.LANDED, fi.GROUND_AT_REST) and not lost:
+                self._add_reason(f"flight on the ground unexpectedly ({fstate})")
+                self._enter(stamp, LANDED)
+            elif nav_finished(nav_status):
+                nav_reason = _get(nav_status, "reason", "") or ""
+                failed = bool(_get(nav_status, "failed", False)) or _get(nav_status, "state") == "failed"
+                word = "navigation failed" if failed else "navigation done"
+                self._start_return(stamp, f"{word}: {nav_reason}" if nav_reason else word, nav_status)
+            elif elapsed > p.time_limit:
+                self._start_return(stamp, f"time limit ({p.time_limit:.0f} s)", nav_status)
+        elif self.phase == RETURNING:
+            if fpos is not None and self.home is not None:
+                d = math.dist((float(fpos[0]), float(fpos[1])), self.home)
+                if d < self._best_home - p.return_stuck_distance:
+                    self._best_home, self._best_home_t = d, stamp
+            if (
+                accepted
+                and fstate == fi.HOVERING
+                and _get(flight_status, "outcome") == fi.DESTINATION_REACHED
+            ):
+                self._land(stamp)
+            elif stamp - self._phase_t > p.return_timeout:
+                self._land(stamp, f"return timeout ({p.return_timeout:.0f} s): landing where it is")
+            elif stamp - self._best_home_t > p.return_stuck_time:
+                self._land(
+                    stamp, f"return blocked (no progress in {p.return_stuck_time:.0f} s): landing here"
+                )
+        elif self.phase == LANDING:
+            if accepted and fstate == fi.LANDED:
+                self._enter(stamp, LANDED)
+            elif stamp - self._phase_t > p.land_timeout and "land timeout" not in self.reason:
+                self._add_reason(f"land timeout ({p.land_timeout:.0f} s)")
+
+        cmd = None
+        if (
+            self._cmd is not None
+            and self.phase != LANDED
+            and (self._new or stamp - self._sent_t >= p.resend_period)
+        ):
+            cmd, self._sent_t, self._new = self._cmd, stamp, False
+        status = MissionStatus(
+            stamp=stamp,
+            phase=self.phase,
+            elapsed=elapsed,
+            finished=self.phase == LANDED,
+            reason=self.reason,
+            home=self.home,
+            command_seq=self._seq,
+            flight_lost=lost,
+        )
+        return cmd, status

@@ -1,0 +1,21 @@
+"""Navigation service: chooses where the vehicle flies next from the mapper's grid.
+
+Algorithms (NavigationParams.algorithm): "target" (the thesis's target-based navigation, target.py),
+"frontier" (our better planner, frontier.py), "wall" and "opening" (the thesis's reactive baselines, wall.py /
+opening.py).
+"""
+
+from __future__ import annotations
+
+
+def make_navigator(algorithm: str, params=None):
+    """The stateful map-based planner for `algorithm` ("target" or "frontier"), with its params dataclass."""
+    if algorithm == "target":
+        from services.navigation.target import TargetNavigator
+
+        return TargetNavigator(params)
+    if algorithm == "frontier":
+        from services.navigation.frontier import FrontierNavigator
+
+        return FrontierNavigator(params)
+    raise ValueError(f"no map-based navigator {algorithm!r}; expected 'target' or 'frontier'")

@@ -1,0 +1,147 @@
+"""A* on a boolean grid (thesis Algorithm 7, eq. 3.50).
+
+    F(n) = G(n) + H(n)                                                         (3.50)
+
+G(n) is the length of the path from the start to n (1 per straight step, sqrt(2) per diagonal step, in cells),
+H(n) the air (Euclidean) distance from n to the goal. H never overestimates the remaining length of any 4- or
+8-connected path, so it is admissible (and consistent) and the first time the goal is popped its path is
+optimal.
+
+Diagonal rule: a diagonal step is allowed only when both cells it passes between are passable too, so a path
+never cuts the corner of an obstacle (the vehicle is not a point).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+import numpy as np
+
+SQRT2 = math.sqrt(2.0)
+_STRAIGHT = ((1, 0), (-1, 0), (0, 1), (0, -1))
+_DIAGONAL = ((1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+def air_distance(a: tuple[int, int], b: tuple[int, int]) -> float:
+    """H(n): Euclidean distance between cells (ix, iy), in cells."""
+    return math.hypot(a[0] - b[0], a[1] - b[1])
+
+
+def astar(
+    passable: np.ndarray,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    diagonal: bool = True,
+    max_cost: float = math.inf,
+) -> tuple[list[tuple[int, int]], float] | None:
+    """Shortest path from `start` to `goal`, cells as (ix, iy) on `passable` (height, width) indexed [iy, ix].
+
+    Returns (cells from start to goal inclusive, length in cells), or None if there is no path (or none
+    shorter than max_cost). The start cell need not be passable (the vehicle may stand in an inflated cell);
+    the goal must.
+    """
+    h, w = passable.shape
+    sx, sy = start
+    gx, gy = goal
+    if not (0 <= sx < w and 0 <= sy < h and 0 <= gx < w and 0 <= gy < h) or not passable[gy, gx]:
+        return None
+    if start == goal:
+        return [start], 0.0
+    moves = [(dx, dy, 1.0) for dx, dy in _STRAIGHT]
+    if diagonal:
+        moves += [(dx, dy, SQRT2) for dx, dy in _DIAGONAL]
+    g_cost = np.full((h, w), np.inf)
+    parent = np.full((h, w), -1, dtype=np.int64)
+    closed = np.zeros((h, w), dtype=bool)
+    g_cost[sy, sx] = 0.0
+    heap = [(air_distance(start, goal), 0.0, sx, sy)]
+    while heap:
+        f, g, x, y = heapq.heappop(heap)
+        if closed[y, x]:
+            continue
+        closed[y, x] = True
+        if x == gx and y == gy:
+            return _unwind(parent, w, start, goal), g
+        for dx, dy, step in moves:
+            nx, ny = x + dx, y + dy
+            if not (0 <= nx < w and 0 <= ny < h) or closed[ny, nx] or not passable[ny, nx]:
+                continue
+            if dx and dy and not (passable[y, nx] and passable[ny, x]):
+                continue  # no corner cutting
+            ng = g + step
+            if ng < g_cost[ny, nx] and ng + air_distance((nx, ny), goal) <= max_cost:
+                g_cost[ny, nx] = ng
+                parent[ny, nx] = y * w + x
+                heapq.heappush(heap, (ng + air_distance((nx, ny), goal), ng, nx, ny))
+    return None
+
+
+def _unwind(
+    parent: np.ndarray, w: int, start: tuple[int, int], goal: tuple[int, int]
+) -> list[tuple[int, int]]:
+    path = [goal]
+    x, y = goal
+    while (x, y) != start:
+        p = int(parent[y, x])
+        x, y = p % w, p // w
+        path.append((x, y))
+    path.reverse()
+    return path
+
+
+def turning_points(path: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """The path's cells where its direction changes, plus its end: the same path, fewer waypoints."""
+    if len(path) <= 2:
+        return list(path[1:]) if len(path) == 2 else list(path)
+    out = []
+    for i in range(1, len(path) - 1):
+        d0 = (path[i][0] - path[i - 1][0], path[i][1] - path[i - 1][1])
+        d1 = (path[i + 1][0] - path[i][0], path[i + 1][1] - path[i][1])
+        if d0 != d1:
+            out.append(path[i])
+    out.append(path[-1])
+    return out
+
+
+def dijkstra(
+    passable: np.ndarray, start: tuple[int, int], diagonal: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Path length (cells) from `start` to every cell with the same moves as astar (inf where unreachable),
+    and the parent of each cell as a flat index iy * width + ix (-1 for the start and unreachable cells)."""
+    h, w = passable.shape
+    sx, sy = start
+    dist = np.full((h, w), np.inf)
+    parent = np.full((h, w), -1, dtype=np.int64)
+    if not (0 <= sx < w and 0 <= sy < h):
+        return dist, parent
+    moves = [(dx, dy, 1.0) for dx, dy in _STRAIGHT]
+    if diagonal:
+        moves += [(dx, dy, SQRT2) for dx, dy in _DIAGONAL]
+    dist[sy, sx] = 0.0
+    closed = np.zeros((h, w), dtype=bool)
+    heap = [(0.0, sx, sy)]
+    while heap:
+        g, x, y = heapq.heappop(heap)
+        if closed[y, x]:
+            continue
+        closed[y, x] = True
+        for dx, dy, step in moves:
+            nx, ny = x + dx, y + dy
+            if not (0 <= nx < w and 0 <= ny < h) or closed[ny, nx] or not passable[ny, nx]:
+                continue
+            if dx and dy and not (passable[y, nx] and passable[ny, x]):
+                continue
+            ng = g + step
+            if ng < dist[ny, nx]:
+                dist[ny, nx] = ng
+                parent[ny, nx] = y * w + x
+                heapq.heappush(heap, (ng, nx, ny))
+    return dist, parent
+
+
+def path_from_parents(
+    parent: np.ndarray, start: tuple[int, int], goal: tuple[int, int]
+) -> list[tuple[int, int]]:
+    """The cells from start to goal (inclusive) recorded by dijkstra; goal must be reachable."""
+    return _unwind(parent, parent.shape[1], start, goal)

@@ -1,0 +1,111 @@
+"""The navigation grid: the mapper's occupancy grid seen at the planner's resolution (thesis mapResolution).
+
+It is derived from the mapper's int8 grid (common.grids: -1 unknown, 0-100 percent occupied, 0.05 m cells),
+not a second map, and covers the whole of it: each navigation cell is a k x k block of mapper cells, k =
+round(map_resolution / mapper resolution); the last row/column of blocks is padded with unknown.
+
+A navigation cell is
+- occupied if at least `min_occupied_cells` (default 1) of its mapper cells are occupied (>=
+  occupied_threshold): a wall is one or two mapper cells thick, so anything softer (a majority vote) would
+  erase it and let a path through it;
+- free if it is not occupied and at least `min_free_fraction` (default 1/2) of its mapper cells are known free
+  (<= free_threshold): the cell has been seen, and what was seen of it is empty;
+- unknown otherwise (not seen enough, or only uncertain values).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from common.grids import GridSpec, occupancy_to_classes
+
+
+@dataclass(frozen=True)
+class NavGrid:
+    """Boolean class masks of the navigation grid, (height, width), indexed [iy, ix]."""
+
+    spec: GridSpec
+    free: np.ndarray
+    occupied: np.ndarray
+    unknown: np.ndarray
+    known_fraction: np.ndarray  # float, fraction of the cell's mapper cells that are known (free or occupied)
+
+    def cell_of(self, x: float, y: float) -> tuple[int, int]:
+        ix, iy = self.spec.world_to_cell(x, y)
+        return int(ix), int(iy)
+
+    def centre_of(self, ix: int, iy: int) -> tuple[float, float]:
+        x, y = self.spec.cell_to_world(ix, iy)
+        return float(x), float(y)
+
+    def clear_of_occupied(self, clearance: int) -> np.ndarray:
+        """Cells with no occupied cell within `clearance` cells (a (2c+1)^2 square); outside is unknown."""
+        return _clear(self.occupied, clearance, outside_bad=False)
+
+    def all_free_within(self, clearance: int) -> np.ndarray:
+        """Cells whose whole (2c+1)^2 square is free; the square must lie inside the grid."""
+        return _clear(~self.free, clearance, outside_bad=True)
+
+    def passable(self, clearance: int, unknown_ok: bool = False) -> np.ndarray:
+        """Where the vehicle may be: the cell is free (or unknown if allowed) and no occupied cell within
+        `clearance` cells; if unknown is not allowed, no unknown cell within `clearance` either."""
+        base = (self.free | self.unknown) if unknown_ok else self.free
+        bad = self.occupied if unknown_ok else ~self.free
+        return base & _clear(bad, clearance, outside_bad=not unknown_ok)
+
+
+def _clear(bad: np.ndarray, clearance: int, outside_bad: bool) -> np.ndarray:
+    """True where no `bad` cell lies within the (2c+1)^2 square."""
+    if clearance <= 0:
+        return ~bad
+    size = 2 * clearance + 1
+    grown = ndimage.maximum_filter(
+        bad.astype(np.uint8), size=size, mode="constant", cval=1 if outside_bad else 0
+    )
+    return grown == 0
+
+
+def coarsen_factor(fine_resolution: float, map_resolution: float) -> int:
+    """Mapper cells per navigation cell along each axis (>= 1)."""
+    return max(1, int(round(map_resolution / fine_resolution)))
+
+
+def build_navgrid(
+    fine_spec: GridSpec,
+    occupancy: np.ndarray,
+    map_resolution: float = 0.5,
+    occupied_threshold: int = 65,
+    free_threshold: int = 25,
+    min_occupied_cells: int = 1,
+    min_free_fraction: float = 0.5,
+) -> NavGrid:
+    """Navigation grid from the mapper's int8 occupancy grid `occupancy` (fine_spec.shape).
+
+    The navigation grid shares the mapper's origin; its resolution is k * fine resolution (k as
+    coarsen_factor).
+    """
+    occ = np.asarray(occupancy)
+    if occ.shape != fine_spec.shape:
+        raise ValueError(f"occupancy shape {occ.shape} does not match the grid spec {fine_spec.shape}")
+    k = coarsen_factor(fine_spec.resolution, map_resolution)
+    h, w = fine_spec.shape
+    H, W = -(-h // k), -(-w // k)
+    free_f, occ_f, _ = occupancy_to_classes(occ, occupied_threshold, free_threshold)
+    n_occ = _block_sum(occ_f, k, H, W)
+    n_free = _block_sum(free_f, k, H, W)
+    cells = float(k * k)
+    occupied = n_occ >= min_occupied_cells
+    free = ~occupied & (n_free >= min_free_fraction * cells)
+    unknown = ~occupied & ~free
+    spec = GridSpec(fine_spec.origin_x, fine_spec.origin_y, fine_spec.resolution * k, W, H)
+    return NavGrid(spec, free, occupied, unknown, (n_free + n_occ) / cells)
+
+
+def _block_sum(mask: np.ndarray, k: int, H: int, W: int) -> np.ndarray:
+    """Count of True per k x k block, padding with False."""
+    padded = np.zeros((H * k, W * k), dtype=np.int32)
+    padded[: mask.shape[0], : mask.shape[1]] = mask
+    return padded.reshape(H, k, W, k).sum(axis=(1, 3))

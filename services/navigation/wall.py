@@ -1,0 +1,234 @@
+"""Left-wall following (thesis §3.4.3.1, Table 3.1, Algorithm 1, eq. 3.44).
+
+Ranges (body frame, angles CCW from forward, the LIDAR at the body origin):
+  Range1 at 90° + 10° (the left normal, 10° behind), Range2 at 90° − 10° (10° ahead), Range3 at 0°.
+The thesis says "Range1 and Range2 denote the ranges at 10° to the left"; we place them 10° either side of
+the left normal because then eq. 3.44
+
+    v_yaw = K_yaw (Range2 − Range1)                                          (3.44)
+
+is zero when flying parallel to the wall and turns away from a wall that converges (Range2 < Range1 →
+clockwise), towards one that diverges. Each Range is the median of the valid beams within ±1° (noise).
+
+Decision table (Table 3.1), Left = a wall within left_detect_distance on the left, and the column that
+decides the clockwise turn read as Range3 < front_threshold (1.5 m), as Algorithm 1 and the text say (the
+table is copied from a maze robot [12]; a literal "Right" column would turn into the right wall):
+
+    Left  Front  Action
+    0     X      turn counter-clockwise (the wall ended: go round its end)
+    1     0      go straight: forward speed, yaw by eq. 3.44
+    1     1      turn clockwise: stop and turn 90° right (Algorithm 1), then follow again
+
+Where the table and Algorithm 1 disagree (Left 0, Front 1: the table's "0 X" would arc counter-clockwise into
+the wall ahead) we follow Algorithm 1: a wall ahead always means turn 90° right, after which that wall is on
+the left. An arc counter-clockwise that has turned a full circle without finding a wall (open space) goes
+back to seeking: straight ahead until a wall.
+
+Ours: "translation velocity = forward velocity + avoidance velocity": a sideways velocity holds
+wall_distance to the left wall (k_distance), plus eq. 3.49's avoidance from returns nearer than
+avoid_distance. Before the first wall it flies straight ahead (seeking) until a wall is ahead or on the left.
+
+Ending (the thesis does not say): the lap starts where it first follows a wall going straight, settled
+(|distance − wall_distance| < lap_start_tolerance, small yaw rate); the lap is complete when,
+after travelling at least lap_min_distance and turning (net, signed) at least lap_min_heading_change, the
+vehicle is back within lap_radius of the lap start. Failed: stuck (moved < stuck_distance in stuck_window)
+or time_limit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from common.geometry import wrap_angle
+from services.flight.interface import VelocityRequest
+from services.navigation.opening import ProgressMonitor, ReactiveStatus, avoidance_velocity
+from services.navigation.params import WallParams
+
+TURN_CCW = "turn_counter_clockwise"
+GO_STRAIGHT = "go_straight"
+TURN_CW = "turn_clockwise"
+
+
+def decide(left_wall: bool, front_wall: bool) -> str:
+    """Table 3.1 (its clockwise-turn column read as the front), a wall ahead first as in Algorithm 1."""
+    if front_wall:
+        return TURN_CW
+    return GO_STRAIGHT if left_wall else TURN_CCW
+
+
+def range_at(
+    ranges: np.ndarray,
+    angles: np.ndarray,
+    angle: float,
+    half_width: float,
+    range_min: float = 0.0,
+    range_max: float = 30.0,
+) -> float:
+    """Median valid range (m) within ±half_width (rad) of `angle`; range_max when no beam returned."""
+    a = np.asarray(angles, dtype=float)
+    r = np.asarray(ranges, dtype=float)
+    sel = np.abs(wrap_angle(a - angle)) <= max(half_width, 1e-9)
+    if not np.any(sel):
+        sel = np.zeros(a.shape, dtype=bool)
+        sel[int(np.argmin(np.abs(wrap_angle(a - angle))))] = True
+    v = r[sel]
+    v = v[np.isfinite(v) & (v >= range_min) & (v <= range_max)]
+    return float(np.median(v)) if v.size else float(range_max)
+
+
+def wall_ranges(
+    ranges, angles, params: WallParams, range_min=0.0, range_max=30.0
+) -> tuple[float, float, float]:
+    """(Range1, Range2, Range3) in m."""
+    hw = math.radians(params.beam_half_width)
+    off = math.radians(params.side_beam_offset)
+    r1 = range_at(ranges, angles, math.pi / 2 + off, hw, range_min, range_max)
+    r2 = range_at(ranges, angles, math.pi / 2 - off, hw, range_min, range_max)
+    r3 = range_at(ranges, angles, 0.0, hw, range_min, range_max)
+    return r1, r2, r3
+
+
+def left_wall_distance(r1: float, r2: float, offset: float) -> float:
+    """Perpendicular distance (m) from the vehicle to the line through the Range1 and Range2 returns."""
+    p1 = np.array([r1 * math.cos(math.pi / 2 + offset), r1 * math.sin(math.pi / 2 + offset)])
+    p2 = np.array([r2 * math.cos(math.pi / 2 - offset), r2 * math.sin(math.pi / 2 - offset)])
+    chord = float(np.linalg.norm(p2 - p1))
+    if chord < 1e-9:
+        return float(min(r1, r2))
+    return abs(float(p1[0] * p2[1] - p1[1] * p2[0])) / chord
+
+
+class WallFollower:
+    """Drive with step(); it returns the velocity request for the flight controller (None once ended)."""
+
+    def __init__(self, params: WallParams | None = None) -> None:
+        self.p = params or WallParams()
+        self.state = "idle"  # idle, seeking, following, turning, done, failed
+        self.action = ""
+        self.reason = ""
+        self.failed = False
+        self.lap_start: tuple[float, float] | None = None
+        self.travelled = 0.0  # m since the lap start
+        self.heading_change = 0.0  # rad, net signed, since the lap start
+        self.turns = 0
+        self.heading_change_total = 0.0  # rad, net signed, since the start (for the arc rule)
+        self._arc_start: float | None = None
+        self._turn_heading = 0.0
+        self._last: tuple[float, float, float] | None = None
+        self._t0: float | None = None
+        self._monitor = ProgressMonitor(self.p.stuck_window, self.p.stuck_distance)
+
+    def _end(self, reason: str, failed: bool) -> None:
+        self.state, self.reason, self.failed = ("failed" if failed else "done"), reason, failed
+
+    def _odometry(self, x: float, y: float, yaw: float) -> None:
+        if self._last is not None:
+            dyaw = float(wrap_angle(yaw - self._last[2]))
+            self.heading_change_total += dyaw
+            if self.lap_start is not None:
+                self.travelled += math.hypot(x - self._last[0], y - self._last[1])
+                self.heading_change += dyaw
+        self._last = (x, y, yaw)
+
+    def lap_complete(self, x: float, y: float) -> bool:
+        p = self.p
+        return (
+            self.lap_start is not None
+            and self.travelled >= p.lap_min_distance
+            and abs(self.heading_change) >= math.radians(p.lap_min_heading_change)
+            and math.dist((x, y), self.lap_start) <= p.lap_radius
+        )
+
+    def step(
+        self,
+        stamp: float,
+        pose: tuple[float, float, float],
+        ranges: np.ndarray,
+        angles: np.ndarray,
+        range_min: float = 0.0,
+        range_max: float = 30.0,
+    ) -> tuple[VelocityRequest | None, ReactiveStatus]:
+        """One control step at sim time stamp (s). pose = (x, y, yaw) world; scan in the body frame."""
+        p = self.p
+        x, y, yaw = pose
+        if self.state in ("done", "failed"):
+            return None, self.status()
+        if self._t0 is None:
+            self._t0 = stamp
+            self.state = "seeking"
+        self._odometry(x, y, yaw)
+        if self.lap_complete(x, y):
+            self._end(
+                f"lap complete: {self.travelled:.1f} m, turned {math.degrees(self.heading_change):.0f}°",
+                failed=False,
+            )
+            return None, self.status()
+        if stamp - self._t0 > p.time_limit:
+            self._end(f"time limit {p.time_limit:.0f} s", failed=True)
+            return None, self.status()
+        if self._monitor.update(stamp, x, y):
+            self._end(f"stuck: moved < {p.stuck_distance} m in {p.stuck_window:.0f} s", failed=True)
+            return None, self.status()
+
+        r1, r2, r3 = wall_ranges(ranges, angles, p, range_min, range_max)
+        off = math.radians(p.side_beam_offset)
+        d_left = left_wall_distance(r1, r2, off)
+        left = d_left < p.left_detect_distance
+        front = r3 < p.front_threshold
+        ax, ay = avoidance_velocity(ranges, angles, p.k_avoid, p.avoid_distance, p.max_side_speed, range_min)
+
+        if self.state == "turning":
+            err = float(wrap_angle(self._turn_heading - yaw))
+            if abs(err) > p.turn_tolerance:
+                return VelocityRequest(ax, ay, heading=self._turn_heading, altitude=p.altitude), self.status()
+            self.state = "following"
+        if self.state == "seeking":
+            if not (left or front):
+                self.action = GO_STRAIGHT
+                return VelocityRequest(
+                    p.forward_speed + ax, ay, yaw_rate=0.0, altitude=p.altitude
+                ), self.status()
+            if not front and not (left and abs(r2 - r1) < p.lap_start_tolerance):
+                self.action = GO_STRAIGHT  # a left "wall" that is not a wall along us (e.g. a far corner)
+                req = VelocityRequest(p.forward_speed + ax, ay, yaw_rate=0.0, altitude=p.altitude)
+                return req, self.status()
+            self.state = "following"
+
+        self.action = decide(left, front)
+        if self.action == TURN_CW:
+            # Algorithm 1: a wall ahead, turn 90° right (on the spot) and follow it on the left.
+            self._turn_heading = float(wrap_angle(yaw - math.pi / 2))
+            self.state = "turning"
+            self.turns += 1
+            return VelocityRequest(ax, ay, heading=self._turn_heading, altitude=p.altitude), self.status()
+        if self.action == TURN_CCW:
+            # Go round the wall's end: an arc of radius about wall_distance.
+            w = min(p.turn_rate, p.lost_wall_speed / p.wall_distance)
+            if self._arc_start is None:
+                self._arc_start = self.heading_change_total
+            if self.heading_change_total - self._arc_start > 2.0 * math.pi:
+                self.state, self._arc_start = "seeking", None  # a full circle and no wall: open space
+            return VelocityRequest(p.lost_wall_speed + ax, ay, yaw_rate=w, altitude=p.altitude), self.status()
+        self._arc_start = None
+        wz = max(-p.turn_rate, min(p.turn_rate, p.k_yaw * (r2 - r1)))  # eq. 3.44
+        vy = max(-p.max_side_speed, min(p.max_side_speed, p.k_distance * (d_left - p.wall_distance))) + ay
+        if self.lap_start is None and abs(d_left - p.wall_distance) < p.lap_start_tolerance and abs(wz) < 0.1:
+            self.lap_start = (x, y)  # the lap starts once it follows a wall, settled at wall_distance
+        return VelocityRequest(p.forward_speed + ax, vy, yaw_rate=wz, altitude=p.altitude), self.status()
+
+    def status(self) -> ReactiveStatus:
+        return ReactiveStatus(
+            state=self.state,
+            done=self.state in ("done", "failed"),
+            failed=self.failed,
+            reason=self.reason,
+            counts={
+                "travelled_m": round(self.travelled, 2),
+                "heading_change_deg": round(math.degrees(self.heading_change), 1),
+                "turns": self.turns,
+                "action": self.action,
+            },
+            target=self.lap_start,
+        )

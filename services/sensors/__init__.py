@@ -1,0 +1,1 @@
+"""sensors: LIDAR, IMU, sonar and UWB emulation from ground truth and the world file (docs/sensors.md)."""

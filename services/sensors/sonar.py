@@ -1,0 +1,66 @@
+"""Down-looking sonar: a MaxBotix LV-MaxSonar-EZ4 (MB1040) under the body.
+
+Datasheet: 20 Hz readings, 6 in (0.1524 m) to 254 in (6.45 m), 1 inch resolution; targets nearer than
+6 in read 6 in; with no echo the sensor reads its maximum. The EZ4 has the narrowest beam of the EZ line;
+we model it as a cone of full angle `field_of_view` (20°) around −z_body, sampled by its axis and
+`cone_rays` rays on the rim, and read the nearest echo among them (a sonar reports the first echo). The cone
+tilts with the vehicle: over a flat floor at height h and tilt φ the axis reads h/cos φ until the rim's near
+side (h/cos(φ − fov/2)) is shorter; over an obstacle the top of the obstacle is read.
+    r = quantise(min_k t_k + N(0, σ²)),  clipped to [min_range, max_range]
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.geometry import quat_to_matrix
+from services.sensors.params import SonarParams
+
+
+@dataclass
+class SonarReading:
+    """A range (m) along the sensor axis (down), with the sensor's limits; field_of_view = full cone (rad)."""
+
+    range: float
+    min_range: float
+    max_range: float
+    field_of_view: float
+
+
+class Sonar:
+    def __init__(self, raycaster, params: SonarParams | None = None):
+        self.params = params or SonarParams()
+        p = self.params
+        self.raycaster = raycaster
+        half = 0.5 * p.field_of_view
+        dirs = [np.array([0.0, 0.0, -1.0])]
+        for k in range(p.cone_rays if half > 0 else 0):
+            a = 2 * np.pi * k / p.cone_rays
+            dirs.append(np.array([np.sin(half) * np.cos(a), np.sin(half) * np.sin(a), -np.cos(half)]))
+        self._dirs_body = np.array(dirs)
+        self._mount = np.asarray(p.mount, dtype=float).reshape(3)
+
+    def true_range(self, position: np.ndarray, quaternion: np.ndarray) -> float:
+        """Noise-free nearest echo (m) in the cone; np.inf when nothing within max_range."""
+        R = quat_to_matrix(quaternion)
+        origin = np.asarray(position, dtype=float) + R @ self._mount
+        t = self.raycaster.cast(origin, self._dirs_body @ R.T, self.params.max_range)
+        return float(np.min(t))
+
+    def measure(self, position: np.ndarray, quaternion: np.ndarray, rng: np.random.Generator) -> SonarReading:
+        """A reading from the vehicle pose (world m; quaternion x y z w, body→world)."""
+        p = self.params
+        t = self.true_range(position, quaternion)
+        noise = (
+            float(rng.standard_normal()) * p.sigma
+        )  # always drawn: the stream does not depend on the scene
+        if np.isfinite(t):
+            r = t + noise
+            if p.resolution > 0:
+                r = round(r / p.resolution) * p.resolution
+            r = min(max(r, p.min_range), p.max_range)
+        else:
+            r = p.max_range
+        return SonarReading(float(r), p.min_range, p.max_range, p.field_of_view)

@@ -1,0 +1,249 @@
+"""Every transition of the flight state machine, driven by hand-made poses."""
+
+import math
+
+import numpy as np
+import pytest
+
+from services.flight import interface as fi
+from services.flight.controller import FlightController
+from services.flight.interface import Goal, MissionCommand, VelocityRequest
+from services.flight.params import FlightParams
+
+ANGLES = np.deg2rad(-135.0 + 0.25 * np.arange(1081))
+OPEN = np.full(1081, np.inf)
+
+
+class Rig:
+    """A controller with a pose that the test sets, and a clock."""
+
+    def __init__(self, **kw):
+        self.fc = FlightController(FlightParams(**kw))
+        self.t = 0.0
+        self.pose = [0.0, 0.0, 0.0, 0.0]
+        self.seq = 0
+
+    def cmd(self, kind, **kw):
+        self.seq += 1
+        self.fc.on_mission_command(MissionCommand(kind, self.seq, **kw))
+
+    def step(self, dt=0.05, pose=True, scan=True):
+        self.t += dt
+        if pose:
+            self.fc.on_pose(self.t, *self.pose)
+        if scan:
+            self.fc.on_scan(OPEN, ANGLES, stamp=self.t)
+        return self.fc.step(self.t)
+
+    def airborne(self):
+        self.cmd("takeoff")
+        self.step()
+        self.pose[2] = 0.5
+        _, _, st = self.step()
+        assert st.state == fi.HOVERING
+        return st
+
+
+def test_ground_at_rest_until_takeoff():
+    r = Rig()
+    cmd, arm, st = r.step()
+    assert (
+        st.state == fi.GROUND_AT_REST and not arm and (cmd.vx, cmd.vy, cmd.vz, cmd.yaw_rate) == (0, 0, 0, 0)
+    )
+    r.cmd("land")  # landing on the ground: stays put, disarmed
+    assert r.step()[2].state == fi.GROUND_AT_REST
+
+
+def test_takeoff_ascends_then_hovers():
+    r = Rig()
+    r.cmd("takeoff")
+    cmd, arm, st = r.step()
+    assert st.state == fi.ASCENDING and arm and cmd.vz > 0.0
+    r.pose[2] = 0.3
+    assert r.step()[2].state == fi.ASCENDING
+    r.pose[2] = 0.47  # within altitude_tolerance of 0.5
+    cmd, arm, st = r.step()
+    assert st.state == fi.HOVERING and arm
+
+
+def test_destination_heading_flying_reached():
+    r = Rig()
+    r.airborne()
+    r.cmd("navigate")
+    r.fc.on_goal(Goal(((0.0, 3.0),), goal_id=7))  # due north, vehicle faces east
+    cmd, _, st = r.step()
+    assert st.state == fi.CORRECTING_HEADING and st.outcome == fi.DESTINATION_NOT_REACHED and st.goal_id == 7
+    assert cmd.yaw_rate > 0.0 and abs(cmd.vx) < 0.05  # turns left on the spot
+    r.pose[3] = math.pi / 2 - 0.02
+    cmd, _, st = r.step()
+    assert st.state == fi.FLYING_TO_DESTINATION
+    cmd, _, st = r.step()
+    assert cmd.vx > 0.3 and cmd.vy == 0.0  # thesis: v_y,d = 0
+    r.pose[:2] = [0.05, 2.9]
+    cmd, _, st = r.step()
+    assert st.state == fi.HOVERING and st.outcome == fi.DESTINATION_REACHED and st.goal_id == 7
+
+
+def test_flying_back_to_correcting_heading_on_large_error():
+    r = Rig()
+    r.airborne()
+    r.cmd("goto", waypoints=((5.0, 0.0),))
+    r.step()
+    assert r.step()[2].state == fi.FLYING_TO_DESTINATION
+    r.pose[3] = 1.0  # blown off heading by more than heading_recorrect
+    assert r.step()[2].state == fi.CORRECTING_HEADING
+
+
+def test_new_goal_while_flying_restarts_heading_correction():
+    r = Rig()
+    r.airborne()
+    r.cmd("navigate")
+    r.fc.on_goal(Goal(((5.0, 0.0),), goal_id=1))
+    r.step()
+    assert r.step()[2].state == fi.FLYING_TO_DESTINATION
+    r.fc.on_goal(Goal(((0.0, -5.0),), goal_id=2))
+    st = r.step()[2]
+    assert st.state == fi.CORRECTING_HEADING and st.goal_id == 2 and st.outcome == fi.DESTINATION_NOT_REACHED
+    r.fc.on_goal(Goal((), goal_id=3))  # empty goal: cancel
+    assert r.fc.state == fi.HOVERING
+
+
+def test_path_waypoints_are_passed_in_order():
+    r = Rig()
+    r.airborne()
+    r.cmd("goto", waypoints=((2.0, 0.0), (2.0, 2.0)))
+    r.step()
+    st = r.step()[2]
+    assert (
+        st.state == fi.FLYING_TO_DESTINATION and st.waypoint_index == 0 and st.destination[:2] == (2.0, 0.0)
+    )
+    r.pose[:2] = [1.7, 0.0]  # within waypoint_tolerance of the first: next waypoint, 90 deg left
+    st = r.step()[2]
+    assert st.waypoint_index == 1 and st.state == fi.CORRECTING_HEADING
+
+
+def test_nav_goals_and_velocities_ignored_in_mission_mode():
+    r = Rig()
+    r.airborne()
+    r.fc.on_goal(Goal(((3.0, 0.0),), goal_id=1))
+    r.fc.on_velocity(VelocityRequest(0.5, 0.0), r.t)
+    assert r.step()[2].state == fi.HOVERING
+
+
+def test_velocity_following_and_lapse():
+    r = Rig()
+    r.airborne()
+    r.cmd("navigate")
+    r.fc.on_velocity(VelocityRequest(0.4, 0.1, yaw_rate=0.2), r.t)
+    cmd, _, st = r.step()
+    assert st.state == fi.FOLLOWING_VELOCITY
+    assert (cmd.vx, cmd.vy, cmd.yaw_rate) == pytest.approx((0.4, 0.1, 0.2))
+    # World frame: vehicle facing north, request east -> body right (negative y).
+    r.pose[3] = math.pi / 2
+    r.fc.on_velocity(VelocityRequest(0.3, 0.0, frame="world"), r.t)
+    cmd, _, _ = r.step()
+    assert cmd.vx == pytest.approx(0.0, abs=1e-9) and cmd.vy == pytest.approx(-0.3)
+    for _ in range(12):  # > velocity_timeout without a request
+        cmd, _, st = r.step()
+    assert st.state == fi.HOVERING
+    # A mission command takes control back: requests ignored.
+    r.cmd("hold")
+    r.fc.on_velocity(VelocityRequest(0.4, 0.0), r.t)
+    assert r.step()[2].state == fi.HOVERING
+
+
+def test_velocity_request_heading_and_altitude():
+    r = Rig()
+    r.airborne()
+    r.cmd("navigate")
+    r.fc.on_velocity(VelocityRequest(0.0, 0.0, heading=1.0, altitude=1.0), r.t)
+    cmd, _, _ = r.step()
+    assert cmd.yaw_rate > 0.0 and cmd.vz > 0.0
+
+
+def test_landing_and_landed_and_takeoff_again():
+    r = Rig()
+    r.airborne()
+    r.cmd("land")
+    cmd, arm, st = r.step()
+    assert st.state == fi.LANDING and cmd.vz < 0.0 and arm
+    r.pose[2] = 0.05
+    cmd, arm, st = r.step()
+    assert st.state == fi.LANDED and not arm
+    cmd, arm, st = r.step()
+    assert st.state == fi.LANDED and not arm and cmd.vz == 0.0
+    r.cmd("takeoff")
+    assert r.step()[2].state == fi.ASCENDING
+
+
+def test_repeated_mission_command_is_ignored():
+    r = Rig()
+    r.fc.on_mission_command(MissionCommand("takeoff", 5))
+    r.step()
+    r.pose[2] = 0.5
+    r.step()
+    r.fc.on_mission_command(MissionCommand("land", 5))  # same seq: a repeat
+    assert r.step()[2].state == fi.HOVERING
+    with pytest.raises(ValueError):
+        r.fc.on_mission_command(MissionCommand("jump", 9))
+
+
+def test_stale_pose_hovers_then_recovers():
+    r = Rig()
+    r.airborne()
+    r.cmd("goto", waypoints=((5.0, 0.0),))
+    r.step()
+    cmd, _, st = r.step()
+    assert cmd.vx > 0.2
+    for _ in range(4):  # 0.2 s without pose: still fresh (pose_timeout 0.3 s)
+        cmd, _, st = r.step(pose=False)
+    assert not st.pose_stale
+    for _ in range(4):
+        cmd, arm, st = r.step(pose=False)
+    assert st.pose_stale and arm and (cmd.vx, cmd.vy, cmd.vz, cmd.yaw_rate) == (0.0, 0.0, 0.0, 0.0)
+    cmd, _, st = r.step()
+    assert not st.pose_stale and cmd.vx > 0.0
+
+
+def test_speed_limited_by_obstacle_and_blind():
+    r = Rig()
+    r.airborne()
+    r.cmd("goto", waypoints=((10.0, 0.0),))
+    r.step()
+    r.step()
+    wall = np.where(np.cos(ANGLES) > 1e-6, 1.0 / np.maximum(np.cos(ANGLES), 1e-6), np.inf)  # wall 1 m ahead
+    r.fc.on_scan(wall, ANGLES, stamp=r.t + 0.05)
+    r.t += 0.05
+    r.fc.on_pose(r.t, *r.pose)
+    cmd, _, st = r.fc.step(r.t)
+    p = r.fc.p
+    d = 1.0 - p.vehicle_radius - p.safety_margin
+    assert cmd.vx <= math.sqrt(2 * p.max_deceleration * d) + 1e-9
+    assert cmd.vx * p.reaction_time + cmd.vx**2 / (2 * p.max_deceleration) <= d + 1e-9
+    # No scan for longer than scan_timeout: blind limit (0 by default).
+    for _ in range(12):
+        cmd, _, st = r.step(scan=False)
+    assert cmd.vx == 0.0 and st.speed_limit == 0.0
+
+
+def test_repeated_goal_is_not_restarted_and_replanned_path_flies_on():
+    r = Rig()
+    r.airborne()
+    r.cmd("navigate")
+    r.fc.on_goal(Goal(((5.0, 0.0),), goal_id=4))
+    r.step()
+    assert r.step()[2].state == fi.FLYING_TO_DESTINATION
+    r.fc.on_goal(Goal(((5.0, 0.0),), goal_id=4))  # republished: no restart
+    assert r.step()[2].state == fi.FLYING_TO_DESTINATION
+    r.fc.on_goal(Goal(((2.0, 0.1), (5.0, 0.0)), goal_id=4))  # replanned path, same goal
+    st = r.step()[2]
+    assert st.state == fi.FLYING_TO_DESTINATION and st.waypoint_count == 2
+    r.pose[:2] = [4.9, 0.0]
+    r.fc.on_goal(Goal(((5.0, 0.0),), goal_id=4))
+    st = r.step()[2]
+    assert st.state == fi.HOVERING and st.outcome == fi.DESTINATION_REACHED
+    r.fc.on_goal(Goal(((5.0, 0.0),), goal_id=4))  # republished after reaching it: stays reached
+    st = r.step()[2]
+    assert st.state == fi.HOVERING and st.outcome == fi.DESTINATION_REACHED
+    r.fc.on_goal(Goal(((5.0, 0.0),), goal_id=5))  # a new goal id, even to the same place: a new goal
+    assert r.fc.outcome == fi.DESTINATION_NOT_REACHED

@@ -1,0 +1,138 @@
+"""The lockstep runtime, in one process: a router session and two nodes on a free port."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from common import keys as K
+from common import messages as M
+from common.bus import zenoh_config
+from common.config import load_config
+from common.node import Node
+
+from ..conftest import free_port
+
+
+@pytest.fixture
+def stack(tmp_path: Path):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    cfg_path = tmp_path / "stack.toml"
+    cfg_path.write_text(
+        "[stack]\nservices = ['sim', 'flight']\nlockstep = true\nlockstep_delay = 0.02\nsync_period = 0.005\n"
+        f"[zenoh]\nconnect = ['{ep}']\nrouter_listen = ['{ep}']\n")
+    cfg = load_config(cfg_path, check_services=False)
+    router = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=[], listen=[ep]))
+    yield cfg
+    router.close()
+
+
+def run_sim(node: Node, until: float, applied: list, dt: float = 0.005, deadline: float = 20.0) -> None:
+    """A minimal time source: publishes Truth(x = t) every dt, applies cmd/vel as they are released."""
+    node.subscribe(K.CMD_VEL, lambda m: applied.append((round(node.now, 6), m.vx)))
+    node.start()
+    assert node.wait_alive(["flight"], 10.0) == []
+    t, end = 0.0, time.monotonic() + deadline
+
+    def publish(t: float) -> None:
+        node.now = t
+        node.publish(K.SIM_TRUTH, M.Truth(node.header(), np.array([t, 0.0, 0.0])))
+        node.report_progress(t)
+
+    publish(0.0)
+    while t < until - 1e-9:
+        assert time.monotonic() < end, f"sim stuck at t={t} waiting on {node.waiting_on()}"
+        node.pump()
+        if t + dt > node.watermark() + 1e-9:
+            node.wait(0.05)
+            continue
+        t = round(t + dt, 9)
+        node.process_until(t)
+        publish(t)
+
+
+def run_flight(node: Node, stop: threading.Event, seen: list) -> None:
+    last = {"x": None}
+
+    def on_truth(m: M.Truth) -> None:
+        last["x"] = float(m.position[0])
+        seen.append(round(m.header.stamp, 6))
+
+    def tick(stamp: float) -> None:
+        node.publish(K.CMD_VEL, M.VelocityCommand(node.header("body"), last["x"], 0.0, 0.0, 0.0))
+
+    node.subscribe(K.SIM_TRUTH, on_truth)
+    node.timer(0.02, tick)
+    node.start()
+    while not stop.is_set():
+        node.spin_once(0.02)
+
+
+def fly(cfg, until: float = 1.0) -> list:
+    applied: list = []
+    seen: list = []
+    stop = threading.Event()
+    flight = Node("flight", cfg)
+    th = threading.Thread(target=run_flight, args=(flight, stop, seen), daemon=True)
+    th.start()
+    sim = Node("sim", cfg)
+    sim.track("flight", wait_when_dead=True)
+    try:
+        run_sim(sim, until, applied)
+    finally:
+        stop.set()
+        th.join(5.0)
+        sim.close()
+        flight.close()
+    assert seen == sorted(seen)
+    return applied
+
+
+def test_lockstep_applies_every_command_at_its_stamp_plus_the_delay(stack) -> None:
+    applied = fly(stack, until=1.0)
+    # a command computed at tick t saw the truth of stamp t (data before timers) and acts at t + 0.02
+    ticks = [round(0.02 * k, 6) for k in range(0, 50)]
+    assert [a for a, _ in applied] == [round(t + 0.02, 6) for t in ticks]
+    assert [v for _, v in applied] == pytest.approx(ticks)
+
+
+def test_lockstep_is_repeatable(stack) -> None:
+    assert fly(stack, 0.5) == fly(stack, 0.5)
+
+
+def test_bad_payloads_and_failing_handlers_are_counted_not_fatal(stack) -> None:
+    cfg = stack
+    node = Node("flight", cfg)
+    got = []
+
+    def handler(m: M.Range) -> None:
+        if m.range < 0:
+            raise ValueError("negative range")
+        got.append(m.range)
+
+    node.subscribe(K.SENSOR_SONAR, handler)
+    node.start()
+    pub = zenoh.open(zenoh_config(cfg.zenoh))
+    key = node.keys.data(K.SENSOR_SONAR)
+    time.sleep(0.3)
+    good, enc = M.encode(M.Range(M.Header(0.0), 1.0, 0.1, 3.0, 0.5))
+    neg, _ = M.encode(M.Range(M.Header(0.0), -1.0, 0.1, 3.0, 0.5))
+    for payload, e in [(b"\xc1garbage", enc), (msgpack.packb({"range": 1}), enc), (neg, enc), (good, enc),
+                       (good, "application/json")]:
+        pub.put(key, payload, encoding=zenoh.Encoding(e))
+    end = time.monotonic() + 5.0
+    while time.monotonic() < end and not got:
+        node.spin_once(0.05)
+    hb = node.heartbeat()
+    pub.close()
+    node.close()
+    assert got == [1.0]
+    assert hb.decode_errors[key] == 3
+    assert hb.counters["handler_errors"] == 1
