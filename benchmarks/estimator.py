@@ -47,44 +47,45 @@ def timings(n: int = 3000) -> list[tuple[str, float]]:
 
 def _mode_timings(mode: str, n: int) -> list[tuple[str, float]]:
     rows = []
-    if True:
-        est = _warm(mode)
+    est = _warm(mode)
+    s = est.state()
+    t = [s.stamp]
+    f, w = np.array([0.1, -0.05, 9.81]), np.array([0.01, -0.02, 0.05])
+
+    def imu(est=est, t=t, f=f, w=w):
+        t[0] += 0.005
+        est.on_imu(t[0], f, w, 0.01, -0.02, 0.0)
+
+    rows.append((f"{mode}: IMU predict (on_imu)", _median_us(imu, n)))
+    est = _warm(mode)  # the updates are timed on a fresh, flying filter (the IMU loop above drifted it)
+    t = [est.state().stamp]
+    r = np.linalg.norm(ANCHORS - est.state().position, axis=1)
+    if mode == "ranges":
+        rows.append(("ranges: one range update (on_uwb, 1 range)",
+                     _median_us(lambda est=est, r=r: est.on_uwb(t[0], ANCHOR_IDS[:1], r[:1]), n)))
+        rows.append(("ranges: UWB epoch, 6 ranges (on_uwb)",
+                     _median_us(lambda est=est, r=r: est.on_uwb(t[0], ANCHOR_IDS, r), n)))
+        rows.append(("ranges: last_fix() (debug fix, solved on demand)",
+                     _median_us(lambda est=est, r=r: (est.on_uwb(t[0], ANCHOR_IDS, r), est.last_fix()), n)
+                     - rows[-1][1]))
+        z = est.state().position[2]
+        rows.append(("trilaterate(), 6 ranges, 2D (z given)",
+                     _median_us(lambda r=r, z=z: trilaterate(ANCHORS, r, 0.1, z_fixed=z), n)))
+        rows.append(("trilaterate(), 6 ranges, 3D",
+                     _median_us(lambda r=r: trilaterate(ANCHORS, r, 0.1, z_fixed=None), n)))
+        h = (z - est.ground_offset) / (math.cos(0.01) * math.cos(0.02))
+        assert est.on_sonar(t[0], h), "the sonar benchmark must time an accepted update"
+        rows.append(("sonar update (on_sonar)",
+                     _median_us(lambda est=est, h=h: est.on_sonar(t[0], h), n)))
         s = est.state()
-        t = [s.stamp]
-        f, w = np.array([0.1, -0.05, 9.81]), np.array([0.01, -0.02, 0.05])
-
-        def imu(est=est, t=t, f=f, w=w):
-            t[0] += 0.005
-            est.on_imu(t[0], f, w, 0.01, -0.02, 0.0)
-
-        rows.append((f"{mode}: IMU predict (on_imu)", _median_us(imu, n)))
-        r = np.linalg.norm(ANCHORS - est.state().position, axis=1)
-        if mode == "ranges":
-            rows.append(("ranges: one range update (on_uwb, 1 range)",
-                         _median_us(lambda est=est, r=r: est.on_uwb(t[0], ANCHOR_IDS[:1], r[:1]), n)))
-            rows.append(("ranges: UWB epoch, 6 ranges (on_uwb)",
-                         _median_us(lambda est=est, r=r: est.on_uwb(t[0], ANCHOR_IDS, r), n)))
-            rows.append(("ranges: last_fix() (debug fix, solved on demand)",
-                         _median_us(lambda est=est, r=r: (est.on_uwb(t[0], ANCHOR_IDS, r), est.last_fix()), n)
-                         - rows[-1][1]))
-            z = est.state().position[2]
-            rows.append(("trilaterate(), 6 ranges, 2D (z given)",
-                         _median_us(lambda r=r, z=z: trilaterate(ANCHORS, r, 0.1, z_fixed=z), n)))
-            rows.append(("trilaterate(), 6 ranges, 3D",
-                         _median_us(lambda r=r: trilaterate(ANCHORS, r, 0.1, z_fixed=None), n)))
-            h = (z - est.ground_offset) / (math.cos(0.01) * math.cos(0.02))
-            assert est.on_sonar(t[0], h), "the sonar benchmark must time an accepted update"
-            rows.append(("sonar update (on_sonar)",
-                         _median_us(lambda est=est, h=h: est.on_sonar(t[0], h), n)))
-            s = est.state()
-            cov = np.diag([1e-3, 1e-3, 1e-4])
-            rows.append(("slam/pose update (on_slam_pose)",
-                         _median_us(lambda est=est, s=s: est.on_slam_pose(t[0], s.position[0], s.position[1],
-                                                                         s.yaw, cov), n)))
-            rows.append(("state()", _median_us(est.state, n)))
-        else:
-            rows.append(("trilateration: UWB epoch, 6 ranges (fix + update)",
-                         _median_us(lambda est=est, r=r: est.on_uwb(t[0], ANCHOR_IDS, r), n)))
+        cov = np.diag([1e-3, 1e-3, 1e-4])
+        rows.append(("slam/pose update (on_slam_pose)",
+                     _median_us(lambda est=est, s=s: est.on_slam_pose(t[0], s.position[0], s.position[1],
+                                                                     s.yaw, cov), n)))
+        rows.append(("state()", _median_us(est.state, n)))
+    else:
+        rows.append(("trilateration: UWB epoch, 6 ranges (fix + update)",
+                     _median_us(lambda est=est, r=r: est.on_uwb(t[0], ANCHOR_IDS, r), n)))
     return rows
 
 

@@ -93,7 +93,7 @@ def synthetic(n_scans=1200, seed=0):
 
 
 def jit_cost():
-    """Seconds of the first process_scan in a fresh process: cold (empty numba cache) and warm (cache on disk)."""
+    """Seconds to the first scans in a fresh process: cold (empty numba cache), warm (cache on disk)."""
     code = (
         "import time,numpy as np;t=time.perf_counter();from services.mapper.mapper import Mapper;"
         "a=np.linspace(-2,2,100);m=Mapper();m.process_scan(np.full(100,3.0),a,[0,0,0]);"
@@ -124,12 +124,14 @@ def main() -> int:
 
     jc = jit_cost()
     print(
-        f"numba first call (import + first two scans): cold cache {jc['cold']:.1f} s, warm cache {jc['warm']:.2f} s"
+        f"numba first call (import + first two scans): cold cache {jc['cold']:.1f} s, "
+        f"warm cache {jc['warm']:.2f} s"
     )
 
     print("\n1081-beam synthetic scans (270 deg, 30 m, 40 Hz flight at 1 m/s), per scan, ms")
     print(
-        f"{'run':>4} {'median':>7} {'p95':>7} {'max':>7} {'updates':>8} {'match only':>10} {'match+update':>12} "
+        f"{'run':>4} {'median':>7} {'p95':>7} {'max':>7} {'updates':>8} "
+        f"{'match only':>10} {'match+update':>12} "
         f"{'mean err m':>10} {'mean err deg':>12}"
     )
     for rep in range(args.repeats):
@@ -148,7 +150,8 @@ def main() -> int:
 
         print("\nIntel Research Lab, first 5505 scans (180 beams), default parameters, per scan, ms")
         print(
-            f"{'run':>4} {'median':>7} {'p95':>7} {'mean':>7} {'scans/s':>8} {'wall s':>7} {'RPE m':>8} {'RPE deg':>8}"
+            f"{'run':>4} {'median':>7} {'p95':>7} {'mean':>7} {'scans/s':>8} "
+            f"{'wall s':>7} {'RPE m':>8} {'RPE deg':>8}"
         )
         rel = load_relations(os.path.join(args.intel, "intel.relations"))
         for rep in range(args.repeats):
@@ -158,7 +161,8 @@ def main() -> int:
             t = np.array(times) * 1e3
             r = relative_pose_error(np.array([p[0] for p in poses]), np.array([p[1] for p in poses]), rel)
             print(
-                f"{rep:>4} {np.median(t):7.2f} {np.percentile(t, 95):7.2f} {t.mean():7.2f} {len(t) / t.sum() * 1e3:8.0f} "
+                f"{rep:>4} {np.median(t):7.2f} {np.percentile(t, 95):7.2f} {t.mean():7.2f} "
+                f"{len(t) / t.sum() * 1e3:8.0f} "
                 f"{wall:7.1f} {r.trans_mean:8.4f} {r.rot_mean_deg:8.3f}"
             )
         print(

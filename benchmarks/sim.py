@@ -1,6 +1,6 @@
 """Benchmark: the simulator alone at rtf max, in sim seconds per wall second (must be >= 200).
 
-    python benchmarks/sim.py [--map map2_obstacles] [--seconds 20] [--repeats 5]
+    python benchmarks/sim.py [--map map2_obstacles] [--seconds 60] [--repeats 5]
 
 Each scenario runs the Simulation as the service main will: a command every 50 ms of sim time (20 Hz, like
 the flight controller) and truth() read every 5 ms (200 Hz, to feed the IMU). Reported: the median (and
@@ -209,7 +209,7 @@ def responses() -> list[tuple[str, str]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--map", default="map2_obstacles")
-    ap.add_argument("--seconds", type=float, default=20.0, help="sim seconds per run")
+    ap.add_argument("--seconds", type=float, default=60.0, help="sim seconds per run")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--physics-hz", type=float, default=SimParams().physics_hz)
     ap.add_argument("--start", type=int, default=1, help="start pose (map2: 1 is in open space)")

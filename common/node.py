@@ -150,6 +150,10 @@ class Node:
                 sub.last_seq = max(sub.last_seq, up.baseline.get(sub.topic, 0))
         self.bus.subscribe_raw(key, self._on_raw)
 
+    def untrack(self, producer: str) -> None:
+        """Stop waiting for `producer` (the sim's on_stall = "go_on")."""
+        self._upstreams.pop(producer, None)
+
     def subscribe(self, topic: str, handler: Callable[[Any], None], *, queue: str = "fifo",
                   latched: bool = False) -> None:
         """Call `handler(msg)` from the node loop for every message on `topic`.
@@ -480,7 +484,11 @@ def run_service(service: str, setup: Callable[[Node], Any], argv: list[str] | No
     signal.signal(signal.SIGINT, lambda *_: node.stop())
     signal.signal(signal.SIGTERM, lambda *_: node.stop())
     with node:
-        state = setup(node)
+        try:
+            state = setup(node)
+        except (ValueError, OSError) as e:  # a bad map file, a missing file: say which, don't trace back
+            log.error("%s: cannot start: %s", service, e)
+            return 2
         node.start()
         if loop is None:
             node.run()

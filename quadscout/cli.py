@@ -33,6 +33,28 @@ def cmd_up(args: argparse.Namespace) -> int:
     return Supervisor(cfg, config_path=cfg.source, overrides=args.overrides, log_dir=args.log_dir).run()
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    """A standalone Zenoh router (what `up` runs in-process), for a stack split over machines or containers."""
+    import signal
+    import threading
+
+    import zenoh
+
+    from common.bus import zenoh_config
+
+    cfg = load_config(args.config, args.overrides, check_services=False)
+    listen = args.listen or cfg.zenoh.router_listen
+    session = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=args.connect or cfg.zenoh.router_connect,
+                                      listen=listen))
+    print(f"router listening on {', '.join(listen)}", flush=True)
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
+    stop.wait()
+    session.close()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="quadscout", description="quadrotor exploration and mapping stack")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
@@ -41,6 +63,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_args(up)
     up.add_argument("--log-dir", default=None, help="also write one log file per service here")
     up.set_defaults(func=cmd_up)
+    rt = sub.add_parser("router", help="run a standalone Zenoh router")
+    add_config_args(rt)
+    rt.add_argument("--listen", action="append", default=None, metavar="tcp/0.0.0.0:7447")
+    rt.add_argument("--connect", action="append", default=None, metavar="tcp/OTHER:7447",
+                    help="another router to join")
+    rt.set_defaults(func=cmd_router)
     debug.register(sub)
     for name, (_, help_text) in EXTERNAL.items():
         sub.add_parser(name, help=help_text, add_help=False)

@@ -11,6 +11,7 @@ Maps are int8 occupancy (−1 unknown, 0–100 %) on a common.grids.GridSpec; po
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -30,10 +31,17 @@ STOP_COLOR = "#f08c00"
 
 
 def _save(fig: Figure, path: str | Path, dpi: int) -> Path:
+    """Render to a temporary file beside `path`, then rename: a reader never sees half a PNG."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=dpi, bbox_inches="tight")
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
     return path
 
 

@@ -2,8 +2,7 @@
 
 poses.tsv: `timestamp x y theta` per line (m, rad). RELATIONS: `t1 t2 dx dy dz roll pitch yaw`, the reference
 motion from the pose at t1 to the pose at t2 in the frame of the pose at t1. For each relation with both ends
-in
-the trajectory (timestamps matched within `tol` s), the error is e = delta_ref^-1 ⊕ delta_est with
+in the trajectory (timestamps matched within `tol` s), the error is e = delta_ref^-1 ⊕ delta_est with
 delta_est = x_t1^-1 ⊕ x_t2; reported: mean and std of |e_xy| (m) and of |e_theta| (deg).
 """
 

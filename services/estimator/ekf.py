@@ -526,7 +526,7 @@ class Estimator:
         return True
 
     def _reset_from_fix(self, stamp: float, A: np.ndarray, r: np.ndarray) -> None:
-        """Most of what UWB said was gated for a while: the estimate walked off. Restart position from a fix."""
+        """Most of what UWB said was gated for a while: the estimate walked off. Restart from a fix."""
         p = self.params
         fix = self._fix(stamp, A, r, float(self._ekf.x[IP + 2]))
         if fix is None or not fix.ok or math.sqrt(max(fix.cov[0, 0], fix.cov[1, 1])) > p.init_max_pos_sigma:

@@ -27,6 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.stats import chi2
 
 
@@ -66,32 +67,6 @@ def chi2_threshold(prob: float, dof: int) -> float:
 def range_sigma(ranges: np.ndarray, sigma0: float, sigma_per_m: float) -> np.ndarray:
     """Range noise std (m) for each range (m): sqrt(sigma0^2 + (sigma_per_m * r)^2)."""
     return np.sqrt(sigma0 * sigma0 + (sigma_per_m * ranges) ** 2)
-
-
-def _inv_small(N: np.ndarray, max_cond: float = 1e8) -> np.ndarray | None:
-    """Inverse of a 2x2 or 3x3 symmetric positive definite matrix; None if (nearly) singular.
-
-    Written out because numpy's generic routines cost ~20 us each on matrices this small. The test
-    det >= trace^n / max_cond is a cheap stand-in for the condition number (lambda_min ~ det / trace^(n-1)).
-    """
-    tr = N[0, 0] + N[1, 1] + (N[2, 2] if N.shape[0] == 3 else 0.0)
-    if N.shape[0] == 2:
-        det = N[0, 0] * N[1, 1] - N[0, 1] * N[1, 0]
-        if not (tr > 0.0 and det * max_cond > tr * tr):
-            return None
-        return np.array([[N[1, 1], -N[0, 1]], [-N[1, 0], N[0, 0]]]) / det
-    det = float(np.linalg.det(N))
-    if not (tr > 0.0 and det * max_cond > tr**3):
-        return None
-    return np.linalg.inv(N)
-
-
-def _linear_start(anchors: np.ndarray, ranges: np.ndarray) -> np.ndarray | None:
-    """Eq. 3.43 for i minus i = 0: 2 (a_i - a_0) . p = r_0^2 - r_i^2 + |a_i|^2 - |a_0|^2 (least squares)."""
-    A = 2.0 * (anchors[1:] - anchors[0])
-    b = ranges[0] ** 2 - ranges[1:] ** 2 + np.sum(anchors[1:] ** 2, axis=1) - np.sum(anchors[0] ** 2)
-    Ni = _inv_small(A.T @ A)
-    return None if Ni is None else Ni @ (A.T @ b)
 
 
 def trilaterate(
@@ -136,6 +111,103 @@ def _full(p: np.ndarray, n: int, z_fixed: float | None) -> np.ndarray:
     return p if n == 3 else np.array([p[0], p[1], z_fixed])
 
 
+@njit(cache=True)
+def _inv_nb(N, max_cond):
+    """Inverse of a 2x2 / 3x3 symmetric positive definite matrix (adjugate); ok False if near singular."""
+    n = N.shape[0]
+    out = np.zeros((n, n))
+    if n == 2:
+        tr = N[0, 0] + N[1, 1]
+        det = N[0, 0] * N[1, 1] - N[0, 1] * N[1, 0]
+        if not (tr > 0.0 and det * max_cond > tr * tr):
+            return out, False
+        out[0, 0], out[0, 1], out[1, 0], out[1, 1] = N[1, 1] / det, -N[0, 1] / det, -N[1, 0] / det, N[0, 0] / det
+        return out, True
+    tr = N[0, 0] + N[1, 1] + N[2, 2]
+    c00 = N[1, 1] * N[2, 2] - N[1, 2] * N[2, 1]
+    c01 = N[1, 2] * N[2, 0] - N[1, 0] * N[2, 2]
+    c02 = N[1, 0] * N[2, 1] - N[1, 1] * N[2, 0]
+    det = N[0, 0] * c00 + N[0, 1] * c01 + N[0, 2] * c02
+    if not (tr > 0.0 and det * max_cond > tr * tr * tr):
+        return out, False
+    out[0, 0], out[1, 0], out[2, 0] = c00 / det, c01 / det, c02 / det
+    out[0, 1] = (N[0, 2] * N[2, 1] - N[0, 1] * N[2, 2]) / det
+    out[1, 1] = (N[0, 0] * N[2, 2] - N[0, 2] * N[2, 0]) / det
+    out[2, 1] = (N[0, 1] * N[2, 0] - N[0, 0] * N[2, 1]) / det
+    out[0, 2] = (N[0, 1] * N[1, 2] - N[0, 2] * N[1, 1]) / det
+    out[1, 2] = (N[0, 2] * N[1, 0] - N[0, 0] * N[1, 2]) / det
+    out[2, 2] = (N[0, 0] * N[1, 1] - N[0, 1] * N[1, 0]) / det
+    return out, True
+
+
+@njit(cache=True)
+def _wls_kernel(ah, dz2, r, w, sig2, iterations):
+    """Linear start + Gauss-Newton + sandwich covariance (the algorithm of the module docstring).
+
+    ah: (N, n) anchor coordinates that are solved for; dz2: (N,) squared offsets of the fixed coordinate
+    (zeros in 3D); r: (N,) ranges; w: weights; sig2: range variances. Returns (p, cov, chi2, ok).
+    """
+    m, n = ah.shape
+    p = np.zeros(n)
+    cov = np.zeros((n, n))
+    # linear start: 2 (a_i - a_0) . p = rho_0^2 - rho_i^2 + |a_i|^2 - |a_0|^2, rho^2 = r^2 - dz2
+    AtA = np.zeros((n, n))
+    Atb = np.zeros(n)
+    a0sq = 0.0
+    for j in range(n):
+        a0sq += ah[0, j] * ah[0, j]
+    rho0 = r[0] * r[0] - dz2[0]
+    for i in range(1, m):
+        aisq = 0.0
+        for j in range(n):
+            aisq += ah[i, j] * ah[i, j]
+        b = rho0 - (r[i] * r[i] - dz2[i]) + aisq - a0sq
+        for j in range(n):
+            aj = 2.0 * (ah[i, j] - ah[0, j])
+            Atb[j] += aj * b
+            for k in range(n):
+                AtA[j, k] += aj * 2.0 * (ah[i, k] - ah[0, k])
+    Ni, ok = _inv_nb(AtA, 1e8)
+    if not ok:
+        return p, cov, 0.0, False
+    p = Ni @ Atb
+    J = np.zeros((m, n))
+    e = np.zeros(m)
+    for it in range(iterations + 1):
+        N = np.zeros((n, n))
+        g = np.zeros(n)
+        for i in range(m):
+            d2 = dz2[i]
+            for j in range(n):
+                d2 += (p[j] - ah[i, j]) ** 2
+            dist = np.sqrt(max(d2, 1e-12))
+            e[i] = r[i] - dist
+            for j in range(n):
+                J[i, j] = (p[j] - ah[i, j]) / dist
+            for j in range(n):
+                g[j] += w[i] * J[i, j] * e[i]
+                for k in range(n):
+                    N[j, k] += w[i] * J[i, j] * J[i, k]
+        Ni, ok = _inv_nb(N, 1e8)
+        if not ok:
+            return p, cov, 0.0, False
+        if it == iterations:
+            break
+        step = Ni @ g
+        p = p + step
+        if step @ step < 1e-8:  # 0.1 mm: one more pass evaluates J and e at the converged point
+            iterations = it + 1
+    # sandwich covariance: A = N^-1 J^T W, Cov = A diag(sig2) A^T
+    chi = 0.0
+    for i in range(m):
+        chi += e[i] * e[i] / sig2[i]
+        Ai = Ni @ (J[i] * w[i])
+        for j in range(n):
+            for k in range(n):
+                cov[j, k] += Ai[j] * Ai[k] * sig2[i]
+    return p, cov, chi, True
+
+
 def _solve(anchors, ranges, keep, sigma0, sigma_per_m, weight_power, z_fixed, iterations) -> UwbFix | None:
     a = anchors[keep]
     r = ranges[keep]
@@ -143,37 +215,18 @@ def _solve(anchors, ranges, keep, sigma0, sigma_per_m, weight_power, z_fixed, it
     if len(r) < n + 1:  # 2 circles (or 3 spheres) meet in two points: ambiguous
         return None
     if n == 2:
-        rho = np.sqrt(np.maximum(r * r - (z_fixed - a[:, 2]) ** 2, 1e-6))
-        p = _linear_start(a[:, :2], rho)
-        ah = a[:, :2]
+        ah = np.ascontiguousarray(a[:, :2])
         dz2 = (z_fixed - a[:, 2]) ** 2
     else:
-        p = _linear_start(a, r)
-        ah = a
-        dz2 = 0.0
-    if p is None or not np.all(np.isfinite(p)):
-        return None
+        ah = np.ascontiguousarray(a)
+        dz2 = np.zeros(len(r))
     sig = range_sigma(r, sigma0, sigma_per_m)
     w = 1.0 / np.maximum(r, 0.1) ** weight_power
-    for it in range(iterations + 1):
-        d = p - ah
-        dist = np.sqrt(np.maximum(np.sum(d * d, axis=1) + dz2, 1e-12))
-        J = d / dist[:, None]
-        e = r - dist
-        JtW = J.T * w
-        Ni = _inv_small(JtW @ J)
-        if Ni is None:
-            return None
-        if it == iterations:
-            break
-        step = Ni @ (JtW @ e)
-        p = p + step
-        if step @ step < 1e-8:  # 0.1 mm
-            iterations = it + 1  # one more pass evaluates J and e at the converged point
-    A = Ni @ JtW
-    cov = (A * sig**2) @ A.T
-    chi = float(np.sum((e / sig) ** 2))
+    p, cov, chi, ok = _wls_kernel(ah, dz2, r, w, sig * sig, int(iterations))
+    if not ok:
+        return None
     pos = _full(p, n, z_fixed).astype(float)
     if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(cov))):
         return None
-    return UwbFix(position=pos, cov=0.5 * (cov + cov.T), used=keep.copy(), chi2=chi, dof=len(r) - n, ok=True)
+    return UwbFix(position=pos, cov=0.5 * (cov + cov.T), used=keep.copy(), chi2=float(chi), dof=len(r) - n,
+                  ok=True)

@@ -2,16 +2,13 @@
 
 FLASER n r_1..r_n x y theta odom_x odom_y odom_theta ipc_timestamp ipc_hostname logger_timestamp
     No angles in the line: by default a 180 deg field, beams evenly spaced from -90 deg to +90 deg with both
-    ends
-    included (the SICK LMS of the classic logs); `fov_deg` / `start_deg` override it. x y theta is the laser
-    pose by
-    the robot's odometry (what we use as motion prior).
+    ends included (the SICK LMS of the classic logs); `fov_deg` / `start_deg` override it. x y theta is the
+    laser pose by the robot's odometry (what we use as motion prior).
 ROBOTLASER1 laser_type start_angle fov angular_res max_range accuracy remission_mode n r_1..r_n n_rem rem_1..
     laser_x laser_y laser_theta robot_x robot_y robot_theta tv rv forward_safety side_safety turn_axis
     ipc_timestamp ipc_hostname logger_timestamp
     Angles are start_angle + i * angular_res (rad). The laser pose is the motion prior; robot_pose is kept so
-    the
-    robot pose can be reported.
+    that the robot pose can be reported.
 Readings >= no_return (default 80 m: SICK logs write 81.83) mean no return and become +inf.
 """
 
@@ -44,7 +41,7 @@ class LaserRecord:
 
 
 def flaser_angles(n: int, fov_deg: float = 180.0, start_deg: float | None = None) -> np.ndarray:
-    """n beams evenly spaced over fov_deg, both ends included, centred on forward unless start_deg is given."""
+    """n beams evenly spaced over fov_deg, both ends included, centred on forward unless start_deg."""
     start = -fov_deg / 2.0 if start_deg is None else start_deg
     return np.radians(np.linspace(start, start + fov_deg, n))
 
@@ -102,8 +99,7 @@ def read_carmen(
     skip_bad: bool = False,
 ) -> Iterator[LaserRecord]:
     """Scans of a CARMEN log, in file order. A malformed FLASER/ROBOTLASER1 line raises CarmenParseError
-    naming
-    the file and line, or, with skip_bad, is skipped with a warning."""
+    naming the file and line, or, with skip_bad, is skipped with a warning."""
     with open(path, encoding="utf-8", errors="replace") as fh:
         for line_no, line in enumerate(fh, 1):
             tok = line.split()

@@ -1,14 +1,12 @@
 """Multi-resolution log-odds occupancy grid (Hector SLAM's map, Kohlbrecher et al. 2011).
 
 Each level is a log-odds grid over the same world rectangle; level k has cells of resolution * 2**k. The
-rectangle grows (whole coarse cells at a time, so all levels stay aligned) when a scan reaches beyond it.
-A cell's log-odds l = log(p / (1 - p)) changes by l_occ = logit(p_occupied) on a hit and l_free =
-logit(p_free)
+rectangle grows (whole coarse cells at a time, so all levels stay aligned) when a scan reaches beyond it. A
+cell's log-odds l = log(p / (1 - p)) changes by l_occ = logit(p_occupied) on a hit and l_free = logit(p_free)
 when a beam passes through (Bresenham from the sensor cell to the end-point cell, end cell excluded). As in
 hector_mapping, a cell gets at most one update per scan and a hit wins over a pass-through in the same scan.
 Each level keeps a float32 probability cache p = 1 / (1 + exp(-l)), the map M the matcher interpolates;
-unknown
-cells (l = 0) read 0.5.
+unknown cells (l = 0) read 0.5.
 """
 
 from __future__ import annotations

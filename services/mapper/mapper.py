@@ -18,8 +18,7 @@ from services.mapper.matcher import match
 from services.mapper.params import MapperParams
 from services.mapper.scan import project_scan, validate_scan
 
-# covariance returned when a scan cannot be matched (too few beams): the prior is passed through,
-# uninformative
+# covariance returned when a scan cannot be matched (too few beams): the prior passes, uninformative
 UNMATCHED_COV = np.diag([1e2, 1e2, 1e1])
 
 
@@ -34,7 +33,7 @@ class Mapper:
         self.pose: np.ndarray | None = None
         self.n_scans = 0
         self.n_updates = 0
-        self.n_ambiguous = 0  # matches whose starts disagreed: the map was not written with them
+        self.n_ambiguous = 0  # matches whose restarts disagreed (diagnostic)
         self.last_stamp = 0.0
 
     def _new_grid(self, centre: tuple[float, float]) -> MultiResGrid:
@@ -63,12 +62,10 @@ class Mapper:
         """Match one scan and maybe update the map.
 
         ranges (m) and angles (rad, sensor frame, CCW from forward) per beam; prior_pose (x, y, yaw) of the
-        body in
-        the map (= world) frame, m and rad; roll, pitch (rad) of the body; height (m) of the LIDAR above the
-        floor,
-        params.sensor_height if None; stamp (s) is kept for bookkeeping. Returns (pose (3,), cov (3, 3)) in
-        the map
-        frame (x, y in m, yaw in rad). Raises ValueError on a malformed scan (nothing is changed then).
+        body in the map (= world) frame, m and rad; roll, pitch (rad) of the body; height (m) of the LIDAR
+        above the floor, params.sensor_height if None; stamp (s) is kept for bookkeeping. Returns (pose (3,),
+        cov (3, 3)) in the map frame (x, y in m, yaw in rad). Raises ValueError on a malformed scan (nothing
+        is changed then).
         """
         p = self.params
         r, a = validate_scan(ranges, angles, self.expected_beams)

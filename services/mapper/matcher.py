@@ -1,11 +1,9 @@
 """Hector SLAM scan matching (Kohlbrecher et al. 2011): Gauss-Newton on (x, y, yaw) against the bilinearly
 interpolated occupancy map, coarse to fine.
 
-Map coordinates: a level with origin o and cell size r has cell (i, j) centred at o + (i + 0.5, j + 0.5) r,
-so a world
-point P has continuous cell coordinates u = (P - o) / r - 0.5 with cell centres at integers. With
-i = floor(u_x), j = floor(u_y), a = u_x - i, b = u_y - j and the four neighbours M00 = M[j, i], M10 = M[j,
-i+1],
+Map coordinates: a level with origin o and cell size r has cell (i, j) centred at o + (i + 0.5, j + 0.5) r, so
+a world point P has continuous cell coordinates u = (P - o) / r - 0.5 with cell centres at integers. With i =
+floor(u_x), j = floor(u_y), a = u_x - i, b = u_y - j and the four neighbours M00 = M[j, i], M10 = M[j, i+1],
 M01 = M[j+1, i], M11 = M[j+1, i+1] (arrays are [iy, ix]):
 
     M(P)      = (1-b) [(1-a) M00 + a M10] + b [(1-a) M01 + a M11]
@@ -32,7 +30,7 @@ import numpy as np
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def interp_with_gradient(prob, ox, oy, res, px, py):
-    """(M, dM/dx, dM/dy, inside) of the map at world point (px, py); outside the grid's interior: (0, 0, 0, False)."""
+    """(M, dM/dx, dM/dy, inside) of the map at world point (px, py) (m); (0, 0, 0, False) outside."""
     h, w = prob.shape
     ux = (px - ox) / res - 0.5
     uy = (py - oy) / res - 0.5
@@ -54,7 +52,7 @@ def interp_with_gradient(prob, ox, oy, res, px, py):
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def normal_equations(prob, ox, oy, res, sx, sy, x, y, yaw):
-    """H (3x3), g (3), sum of squared residuals and count of end points inside the map, at pose (x, y, yaw)."""
+    """H (3x3), g (3), sum of squared residuals, count of end points in the map, at pose (x, y, yaw)."""
     H = np.zeros((3, 3))
     g = np.zeros(3)
     c = math.cos(yaw)
@@ -112,9 +110,8 @@ def match_level(prob, ox, oy, res, sx, sy, pose, iterations, max_step, max_rot, 
     """Gauss-Newton iterations on one level from `pose` (x, y, yaw); returns (pose, H, ssq, n) at the result.
 
     With w_xy, w_yaw > 0 the cost gets the motion prior's term n (w_xy |t - t_prior|^2 + w_yaw (yaw -
-    yaw_prior)^2)
-    (n: end points in the map), which only matters along directions the scan leaves unconstrained (a
-    corridor).
+    yaw_prior)^2) (n: end points in the map), which only matters along directions the scan leaves
+    unconstrained (a corridor).
     """
     x, y, yaw = pose[0], pose[1], pose[2]
     for _ in range(iterations):
@@ -169,22 +166,18 @@ def match(
 ) -> tuple[np.ndarray, np.ndarray, float, int, bool]:
     """Coarse-to-fine match of end points (sx, sy: sensor frame, m) from `prior` (x, y, yaw in the map frame).
 
-    levels: (prob, origin_x, origin_y, resolution), finest first. Returns (pose, H, ssq, n, ambiguous) of the
-    finest level:
-    w_xy (1/m^2), w_yaw (1/rad^2): the motion prior's weights per end point (see match_level). The
-    Gauss-Newton
-    Hessian H (in m and rad, scan term only) at the pose, the sum of squared residuals and the count used.
+    levels: (prob, origin_x, origin_y, resolution), finest first. w_xy (1/m^2), w_yaw (1/rad^2): the motion
+    prior's weights per end point (see match_level). Returns (pose, H, ssq, n, ambiguous) on the finest level:
+    the Gauss-Newton Hessian H (m and rad, scan term only) at the pose, the sum of squared residuals, the
+    count of end points used, and whether the restarts disagreed.
     """
     prior = np.asarray(prior, np.float64).copy()
     m = sx.shape[0]
     cands = []
-    # coarse to fine from the coarsest level; with verify, also from each finer level (down to the finest
-    # alone).
-    # The coarse levels widen the basin but can pull a good prior into a wrong one (0.2 m cells blur two
-    # parallel
-    # walls into one): keep the candidate that fits the finest map best, an end point outside the map
-    # counting as
-    # unknown (residual 0.5).
+    # Coarse to fine from the coarsest level; with verify, also from each finer level (down to the finest
+    # alone). The coarse levels widen the basin but can pull a good prior into a wrong one (0.2 m cells
+    # blur two parallel walls into one): keep the candidate that fits the finest map best, an end point
+    # outside the map counting as unknown (residual 0.5). Without these restarts Intel scores 0.099 m / 0.69°.
     starts = range(len(levels) - 1, -1, -1) if verify else (len(levels) - 1,)
     for top in starts:
         pose = prior
@@ -197,8 +190,7 @@ def match(
         cands.append((ssq + 0.25 * (m - n), pose, H, ssq, n))
     best = min(cands, key=lambda c: c[0])
     # ambiguous: another start ends elsewhere (over 2 finest cells or 0.02 rad away) with a fit as good
-    # (within
-    # 5 %); the pose is still the best one, but the caller should not write the map with it
+    # (within 5 %). Diagnostic only: not writing the map after such scans did not help on Intel (measured).
     res0 = levels[0][3]
     ambiguous = any(
         c[0] <= 1.05 * best[0]

@@ -10,8 +10,7 @@ class MapperParams:
     """Occupancy grid, scan matcher and scan filter of the mapper.
 
     Defaults are Hector SLAM's (Kohlbrecher et al. 2011, hector_mapping's launch defaults) where it has them;
-    the
-    others are documented in docs/mapper.md with the measurement that chose them.
+    the others are documented in docs/mapper.md with the measurement that chose them.
     """
 
     # --- grid ---

@@ -2,12 +2,10 @@
 
 A snapshot holds everything a restarted mapper needs to go on: the parameters, every level's log-odds and
 observed mask, the grid's placement, the last pose and the pose of the last map update. Writes go to a
-temporary
-file renamed into place, so a mapper killed mid-write leaves the previous snapshot intact.
+temporary file renamed into place, so a mapper killed mid-write leaves the previous snapshot intact.
 
 map_server PGM (trinary, as map_saver writes it): row 0 is the top of the map (largest y); occupied 0, free
-254,
-unknown 205; the YAML gives resolution, origin (x, y, yaw of the lower-left pixel) and the thresholds.
+254, unknown 205; the YAML gives resolution, origin (x, y, yaw of the lower-left pixel) and the thresholds.
 """
 
 from __future__ import annotations
@@ -94,7 +92,7 @@ def load_state(path: str, expected_beams: int | None = None) -> Mapper:
 
 
 def save_map_server(pgm_path: str, spec: GridSpec, data: np.ndarray, yaml_path: str | None = None) -> str:
-    """Write an int8 occupancy grid as map_server PGM + YAML (YAML beside the PGM unless given); returns the YAML path."""
+    """Write int8 occupancy as map_server PGM + YAML (beside the PGM unless given); returns the YAML path."""
     free, occ, _ = occupancy_to_classes(
         data, int(round(OCCUPIED_THRESH * 100)), int(round(FREE_THRESH * 100))
     )
@@ -115,7 +113,7 @@ def save_map_server(pgm_path: str, spec: GridSpec, data: np.ndarray, yaml_path: 
 
 
 def load_map_server(yaml_path: str) -> tuple[GridSpec, np.ndarray]:
-    """Read a map_server YAML + PGM (trinary) back as (GridSpec, int8 occupancy: 100 occupied, 0 free, −1 unknown)."""
+    """Read map_server YAML + PGM (trinary) as (GridSpec, int8: 100 occupied, 0 free, −1 unknown)."""
     meta: dict[str, str] = {}
     with open(yaml_path) as fh:
         for line in fh:

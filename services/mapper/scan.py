@@ -1,21 +1,15 @@
 """Scan input checks and the projection of a tilted scan onto the horizontal plane.
 
 The LIDAR is mounted under the body (thesis §4.1.2.1, Fig. 4.4), its scan plane the body's x-y plane, its
-origin
-`offset_z` below the body origin. With the vehicle at roll phi and pitch theta, a beam of range r at angle a
-has,
-in the level frame (yaw removed, z up, origin at the body):
+origin `offset_z` below the body origin. With the vehicle at roll phi and pitch theta, a beam of range r at
+angle a has, in the level frame (yaw removed, z up, origin at the body):
 
-    p = R(phi, theta, 0) ([r cos a, r sin a, 0] + [0, 0, offset_z])      (R = Ry(theta) Rx(phi),
-    common.geometry)
+    p = R(phi, theta, 0) ([r cos a, r sin a, 0] + [0, 0, offset_z])    (R = Ry(theta) Rx(phi), geometry)
 
-Its horizontal part (p_x, p_y) is what the 2D matcher and map see. With the sensor at height h above the
-floor the
-floor lies at z_f = offset_z_level - h; an end point with p_z < z_f + floor_margin hit the floor (a LIDAR
-tilted by
-a few degrees at 0.5 m sees the floor a few metres out) and one with p_z > z_f + wall_height went over the
-walls:
-both are dropped.
+Its horizontal part (p_x, p_y) is what the 2D matcher and map see. With the sensor at height h above the floor
+the floor lies at z_f = offset_z_level - h; an end point with p_z < z_f + floor_margin hit the floor (a LIDAR
+tilted by a few degrees at 0.5 m sees the floor a few metres out) and one with p_z > z_f + wall_height went
+over the walls: both are dropped.
 """
 
 from __future__ import annotations
@@ -78,10 +72,8 @@ def project_scan(
     """End points of valid hits on the horizontal plane, level frame with the body origin at 0 (m).
 
     Returns (x, y, sensor_xy): the kept end points and the horizontal position of the sensor origin (where
-    rays
-    start when the map is updated). Beams outside [range_min, range_max), floor hits and hits above the walls
-    are
-    dropped; see the module docstring.
+    rays start when the map is updated). Beams outside [range_min, range_max), floor hits and hits above the
+    walls are dropped; see the module docstring.
     """
     ok = (ranges >= range_min) & (ranges < range_max)
     r = ranges[ok]

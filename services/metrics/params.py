@@ -137,3 +137,36 @@ class MetricsParams:
             "max": 10.0,
         },
     )
+
+    # --- the service (services/metrics/main.py) ---
+    out_dir: str = field(
+        default="",
+        metadata={
+            "doc": "run folder: report.json, figures and the final map are written here at the end "
+            "('' = write nothing)"
+        },
+    )
+    summary_period: float = field(
+        default=1.0,
+        metadata={"doc": "metrics/summary is published every this much sim time", "unit": "s",
+                  "min": 0.05, "max": 600.0},
+    )
+    map_period: float = field(
+        default=0.5,
+        metadata={
+            "doc": "map/grid is evaluated (coverage) at most this often; the newest grid waits for the "
+            "next slot",
+            "unit": "s",
+            "min": 0.0,
+            "max": 600.0,
+        },
+    )
+    late_join: float = field(
+        default=1.0,
+        metadata={
+            "doc": "a metrics process whose first truth sample is later than this joined mid-run (restart): "
+            "its partial report never replaces one already written",
+            "unit": "s",
+            "min": 0.0,
+        },
+    )

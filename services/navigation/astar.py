@@ -34,6 +34,7 @@ def astar(
     goal: tuple[int, int],
     diagonal: bool = True,
     max_cost: float = math.inf,
+    cell_cost: np.ndarray | None = None,
 ) -> tuple[list[tuple[int, int]], float] | None:
     """Shortest path from `start` to `goal`, cells as (ix, iy) on `passable` (height, width) indexed [iy, ix].
 
@@ -69,7 +70,7 @@ def astar(
                 continue
             if dx and dy and not (passable[y, nx] and passable[ny, x]):
                 continue  # no corner cutting
-            ng = g + step
+            ng = g + (step if cell_cost is None else step * cell_cost[ny, nx])
             if ng < g_cost[ny, nx] and ng + air_distance((nx, ny), goal) <= max_cost:
                 g_cost[ny, nx] = ng
                 parent[ny, nx] = y * w + x
@@ -105,7 +106,7 @@ def turning_points(path: list[tuple[int, int]]) -> list[tuple[int, int]]:
 
 
 def dijkstra(
-    passable: np.ndarray, start: tuple[int, int], diagonal: bool = True
+    passable: np.ndarray, start: tuple[int, int], diagonal: bool = True, cell_cost: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Path length (cells) from `start` to every cell with the same moves as astar (inf where unreachable),
     and the parent of each cell as a flat index iy * width + ix (-1 for the start and unreachable cells)."""
@@ -132,7 +133,7 @@ def dijkstra(
                 continue
             if dx and dy and not (passable[y, nx] and passable[ny, x]):
                 continue
-            ng = g + step
+            ng = g + (step if cell_cost is None else step * cell_cost[ny, nx])
             if ng < dist[ny, nx]:
                 dist[ny, nx] = ng
                 parent[ny, nx] = y * w + x

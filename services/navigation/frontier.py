@@ -50,18 +50,17 @@ class FrontierNavigator(TargetNavigator):
         nav, p = self.nav, self.params
         res = nav.spec.resolution
         gain = self.gain()
-        for c in self._clearances():
-            passable = self.passable(c)
+        for passable, cost, c in self._levels():
             start = nearest_passable(passable, nav.cell_of(*xy), p.start_search_radius)
             if start is None:
                 continue
-            dist, parent = dijkstra(passable, start, p.astar_diagonal)
+            dist, parent = dijkstra(passable, start, p.astar_diagonal, cost)
             best = None
             for pt in self.s.to_visit:
                 ix, iy = nav.cell_of(*pt.xy)
                 if not nav.spec.contains(ix, iy) or not np.isfinite(dist[iy, ix]):
                     continue
-                length = dist[iy, ix] * res  # path length (m)
+                length = dist[iy, ix] * res  # path length (m), weighted near walls on relaxed grids
                 u = p.gain_weight * max(float(gain[iy, ix]), 1.0) * math.exp(-p.cost_decay * length)
                 if best is None or u > best[0]:
                     best = (u, pt, (ix, iy))
@@ -69,7 +68,7 @@ class FrontierNavigator(TargetNavigator):
                 continue
             _, pt, cell = best
             self._goal_clearance = c
-            if self.flyable(xy, pt.xy, c):
+            if self.flyable(xy, pt.xy):  # straight lines always with the full clearance
                 return self._new_goal(pt.xy, [pt.xy], "straight", xy)
             cells = path_from_parents(parent, start, cell)
             waypoints = [nav.centre_of(*q) for q in cells]
@@ -77,7 +76,7 @@ class FrontierNavigator(TargetNavigator):
                 waypoints = [nav.centre_of(*start), *waypoints]
             waypoints[-1] = pt.xy
             if p.smooth_path:
-                waypoints = self.smooth(xy, waypoints, c)
+                waypoints = self.smooth(xy, waypoints, p.clearance_for_flight)
             else:
                 waypoints = waypoints[1:] if len(waypoints) > 1 and start == nav.cell_of(*xy) else waypoints
             return self._new_goal(pt.xy, waypoints, "path", xy)
@@ -128,11 +127,7 @@ class FrontierNavigator(TargetNavigator):
             ):
                 replan_reason = "path blocked"
         if replan_reason is None:
-            if (
-                p.shortcut
-                and len(wps) - self._wp_index > 1
-                and self.flyable(xy, g.destination, self._goal_clearance)
-            ):
+            if p.shortcut and len(wps) - self._wp_index > 1 and self.flyable(xy, g.destination):
                 return self._issue(self._new_goal(g.destination, [g.destination], "shortcut", xy), stamp)
             return None
         self._replans += 1

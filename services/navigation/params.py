@@ -158,6 +158,14 @@ class TargetParams:
             "down to 0 (narrow doors)"
         },
     )
+    relax_penalty: float = field(
+        default=2.0,
+        metadata={
+            "doc": "relaxed A*: extra cost per metre per cell of clearance missing (keeps paths centred)",
+            "min": 0.0,
+            "max": 100.0,
+        },
+    )
     shortcut: bool = field(
         default=True,
         metadata={
@@ -384,15 +392,24 @@ class WallParams:
             "max": 10.0,
         },
     )
-    lap_start_tolerance: float = field(
+    seek_parallel_tolerance: float = field(
         default=0.3,
         metadata={
-            "doc": "the lap starts when following straight within this of wall_distance (and a "
-            "seeking vehicle takes a left wall only if |Range2 - Range1| is below this)",
+            "doc": "a seeking vehicle takes a wall on the left only if |Range2 - Range1| is below this",
             "unit": "m",
             "min": 0.01,
             "max": 5.0,
         },
+    )
+    trail_spacing: float = field(
+        default=0.5,
+        metadata={"doc": "a trail point every this far, for the lap rule", "unit": "m", "min": 0.05,
+                  "max": 10.0},
+    )
+    max_islands: int = field(
+        default=5,
+        metadata={"doc": "counter-clockwise laps (round obstacles) left before it gives up", "min": 0,
+                  "max": 100},
     )
     lap_min_distance: float = field(
         default=8.0,

@@ -449,16 +449,28 @@ class TargetNavigator:
             return self._new_goal(nearest.xy, [nearest.xy], "straight", xy)
         return self._select_by_astar(xy, stamp)
 
-    def _clearances(self) -> list[int]:
+    def _levels(self) -> list[tuple[np.ndarray, np.ndarray | None, int]]:
+        """The grids A* searches, in order: (passable, cell cost or None, clearance).
+
+        First the thesis's: cells with clearance_for_flight. Then, if astar_relax_clearance and that finds
+        no path (a corridor or door narrower than the clearance square), every passable cell at clearance 0,
+        each step costing 1 + relax_penalty * (cells of clearance missing): the path may go through the
+        narrow part but keeps as far from walls as the space allows elsewhere."""
         c = self.params.clearance_for_flight
-        return list(range(c, -1, -1)) if self.params.astar_relax_clearance else [c]
+        out: list[tuple[np.ndarray, np.ndarray | None, int]] = [(self.passable(c), None, c)]
+        if self.params.astar_relax_clearance and c > 0:
+            level = np.zeros(self.nav.spec.shape)
+            for k in range(1, c + 1):
+                level += self.passable(k)
+            cost = 1.0 + self.params.relax_penalty * (c - level)
+            out.append((self.passable(0), cost, 0))
+        return out
 
     def _select_by_astar(self, xy: XY, stamp: float | None) -> Goal | None:
         """Algorithm 7: the point with the least-cost A* path, and that path as waypoints. Points without a
         path (at any allowed clearance) get a failed try."""
         nav, p = self.nav, self.params
-        for c in self._clearances():
-            passable = self.passable(c)
+        for passable, cost, _ in self._levels():
             start = nearest_passable(passable, nav.cell_of(*xy), p.start_search_radius)
             if start is None:
                 continue
@@ -474,7 +486,7 @@ class TargetNavigator:
             for lower, pt, cell in sorted(cands, key=lambda t: t[0]):
                 if best is not None and lower >= best[0]:
                     break  # air distance bounds the path length: no farther point can beat the best
-                found = astar(passable, start, cell, p.astar_diagonal, best[0] if best else math.inf)
+                found = astar(passable, start, cell, p.astar_diagonal, best[0] if best else math.inf, cost)
                 if found is not None and (best is None or found[1] < best[0]):
                     best = (found[1], pt, found[0])
             if best is not None:

@@ -28,10 +28,14 @@ Ours: "translation velocity = forward velocity + avoidance velocity": a sideways
 wall_distance to the left wall (k_distance), plus eq. 3.49's avoidance from returns nearer than
 avoid_distance. Before the first wall it flies straight ahead (seeking) until a wall is ahead or on the left.
 
-Ending (the thesis does not say): the lap starts where it first follows a wall going straight, settled
-(|distance − wall_distance| < lap_start_tolerance, small yaw rate); the lap is complete when,
-after travelling at least lap_min_distance and turning (net, signed) at least lap_min_heading_change, the
-vehicle is back within lap_radius of the lap start. Failed: stuck (moved < stuck_distance in stuck_window)
+Ending (the thesis does not say): from the moment it first follows a wall it drops a trail point every
+trail_spacing (0.5 m). The lap is complete when it is back at a point of its own trail — within lap_radius,
+heading within 45° — after travelling at least lap_min_distance and turning (net, signed) at least
+lap_min_heading_change since that point, turning clockwise: with the wall on the left, a room's boundary is
+gone round clockwise. Normally that point is where it started following; if it left that wall (a 90° turn at a
+wall ahead can hop from an obstacle to the outer wall) the lap is the first cycle it repeats. A
+counter-clockwise lap is round an obstacle (an island, the thesis's known failure): ours, it turns 90° right,
+away, and seeks a new wall, at most max_islands times. Failed: stuck (moved < stuck_distance in stuck_window)
 or time_limit.
 """
 
@@ -109,13 +113,16 @@ class WallFollower:
         self.action = ""
         self.reason = ""
         self.failed = False
-        self.lap_start: tuple[float, float] | None = None
-        self.travelled = 0.0  # m since the lap start
-        self.heading_change = 0.0  # rad, net signed, since the lap start
+        self.lap_start: tuple[float, float] | None = None  # the trail point the completed lap came back to
+        self.travelled = 0.0  # m along the trail (since it first followed a wall, or since the last escape)
+        self.heading_change = 0.0  # rad, net signed, along the trail
+        self.heading_change_total = 0.0  # rad, net signed, since the start (for the open-space arc rule)
         self.turns = 0
-        self.heading_change_total = 0.0  # rad, net signed, since the start (for the arc rule)
-        self._arc_start: float | None = None
+        self.islands = 0  # counter-clockwise laps (round an obstacle) left so far
+        self._trail: list[tuple[float, float, float, float, float]] = []  # x, y, yaw, travelled, heading
         self._turn_heading = 0.0
+        self._after_turn = "following"
+        self._arc_start: float | None = None
         self._last: tuple[float, float, float] | None = None
         self._t0: float | None = None
         self._monitor = ProgressMonitor(self.p.stuck_window, self.p.stuck_distance)
@@ -123,23 +130,43 @@ class WallFollower:
     def _end(self, reason: str, failed: bool) -> None:
         self.state, self.reason, self.failed = ("failed" if failed else "done"), reason, failed
 
-    def _odometry(self, x: float, y: float, yaw: float) -> None:
+    def _odometry(self, x: float, y: float, yaw: float, on_trail: bool = True) -> None:
+        """Integrate distance and net heading; drop a trail point every trail_spacing metres."""
         if self._last is not None:
             dyaw = float(wrap_angle(yaw - self._last[2]))
             self.heading_change_total += dyaw
-            if self.lap_start is not None:
+            if on_trail:
                 self.travelled += math.hypot(x - self._last[0], y - self._last[1])
                 self.heading_change += dyaw
         self._last = (x, y, yaw)
+        if on_trail and (not self._trail or self.travelled - self._trail[-1][3] >= self.p.trail_spacing):
+            self._trail.append((x, y, yaw, self.travelled, self.heading_change))
 
-    def lap_complete(self, x: float, y: float) -> bool:
+    def _reset_trail(self) -> None:
+        self._trail, self.travelled, self.heading_change = [], 0.0, 0.0
+
+    def lap_closed(self, x: float, y: float, yaw: float) -> tuple[int, float] | None:
+        """(index of the trail point, net turn in rad) if the vehicle is back on its own trail after a lap."""
         p = self.p
-        return (
-            self.lap_start is not None
-            and self.travelled >= p.lap_min_distance
-            and abs(self.heading_change) >= math.radians(p.lap_min_heading_change)
-            and math.dist((x, y), self.lap_start) <= p.lap_radius
+        if not self._trail:
+            return None
+        tr = np.asarray(self._trail)
+        ok = (
+            (self.travelled - tr[:, 3] >= p.lap_min_distance)
+            & (np.hypot(tr[:, 0] - x, tr[:, 1] - y) <= p.lap_radius)
+            & (np.abs(wrap_angle(tr[:, 2] - yaw)) < math.radians(45.0))
+            & (np.abs(self.heading_change - tr[:, 4]) >= math.radians(p.lap_min_heading_change))
         )
+        idx = np.nonzero(ok)[0]
+        if idx.size == 0:
+            return None
+        i = int(idx[0])
+        return i, float(self.heading_change - tr[i, 4])
+
+    def lap_complete(self, x: float, y: float, yaw: float | None = None) -> bool:
+        """Back on the trail after a clockwise lap (room boundary: wall on the left, turning right)."""
+        hit = self.lap_closed(x, y, self._last[2] if yaw is None and self._last else (yaw or 0.0))
+        return hit is not None and hit[1] < 0.0
 
     def step(
         self,
@@ -158,13 +185,24 @@ class WallFollower:
         if self._t0 is None:
             self._t0 = stamp
             self.state = "seeking"
-        self._odometry(x, y, yaw)
-        if self.lap_complete(x, y):
-            self._end(
-                f"lap complete: {self.travelled:.1f} m, turned {math.degrees(self.heading_change):.0f}°",
-                failed=False,
-            )
-            return None, self.status()
+        trail = self.state in ("following", "turning") and self._after_turn != "seeking"
+        self._odometry(x, y, yaw, on_trail=trail)
+        hit = self.lap_closed(x, y, yaw)
+        if hit is not None:
+            i, net = hit
+            self.lap_start = self._trail[i][:2]
+            lap_len = self.travelled - self._trail[i][3]
+            if net < 0.0:
+                self._end(f"lap complete: {lap_len:.1f} m, turned {math.degrees(net):.0f}°", failed=False)
+                return None, self.status()
+            # Counter-clockwise lap: round an obstacle (an island), not the room. Leave it (ours).
+            self.islands += 1
+            if self.islands > p.max_islands:
+                self._end(f"only islands found ({self.islands} counter-clockwise laps)", failed=False)
+                return None, self.status()
+            self._reset_trail()
+            self._turn_heading = float(wrap_angle(yaw - math.pi / 2))
+            self.state, self._after_turn = "turning", "seeking"
         if stamp - self._t0 > p.time_limit:
             self._end(f"time limit {p.time_limit:.0f} s", failed=True)
             return None, self.status()
@@ -183,14 +221,9 @@ class WallFollower:
             err = float(wrap_angle(self._turn_heading - yaw))
             if abs(err) > p.turn_tolerance:
                 return VelocityRequest(ax, ay, heading=self._turn_heading, altitude=p.altitude), self.status()
-            self.state = "following"
+            self.state, self._after_turn = self._after_turn, "following"
         if self.state == "seeking":
-            if not (left or front):
-                self.action = GO_STRAIGHT
-                return VelocityRequest(
-                    p.forward_speed + ax, ay, yaw_rate=0.0, altitude=p.altitude
-                ), self.status()
-            if not front and not (left and abs(r2 - r1) < p.lap_start_tolerance):
+            if not front and not (left and abs(r2 - r1) < p.seek_parallel_tolerance):
                 self.action = GO_STRAIGHT  # a left "wall" that is not a wall along us (e.g. a far corner)
                 req = VelocityRequest(p.forward_speed + ax, ay, yaw_rate=0.0, altitude=p.altitude)
                 return req, self.status()
@@ -210,12 +243,11 @@ class WallFollower:
                 self._arc_start = self.heading_change_total
             if self.heading_change_total - self._arc_start > 2.0 * math.pi:
                 self.state, self._arc_start = "seeking", None  # a full circle and no wall: open space
+                self._reset_trail()
             return VelocityRequest(p.lost_wall_speed + ax, ay, yaw_rate=w, altitude=p.altitude), self.status()
         self._arc_start = None
         wz = max(-p.turn_rate, min(p.turn_rate, p.k_yaw * (r2 - r1)))  # eq. 3.44
         vy = max(-p.max_side_speed, min(p.max_side_speed, p.k_distance * (d_left - p.wall_distance))) + ay
-        if self.lap_start is None and abs(d_left - p.wall_distance) < p.lap_start_tolerance and abs(wz) < 0.1:
-            self.lap_start = (x, y)  # the lap starts once it follows a wall, settled at wall_distance
         return VelocityRequest(p.forward_speed + ax, vy, yaw_rate=wz, altitude=p.altitude), self.status()
 
     def status(self) -> ReactiveStatus:
@@ -228,6 +260,7 @@ class WallFollower:
                 "travelled_m": round(self.travelled, 2),
                 "heading_change_deg": round(math.degrees(self.heading_change), 1),
                 "turns": self.turns,
+                "islands": self.islands,
                 "action": self.action,
             },
             target=self.lap_start,

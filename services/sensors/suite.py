@@ -21,6 +21,23 @@ from services.sensors.sonar import Sonar, SonarReading
 from services.sensors.uwb import Uwb, UwbReading, anchor_table
 
 SENSORS = ("imu", "scan", "sonar", "uwb")
+QUATERNION_TOLERANCE = 1e-3  # |‖q‖ − 1| above this is not a rotation: the truth sample is refused
+
+
+def check_truth(position: np.ndarray, quaternion: np.ndarray, tol: float = QUATERNION_TOLERANCE) -> None:
+    """Raise ValueError unless position is 3 finite metres and quaternion (x, y, z, w) is unit within tol.
+
+    The codec already refuses NaN and inf; what it cannot know is that the quaternion is a rotation.
+    """
+    p = np.asarray(position, dtype=float)
+    q = np.asarray(quaternion, dtype=float)
+    if p.shape != (3,) or not np.isfinite(p).all():
+        raise ValueError(f"position: expected 3 finite values, got {p!r}")
+    if q.shape != (4,) or not np.isfinite(q).all():
+        raise ValueError(f"orientation: expected 4 finite values, got {q!r}")
+    n = float(np.linalg.norm(q))
+    if abs(n - 1.0) > tol:
+        raise ValueError(f"orientation: quaternion norm {n:.6g} is not 1 (tolerance {tol})")
 
 
 class SensorSuite:

@@ -26,6 +26,11 @@ class CollisionEvent:
     what: str
     speed: float
 
+    @property
+    def other(self) -> str:
+        """What was hit: the name of the Collision message's field for `what`."""
+        return self.what
+
 
 class ContactTracker:
     """Turns per-step contact sets into one event per contact (see the module docstring)."""

@@ -97,10 +97,11 @@ def _step_kernel(armed, cmd, pos, q, v, w, v_prev, P, S, R, clearance):
     """Steps 2-4 of the module docstring: controller, mixer, rotor lag, drag -> world force and torque; and
     whether the vehicle is near enough to a solid or the floor for contacts to be possible.
 
-    cmd (vx, vy, vz, yaw_rate); pos, q: position and quaternion (x, y, z, w); v, w: world velocity and angular
-    velocity; v_prev: the velocity one step before (the acceleration is (v - v_prev) / dt). P: packed
-    parameters (layout _P_*), S: state (layout _S_*, updated in place), R: (3, 3) scratch for the rotation,
-    clearance: (ny, nx) distance (m) from each cell centre to the nearest solid footprint.
+    cmd (vx, vy, vz, yaw_rate, world): world 0.0 = heading frame, 1.0 = world frame. pos, q: position and
+    quaternion (x, y, z, w); v, w: world velocity and angular velocity; v_prev: the velocity one step
+    before (the acceleration is (v - v_prev) / dt). P: packed parameters (layout _P_*), S: state (layout
+    _S_*, updated in place), R: (3, 3) scratch for the rotation, clearance: (ny, nx) distance (m) from
+    each cell centre to the nearest solid footprint.
     Returns (fx, fy, fz, mx, my, mz, near): world frame, N and N m; near is False only when no contact can
     happen in this step.
     """
@@ -121,10 +122,15 @@ def _step_kernel(armed, cmd, pos, q, v, w, v_prev, P, S, R, clearance):
     fmax, L, km = 0.25 * vp[11], vp[12], vp[13]
 
     if armed:
+        cvx, cvy = cmd[0], cmd[1]
+        if cmd[4] != 0.0:  # a world-frame command: into the heading frame, at this step's yaw
+            yaw = math.atan2(R[1, 0], R[0, 0])
+            cy, sy = math.cos(yaw), math.sin(yaw)
+            cvx, cvy = cy * cmd[0] + sy * cmd[1], -sy * cmd[0] + cy * cmd[1]
         t, tx, ty, tz = cascaded_pid(
             dt,
-            cmd[0],
-            cmd[1],
+            cvx,
+            cvy,
             cmd[2],
             cmd[3],
             R,
@@ -179,7 +185,7 @@ def _step_kernel(armed, cmd, pos, q, v, w, v_prev, P, S, R, clearance):
     )
 
 
-_ZERO_CMD = (0.0, 0.0, 0.0, 0.0)
+_ZERO_CMD = (0.0, 0.0, 0.0, 0.0, 0.0)
 _REST_SPEED = 1e-3  # m/s and rad/s: below this, disarmed on the floor, the vehicle is parked (not stepped)
 _WORLD_FRAME = pb.WORLD_FRAME
 
@@ -261,7 +267,7 @@ class Simulation:
         self.tracker = ContactTracker(p.separation_time, p.landing_speed)
         self._steps = 0
         self._armed = False
-        self._cmd = (0.0, 0.0, 0.0, 0.0)
+        self._cmd = _ZERO_CMD
         self._cmd_time = -math.inf  # sim time of the last accepted command
         self._in_failsafe = True
         self._parked = False
@@ -435,15 +441,21 @@ class Simulation:
             self._sp[:] = 0.0
         self._armed = armed
 
-    def set_command(self, vx: float, vy: float, vz: float, yaw_rate: float) -> bool:
+    def set_command(self, vx: float, vy: float, vz: float, yaw_rate: float, frame: str = "body") -> bool:
         """A velocity command (hector's cmd_vel): vx, vy (m/s) in the heading frame (x along the nose
         projected on the horizontal plane, y left), vz (m/s) up, yaw_rate (rad/s) counter-clockwise.
+        frame "body" (the default; VelocityCommand's header.frame) is that heading frame; "world" takes vx,
+        vy in the world frame (ENU), turned into the heading frame at each step's yaw. Another frame is
+        rejected.
 
         A command with a NaN or infinite value is rejected (returns False, counted in 'cmd_rejected'; the
         previous command stays in force and the failsafe timer keeps running). An over-limit command is
         clamped (horizontal speed to max_vxy keeping its direction, vz to max_vz, yaw_rate to max_yaw_rate),
         counted in 'cmd_clamped' and accepted. Returns True when accepted.
         """
+        if frame not in ("body", "world"):
+            self._counters["cmd_rejected"] += 1
+            return False
         try:
             v = [float(vx), float(vy), float(vz), float(yaw_rate)]
         except (TypeError, ValueError):
@@ -467,7 +479,7 @@ class Simulation:
         if clamped:
             self._counters["cmd_clamped"] += 1
         self._counters["cmd_accepted"] += 1
-        self._cmd = (v[0], v[1], v[2], v[3])
+        self._cmd = (v[0], v[1], v[2], v[3], 1.0 if frame == "world" else 0.0)
         self._cmd_time = self._steps * self.dt
         self._in_failsafe = False
         return True
@@ -535,8 +547,15 @@ class Simulation:
             if new:
                 self._events.extend(new)
                 self._counters["collisions"] += len(new)
-            if not self._armed and "floor" in touching and self._can_park:
-                self._park_if_at_rest()
+            if "floor" in touching:
+                if self._armed:
+                    # on the ground the rates and the horizontal velocity cannot follow their setpoints:
+                    # hold those integrators at zero (as autopilots do while landed), so no wind-up kicks the
+                    # take-off
+                    self._integ[0] = self._integ[1] = 0.0
+                    self._integ[3] = self._integ[4] = self._integ[5] = 0.0
+                elif self._can_park:
+                    self._park_if_at_rest()
 
     def _park_if_at_rest(self) -> None:
         """Disarmed, rotors stopped, on the floor and still: stop stepping pybullet until armed. Exact (a body

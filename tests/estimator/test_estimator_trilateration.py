@@ -45,7 +45,8 @@ def test_covariance_matches_monte_carlo(weight_power):
     fix0 = trilaterate(ANCHORS, _ranges(p), sigma0=0.1, weight_power=weight_power, z_fixed=0.5)
     for _ in range(1500):
         r = _ranges(p) + rng.normal(0, 0.1, len(ANCHORS))
-        f = trilaterate(ANCHORS, r, sigma0=0.1, weight_power=weight_power, z_fixed=0.5, residual_prob=0.999999)
+        f = trilaterate(ANCHORS, r, sigma0=0.1, weight_power=weight_power, z_fixed=0.5,
+                        residual_prob=0.999999)
         sols.append(f.position[:2])
     emp = np.cov(np.array(sols).T)
     # the sandwich covariance is right for any weights: each variance within 15 % (1500 draws: ~4 % std)

@@ -35,7 +35,8 @@ def test_slam_log_cli_writes_poses_and_map(tmp_path):
         pytest.skip("intel-lab data not present")
     from quadscout.slam_log import main
 
-    lines = [ln for ln in open(f"{DATA}/intel-lab-first5505.clf") if ln.startswith("FLASER")][:60]
+    with open(f"{DATA}/intel-lab-first5505.clf") as fh:
+        lines = [ln for ln in fh if ln.startswith("FLASER")][:60]
     log = tmp_path / "short.clf"
     log.write_text("".join(lines))
     out = tmp_path / "poses.tsv"

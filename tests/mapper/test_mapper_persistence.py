@@ -49,7 +49,8 @@ def test_map_server_round_trip(tmp_path, room, hokuyo_angles):
     drive(m, room, hokuyo_angles, path(10))
     spec, occ = m.occupancy()
     yaml_path = save_map_server(str(tmp_path / "map.pgm"), spec, occ)
-    text = open(yaml_path).read()
+    with open(yaml_path) as fh:
+        text = fh.read()
     assert (
         "image: map.pgm" in text
         and "resolution: 0.05" in text

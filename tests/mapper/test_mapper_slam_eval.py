@@ -51,8 +51,7 @@ def test_error_is_invariant_to_a_global_transform():
 def test_known_errors():
     t = np.array([0.0, 1.0, 2.0])
     est = np.array([[0.0, 0.0, 0.0], [1.1, 0.0, 0.0], [1.0, 0.0, math.radians(2.0)]])
-    # reference: 1 m straight ahead, then no motion; estimate is 0.1 m long, then turns 2 deg and moves 0.1 m
-    # back
+    # reference: 1 m straight ahead, then no motion; estimate: 0.1 m too long, then turns 2 deg, 0.1 m back
     rel = np.array(
         [
             [0.0, 1.0, 1.0, 0.0, 0, 0, 0, 0.0],

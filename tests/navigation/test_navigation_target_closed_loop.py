@@ -111,8 +111,9 @@ def reachable_free(spec: GridSpec, walls: np.ndarray, start: tuple[float, float]
     return labels == labels[int(iy), int(ix)]
 
 
-def run(kind: str, algorithm: str, params, max_goals: int = 200) -> dict:
-    spec, walls, start = floor_plan(kind)
+def run(kind: str, algorithm: str, params, start=None, max_goals: int = 200) -> dict:
+    spec, walls, default_start = floor_plan(kind)
+    start = default_start if start is None else start
     wall_dist = ndimage.distance_transform_edt(~walls) * RES
     sensor = PerfectSensor(spec, walls)
     nav = make_navigator(algorithm, params)
@@ -167,11 +168,37 @@ def run(kind: str, algorithm: str, params, max_goals: int = 200) -> dict:
     }
 
 
-@pytest.mark.timeout(120)
-@pytest.mark.parametrize("kind", ["rooms", "offices"])
-@pytest.mark.parametrize("algorithm,params", [("target", TargetParams()), ("frontier", FrontierParams())])
-def test_closed_loop_explores_and_finishes(kind, algorithm, params):
-    r = run(kind, algorithm, params)
+ALGORITHMS = [("target", TargetParams()), ("frontier", FrontierParams())]
+OTHER_STARTS = [
+    ("rooms", (12.0, 3.0)),
+    ("rooms", (22.5, 1.0)),
+    ("offices", (2.0, 2.0)),
+    ("offices", (15.0, 14.0)),
+]
+
+
+def check(r: dict) -> None:
     assert r["done"], r
     assert r["coverage"] >= 0.95, r
-    assert r["min_clearance"] >= 0.25, r
+    assert r["min_clearance"] >= 0.3, r  # never closer than 0.3 m to a wall
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("kind", ["rooms", "offices"])
+@pytest.mark.parametrize("algorithm,params", ALGORITHMS)
+def test_closed_loop_explores_and_finishes(kind, algorithm, params):
+    check(run(kind, algorithm, params))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("kind,start", OTHER_STARTS)
+@pytest.mark.parametrize("algorithm,params", ALGORITHMS)
+def test_closed_loop_from_other_starts(kind, start, algorithm, params):
+    check(run(kind, algorithm, params, start))
+
+
+def test_enclosed_start_is_done_at_once():
+    # a room without a door: what is reachable is seen from the start, nothing to visit
+    r = run("offices", "target", TargetParams(), start=(25.0, 3.0))
+    assert r["done"] and r["coverage"] == 1.0 and r["travelled"] == 0.0

@@ -99,36 +99,49 @@ def test_seeking_flies_straight_until_a_wall():
     assert st.state == "turning"
 
 
-def test_lap_completion_rule():
-    p = WallParams(lap_min_distance=8.0, lap_radius=1.0, lap_min_heading_change=300.0)
-    wf = WallFollower(p)
-    wf.lap_start = (0.0, 0.0)
-    wf._last = (0.0, 0.0, 0.0)
-    # Walk a 4 m x 4 m square clockwise (as a left-wall follower goes round a room), in small steps.
-    corners = [(0, 0), (4, 0), (4, -4), (0, -4), (0, 0)]
-    yaw = 0.0
+def walk_square(wf, corners, steps=40):
+    """Feed odometry along a closed polygon, facing along each side; returns the first (leg, s) where done."""
     done_at = None
-    for k in range(4):
+    for k in range(len(corners) - 1):
         (ax, ay), (bx, by) = corners[k], corners[k + 1]
         yaw = math.atan2(by - ay, bx - ax)
-        for s in np.linspace(0, 1, 41)[1:]:
+        for s in np.linspace(0, 1, steps + 1)[1:]:
             x, y = ax + s * (bx - ax), ay + s * (by - ay)
             wf._odometry(x, y, yaw)
-            if done_at is None and wf.lap_complete(x, y):
+            if done_at is None and wf.lap_complete(x, y, yaw):
                 done_at = (k, s)
+    return done_at
+
+
+def test_lap_completion_rule():
+    wf = WallFollower(WallParams(lap_min_distance=8.0, lap_radius=1.0, lap_min_heading_change=300.0))
+    wf._odometry(0.0, 0.0, 0.0)
+    # A 4 m x 4 m square clockwise (as a left-wall follower goes round a room).
+    done_at = walk_square(wf, [(0, 0), (4, 0), (4, -4), (0, -4), (0, 0)])
     assert wf.heading_change == pytest.approx(-math.radians(270))  # 3 turns seen from the first leg's heading
     assert done_at is None  # 270° net turn: not yet a lap
     wf._odometry(0.0, 0.0, 0.0)  # the fourth turn, back on the start heading
-    assert wf.lap_complete(0.0, 0.0)
-    assert not wf.lap_complete(3.0, 0.0)  # not back at the start
+    assert wf.lap_complete(0.0, 0.0, 0.0)
+    assert wf.lap_complete(3.0, 0.0, 0.0)  # anywhere back on its own trail, facing the same way
+    assert not wf.lap_complete(3.0, 0.0, math.pi)  # on the trail but the other way round
+    assert not wf.lap_complete(2.0, -2.0, 0.0)  # off the trail
+
+
+def test_counter_clockwise_lap_is_an_island_not_the_room():
+    wf = WallFollower()
+    wf._odometry(0.0, 0.0, 0.0)
+    walk_square(wf, [(0, 0), (4, 0), (4, 4), (0, 4), (0, 0)])
+    wf._odometry(0.0, 0.0, 0.0)
+    hit = wf.lap_closed(0.0, 0.0, 0.0)
+    assert hit is not None and hit[1] == pytest.approx(2 * math.pi)
+    assert not wf.lap_complete(0.0, 0.0, 0.0)
 
 
 def test_near_start_early_is_not_a_lap():
     wf = WallFollower()
-    wf.lap_start = (0.0, 0.0)
-    wf._last = (0.0, 0.0, 0.0)
+    wf._odometry(0.0, 0.0, 0.0)
     wf._odometry(0.5, 0.0, 0.0)
-    assert not wf.lap_complete(0.5, 0.0)
+    assert not wf.lap_complete(0.5, 0.0, 0.0)
 
 
 def test_open_space_arc_returns_to_seeking():

@@ -37,3 +37,16 @@ def test_two_rooms_through_a_door():
     assert min_clear > VEHICLE_RADIUS + 0.1
     assert (traj[:, 0] > 9.0).any() and (traj[:, 0] < 7.0).any()
     assert np.isfinite(traj).all()
+
+
+def test_island_is_left_and_the_room_lapped():
+    # It starts beside a box (the box on its left): a counter-clockwise lap round the box, then it turns
+    # away, finds the outer wall and laps the room.
+    walls = polygon((0, 0), (14, 0), (14, 10), (0, 10)) + polygon((5, 4), (7, 4), (7, 6), (5, 6))
+    nav = WallFollower()
+    traj, st, min_clear = fly_reactive(nav, walls, (8.0, 5.0, math.pi / 2), t_max=600.0)
+    assert st.done and not st.failed and "lap complete" in st.reason, st
+    assert st.counts["islands"] == 1
+    assert min_clear > VEHICLE_RADIUS + 0.1
+    x, y = traj[:, 0], traj[:, 1]
+    assert x.min() < 1.6 and x.max() > 12.4 and y.min() < 1.6 and y.max() > 8.4

@@ -29,7 +29,7 @@ def test_flying_into_a_wall_is_one_event(make_room):
         ev = sim.pop_collisions()
         assert len(ev) == 1, ev
         e = ev[0]
-        assert e.what == "wall 1"
+        assert e.what == "wall 1" and e.other == "wall 1"
         assert e.contact_point[0] == pytest.approx(4.9, abs=0.02)
         assert 4.5 < e.position[0] < 4.7
         assert 0.8 < e.speed < 1.2

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pybullet as pb
 import pytest
 
 from common.geometry import GRAVITY, quat_to_rpy
@@ -100,6 +101,19 @@ def test_command_is_in_heading_frame(make_room):
         assert abs(v[1] - 1.0) < 0.03 and abs(v[0]) < 0.03, v
 
 
+def test_world_frame_command(make_room):
+    """frame="world": vx, vy are ENU whatever the heading, also while turning."""
+    with Simulation(make_room(half=20.0), start_pose=(0.0, -15.0, 2.0)) as sim:
+        take_off(sim)
+        t_end = sim.time + 8.0
+        while sim.time < t_end:
+            assert sim.set_command(0.0, 1.0, 0.0, 0.3, frame="world")
+            sim.step_until(sim.time + 0.05)
+        v = sim.truth().velocity
+        assert abs(v[1] - 1.0) < 0.05 and abs(v[0]) < 0.05, v
+        assert sim.set_command(0.0, 0.0, 0.0, 0.0, frame="map") is False
+
+
 def test_yaw_rate_turns(make_room):
     with Simulation(make_room()) as sim:
         take_off(sim)
@@ -172,12 +186,21 @@ def test_bad_start_index_is_named(make_room):
 
 def test_two_simulations_are_independent(make_room):
     """Each Simulation has its own DIRECT client: flying one does not move the other."""
-    with Simulation(make_room()) as a, Simulation(make_room()) as b:
-        a.arm(True)
-        fly(a, (0.0, 0.0, 0.5, 0.0), 1.0)
-        b.step_until(1.0)
-        assert a.truth().position[2] > 0.4
-        assert b.truth().position[2] < 0.11
+    other = pb.connect(pb.DIRECT)  # a client that is not ours, taken first (it gets the lowest id)
+    try:
+        with Simulation(make_room()) as a, Simulation(make_room()) as b:
+            assert len({other, a._cid, b._cid}) == 3
+            a.arm(True)
+            fly(a, (0.0, 0.0, 0.5, 0.0), 1.0)
+            b.step_until(1.0)
+            assert a.truth().position[2] > 0.4
+            assert b.truth().position[2] < 0.11
+            b.arm(True)
+            fly(b, (0.0, 0.0, 0.8, 0.0), 1.0)
+            assert b.truth().position[2] > 0.6
+            assert pb.getNumBodies(physicsClientId=other) == 0
+    finally:
+        pb.disconnect(physicsClientId=other)
 
 
 def test_idle_on_the_floor_is_parked_and_exact(make_room):
@@ -198,3 +221,17 @@ def test_idle_on_the_floor_is_parked_and_exact(make_room):
         a, b = idle.truth(), fresh.truth()
         assert a.position == pytest.approx(b.position, abs=1e-6)
         assert a.position[2] > 0.8
+
+
+def test_commands_on_the_ground_do_not_wind_up(make_room):
+    """Armed on the floor with a small vx and a yaw rate the vehicle cannot follow (friction): after take-off
+    it flies level, not kicked by integrators wound up on the ground."""
+    with Simulation(make_room()) as sim:
+        sim.arm(True)
+        fly(sim, (0.2, 0.0, -0.2, 0.3), 5.0)
+        rec = []
+        fly(sim, (0.0, 0.0, 0.5, 0.0), 2.0, rec)
+        tilt = max(max(abs(quat_to_rpy(t.orientation)[0]), abs(quat_to_rpy(t.orientation)[1])) for t in rec)
+        assert tilt < 0.05
+        assert max(abs(t.angular_rate[2]) for t in rec) < 0.1
+        assert sim.pop_collisions() == []

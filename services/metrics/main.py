@@ -1,0 +1,282 @@
+"""The metrics service: measures the run against ground truth and writes the run folder (docs/metrics.md).
+
+Reads sim/truth, sim/collision, map/grid, state/pose, slam/pose and mission/status into a MetricsAccumulator;
+publishes live values on metrics/summary every `summary_period` of sim time. When mission/status says the
+mission has ended — or, failing that, when the service shuts down — it writes, once, the run folder
+`out_dir`: the figures and the final map first, report.json last. Every file is written to a temporary name
+and renamed, so a reader (or a kill -9) never leaves half a file; a complete report.json means the folder is
+complete.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import logging
+import math
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common import keys as K  # noqa: N812 (the runtime's convention)
+from common import messages as M  # noqa: N812
+from common.grids import GridSpec
+from common.node import Node, run_service
+from common.world import load_world
+from quadscout import figures
+from services.metrics.accumulator import MetricsAccumulator, TruthGrids, _json_safe
+from services.metrics.params import MetricsParams
+
+log = logging.getLogger("quadscout.metrics")
+
+REPORT = "report.json"
+FIGURES = ("trajectory.png", "heatmap.png", "coverage.png")
+MAP_BASENAME = "map"  # map.pgm + map.yaml (ROS map_server)
+VERSIONED = ("numpy", "scipy", "pybullet", "eclipse-zenoh", "msgpack", "matplotlib", "numba")
+
+
+def yaw_of(q: np.ndarray) -> float:
+    """Yaw (rad) of a quaternion (x, y, z, w): the z-rotation of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    x, y, z, w = (float(v) for v in q)
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def grid_spec(msg: M.OccupancyGrid) -> GridSpec:
+    h, w = msg.data.shape
+    return GridSpec(float(msg.origin_x), float(msg.origin_y), float(msg.resolution), int(w), int(h))
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for dist in VERSIONED:
+        try:
+            out[dist] = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    """JSON to a temporary file in the same folder, fsync, rename: the old file or the new one, never half."""
+    text = json.dumps(obj, indent=1, allow_nan=False)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "w") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+class MetricsService:
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.params: MetricsParams = node.cfg.service("metrics")
+        st = node.cfg.stack
+        self.world = load_world(st.map)
+        if not 0 <= st.start < len(self.world.starts):
+            raise ValueError(f"stack.start {st.start}: {self.world.name} has only "
+                             f"{len(self.world.starts)} start poses")
+        start = self.world.starts[st.start]
+        self.truth = TruthGrids.from_world(self.world, (start.x, start.y), self.params)
+        self.acc = MetricsAccumulator(self.truth, self.params)
+        self.out_dir = Path(self.params.out_dir).resolve() if self.params.out_dir else None
+        self.written: str | None = None  # why the report was written ("mission ended", "shutdown")
+        self._grid: M.OccupancyGrid | None = None  # the newest map/grid
+        self._grid_fed = True  # whether the newest grid has gone into the accumulator
+        self._grid_fed_stamp = -math.inf
+        self._first_truth: float | None = None
+        self._last_truth: float | None = None
+        self._wall_first: float | None = None
+        self._wall_last: float | None = None
+        self._wall_start = time.monotonic()
+        for name in ("truth", "collisions", "maps", "maps_evaluated", "estimates", "slam_poses",
+                     "mission_status"):
+            node.counters[name] = 0
+        node.counters["map_ms"] = 0.0
+        node.counters["report_written"] = 0
+        if self.out_dir is not None:
+            log.info("metrics: the run folder is %s", self.out_dir)
+
+    # ----- inputs -----
+    def on_truth(self, msg: M.Truth) -> None:
+        t = msg.header.stamp
+        now = time.monotonic()
+        if self._first_truth is None:
+            self._first_truth, self._wall_first = t, now
+        self._last_truth, self._wall_last = t, now
+        self.acc.on_truth(t, msg.position, yaw_of(msg.orientation))
+        self.node.counters["truth"] += 1
+
+    def on_collision(self, msg: M.Collision) -> None:
+        self.acc.on_collision(msg.header.stamp, msg.position, msg.other)
+        self.node.counters["collisions"] += 1
+
+    def on_grid(self, msg: M.OccupancyGrid) -> None:
+        self._grid, self._grid_fed = msg, False
+        self.node.counters["maps"] += 1
+        if msg.header.stamp - self._grid_fed_stamp >= self.params.map_period:
+            self._feed_grid()
+
+    def _feed_grid(self) -> None:
+        """Coverage of the newest grid (14–23 ms for a large map: hence the map_period throttle)."""
+        msg = self._grid
+        if msg is None or self._grid_fed:
+            return
+        t0 = time.perf_counter()
+        self.acc.on_map(grid_spec(msg), msg.data, msg.header.stamp)
+        self.node.counters["map_ms"] = round((time.perf_counter() - t0) * 1e3, 3)
+        self.node.counters["maps_evaluated"] += 1
+        self._grid_fed, self._grid_fed_stamp = True, msg.header.stamp
+
+    def on_pose(self, msg: M.PoseEstimate) -> None:
+        self.acc.on_estimate(msg.header.stamp, msg.position, msg.yaw)
+        self.node.counters["estimates"] += 1
+
+    def on_slam_pose(self, msg: M.SlamPose) -> None:
+        self.acc.on_slam_pose(msg.header.stamp, (msg.x, msg.y), msg.yaw)
+        self.node.counters["slam_poses"] += 1
+
+    def on_mission_status(self, msg: M.MissionStatus) -> None:
+        self.acc.on_mission_status(msg.header.stamp, msg.phase, msg.reason or None,
+                                   msg.success if msg.ended else None)
+        self.node.counters["mission_status"] += 1
+        if msg.ended and self.written is None:
+            log.info("metrics: the mission has ended at t=%.3f (%s): writing the report",
+                     msg.header.stamp, msg.reason or msg.phase)
+            self.finish("mission ended")
+
+    def on_tick(self, stamp: float) -> None:
+        if not self._grid_fed and stamp - self._grid_fed_stamp >= self.params.map_period:
+            self._feed_grid()
+        values = dict(self.acc.live_values())
+        values["report_written"] = self.written is not None
+        self.node.publish(K.METRICS_SUMMARY, M.MetricsReport(self.node.header(), _json_safe_scalars(values)))
+
+    def on_shutdown(self) -> None:
+        if self.written is None:
+            self.finish("shutdown")
+
+    # ----- the run folder -----
+    def run_info(self, why: str) -> dict:
+        st = self.node.cfg.stack
+        wall = (self._wall_last - self._wall_first) if self._wall_first is not None else 0.0
+        sim = (self._last_truth - self._first_truth) if self._first_truth is not None else 0.0
+        late = self._first_truth is not None and self._first_truth > self.params.late_join
+        return {
+            "written_on": why,
+            "complete": not late and self._first_truth is not None,
+            "map": self.world.name,
+            "map_path": self.world.path,
+            "start": st.start,
+            "seed": st.seed,
+            "vehicle": st.vehicle,
+            "first_truth_stamp": self._first_truth,
+            "last_truth_stamp": self._last_truth,
+            "sim_time_s": sim,
+            "wall_time_s": wall,  # from the first truth sample to the last, as this service saw them
+            "real_time_factor": sim / wall if wall > 0 else None,
+            "service_uptime_s": time.monotonic() - self._wall_start,
+            "pid": os.getpid(),
+            "versions": versions(),
+            "counters": {k: v for k, v in self.node.counters.items() if isinstance(v, int | float | str)},
+        }
+
+    def finish(self, why: str) -> None:
+        """Write the run folder once (idempotent): figures and map first, report.json last, each atomic."""
+        if self.written is not None:
+            return
+        self.written = why
+        self.node.counters["report_written"] = 1
+        self._feed_grid()  # the final map counts, throttled or not
+        if self.out_dir is None:
+            return
+        out = self.out_dir
+        report_path = out / REPORT
+        info = self.run_info(why)
+        if not info["complete"] and report_path.exists():
+            log.warning("metrics: joined mid-run (first truth at t=%s); keeping the report already in %s",
+                        self._first_truth, out)
+            return
+        t0 = time.monotonic()
+        out.mkdir(parents=True, exist_ok=True)
+        rep = self.acc.report()
+        files, errors = self._write_figures(out, rep)
+        last = self._grid
+        if last is not None:
+            try:
+                from services.mapper.persistence import save_map_server
+
+                pgm = str(out / f"{MAP_BASENAME}.pgm")
+                save_map_server(pgm, grid_spec(last), np.asarray(last.data, np.int8))
+                files += [f"{MAP_BASENAME}.pgm", f"{MAP_BASENAME}.yaml"]
+            except Exception as e:  # a failed export must not cost the report
+                errors["map"] = f"{type(e).__name__}: {e}"
+        info["files"] = [*files, REPORT]
+        info["errors"] = errors
+        info["write_s"] = time.monotonic() - t0
+        rep["run"] = info
+        rep["config"] = self.node.cfg.to_dict()
+        write_json_atomic(report_path, _json_safe(rep))
+        log.info("metrics: wrote %s (%s; %d files, %.2f s)%s", report_path, why, len(info["files"]),
+                 info["write_s"], f"; errors: {errors}" if errors else "")
+
+    def _write_figures(self, out: Path, rep: dict) -> tuple[list[str], dict[str, str]]:
+        files: list[str] = []
+        errors: dict[str, str] = {}
+        t, xy = self.acc.mission_trajectory()
+        stops = [(s["x"], s["y"]) for s in rep.get("stops", [])]
+        last = self.acc.last_map
+        if last is not None:
+            spec, occ, _ = last
+            map_title = None
+        else:  # no map arrived: draw over the ground truth instead, and say so
+            spec, occ = self.truth.spec, np.where(self.truth.occupied, 100, 0).astype(np.int8)
+            map_title = f"trajectory over the ground truth (no map) ({len(stops)} stops)"
+        curve = rep["coverage"]["curve"]
+        jobs = {
+            "trajectory.png": lambda p: figures.trajectory_png(p, occ, spec, xy, stops, title=map_title),
+            "heatmap.png": lambda p: figures.heatmap_png(
+                p, xy, self.truth.bounds, self.params.entropy_bin_size, stamps=t,
+                obstacles=(self.truth.spec, self.truth.occupied)),
+            "coverage.png": lambda p: figures.coverage_png(
+                p, curve["time_s"], curve["coverage"], curve["distance_m"], self.params.coverage_thresholds),
+        }
+        for name, job in jobs.items():
+            try:
+                job(out / name)
+                files.append(name)
+            except Exception as e:  # one broken figure must not cost the others or the report
+                errors[name] = f"{type(e).__name__}: {e}"
+                log.exception("metrics: %s failed", name)
+        return files, errors
+
+
+def _json_safe_scalars(values: dict) -> dict:
+    """MetricsReport.values must be finite scalars: drop what is not (NaN before take-off, say)."""
+    out = {}
+    for k, v in values.items():
+        if isinstance(v, bool | int | str):
+            out[k] = v
+        elif isinstance(v, float | np.floating) and math.isfinite(float(v)):
+            out[k] = float(v)
+    return out
+
+
+def setup(node: Node) -> MetricsService:
+    svc = MetricsService(node)
+    node.subscribe(K.SIM_TRUTH, svc.on_truth)
+    node.subscribe(K.SIM_COLLISION, svc.on_collision)
+    node.subscribe(K.MAP_GRID, svc.on_grid, queue="latest", latched=True)
+    node.subscribe(K.STATE_POSE, svc.on_pose)
+    node.subscribe(K.SLAM_POSE, svc.on_slam_pose)
+    node.subscribe(K.MISSION_STATUS, svc.on_mission_status)
+    node.timer(svc.params.summary_period, svc.on_tick)
+    return svc
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service("metrics", setup, argv)

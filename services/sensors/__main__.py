@@ -1,0 +1,5 @@
+import sys
+
+from services.sensors.main import main
+
+sys.exit(main())

@@ -1,0 +1,133 @@
+"""The sim service: owns sim time; steps the vehicle as far as the stack's progress allows.
+
+Reads cmd/vel and cmd/arm (from flight; a feedback edge, so a command stamped t acts at t + lockstep_delay).
+Writes sim/truth at truth_hz, sim/clock at every truth step, sim/collision per contact, and its progress.
+
+Lockstep: the sim tracks every other service of the stack and never runs further ahead of one than its
+allowed lag (`stack.lag`, default `stack.lockstep_delay`). A service that makes no progress for
+`stack.stall_timeout` wall seconds is named; with `stack.on_stall = "go_on"` the sim then goes on without it.
+`stack.rtf` paces sim time against wall time (`max`: as fast as the stack allows).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+import numpy as np
+
+from common import keys as K
+from common import messages as M
+from common.geometry import quat_to_rpy
+from common.node import Node, run_service
+from common.world import load_world
+from services.sim.simulation import Simulation
+
+log = logging.getLogger("quadscout.sim")
+
+
+class SimService:
+    def __init__(self, node: Node) -> None:
+        st = node.cfg.stack
+        self.node = node
+        self.params = node.cfg.service("sim")
+        self.world = load_world(st.map)
+        if len(self.params.start_pose) == 3:
+            start = tuple(self.params.start_pose)
+        else:
+            if not 0 <= st.start < len(self.world.starts):
+                raise ValueError(f"stack.start = {st.start}, but {self.world.name} has {len(self.world.starts)} starts")
+            s = self.world.starts[st.start]
+            start = (s.x, s.y, s.yaw)
+        self.sim = Simulation(self.world, self.params, seed=st.seed, start_pose=start)
+        self.collisions = 0
+        node.subscribe(K.CMD_VEL, self.on_cmd_vel)
+        node.subscribe(K.CMD_ARM, self.on_cmd_arm)
+
+    def on_cmd_vel(self, msg: M.VelocityCommand) -> None:
+        vx, vy = msg.vx, msg.vy
+        if msg.header.frame == "world":  # rotate into the heading frame the autopilot takes
+            yaw = quat_to_rpy(self.sim.truth().orientation)[2]
+            c, s = math.cos(yaw), math.sin(yaw)
+            vx, vy = c * msg.vx + s * msg.vy, -s * msg.vx + c * msg.vy
+        if not self.sim.set_command(vx, vy, msg.vz, msg.yaw_rate):
+            self.node.counters["cmd_rejected"] += 1
+
+    def on_cmd_arm(self, msg: M.ArmCommand) -> None:
+        self.sim.arm(msg.arm)
+
+    def publish_state(self) -> None:
+        tr = self.sim.truth()
+        node = self.node
+        node.now = tr.stamp
+        node.publish(K.SIM_TRUTH, M.Truth(
+            node.header(), np.array(tr.position), np.array(tr.orientation), np.array(tr.velocity),
+            np.array(tr.acceleration), np.array(tr.angular_rate), tr.armed))
+        for ev in self.sim.pop_collisions():
+            self.collisions += 1
+            node.publish(K.SIM_COLLISION, M.Collision(node.header(stamp=ev.stamp), np.array(ev.position),
+                                                      ev.other, float(ev.speed), self.collisions))
+            log.warning("collision #%d with %s at (%.2f, %.2f, %.2f), %.2f m/s", self.collisions, ev.other,
+                        *ev.position, ev.speed)
+
+    def on_shutdown(self) -> None:
+        self.sim.close()
+
+
+def loop(node: Node, svc: SimService) -> None:
+    st = node.cfg.stack
+    others = [s for s in st.services if s != "sim"]
+    for name in others:
+        node.track(name, wait_when_dead=True)
+    missing = node.wait_alive(others, node.cfg.supervisor.start_timeout)
+    if missing:
+        log.warning("starting without %s (not alive)", ", ".join(missing))
+    sim, period = svc.sim, svc.sim.truth_period
+    rtf = st.rtf_value()
+    wall0, sim0 = time.monotonic(), 0.0
+    rate_window = (time.monotonic(), 0.0)
+    achieved = 0.0
+    stalled: dict[str, float] = {}
+
+    svc.publish_state()
+    node.publish(K.SIM_CLOCK, M.Clock(node.header(), 0.0))
+    node.report_progress(sim.time)
+    while not node.stopped:
+        node.pump()
+        t_next = round((round(sim.time / period) + 1) * period, 9)
+        if t_next > node.watermark() + 1e-9:
+            name = node.waiting_on()
+            if name:
+                stalled.setdefault(name, time.monotonic())
+                idle = time.monotonic() - stalled[name]
+                if idle > st.stall_timeout:
+                    log.warning("waiting for %s: no progress for %.0f s at t=%.3f", name, idle, sim.time)
+                    stalled[name] = time.monotonic()
+                    if st.on_stall == "go_on":
+                        log.warning("going on without %s", name)
+                        node.untrack(name)
+            node.wait(0.05)
+            continue
+        stalled.clear()
+        if math.isfinite(rtf):
+            due = wall0 + (t_next - sim0) / rtf
+            ahead = due - time.monotonic()
+            if ahead > 0:
+                node.wait(min(ahead, 0.05))
+                continue
+        node.process_until(sim.time)
+        sim.step_until(t_next)
+        svc.publish_state()
+        now = time.monotonic()
+        if now - rate_window[0] >= 1.0:
+            achieved = (sim.time - rate_window[1]) / (now - rate_window[0])
+            rate_window = (now, sim.time)
+            node.counters["real_time_factor"] = round(achieved, 2)
+            node.counters.update(sim.counters)
+        node.publish(K.SIM_CLOCK, M.Clock(node.header(), achieved))
+        node.report_progress(sim.time)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service("sim", SimService, argv, loop=loop)
