@@ -8,6 +8,7 @@ which queues them for the service's own loop). Decode errors are counted per key
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import threading
@@ -152,10 +153,8 @@ class Bus:
     def close(self) -> None:
         for ent in [self._token, *self._queryables, *self._subscribers, *self._publishers.values()]:
             if ent is not None:
-                try:
+                with contextlib.suppress(zenoh.ZError):
                     ent.undeclare()
-                except zenoh.ZError:
-                    pass
         self._token = None
         self._publishers.clear()
         self._subscribers.clear()

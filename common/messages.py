@@ -252,9 +252,8 @@ def from_dict(cls: type, d: Any, key: str = "?") -> Any:
                 isinstance(k, str) and (_scalar_ok(x) or (isinstance(x, dict) and all(
                     isinstance(k2, str) and _scalar_ok(x2) for k2, x2 in x.items()))) for k, x in v.items()):
                 raise DecodeError(key, tname, name, "expected a map of names to finite scalars (or maps of them)")
-        elif kind == _STRLIST:
-            if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
-                raise DecodeError(key, tname, name, "expected a list of strings")
+        elif kind == _STRLIST and (not isinstance(v, list) or not all(isinstance(x, str) for x in v)):
+            raise DecodeError(key, tname, name, "expected a list of strings")
         kwargs[name] = v
     msg = cls(**kwargs)
     check = getattr(msg, "check", None)

@@ -7,6 +7,7 @@ the configured vehicle (`sensor/scan`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -153,10 +154,8 @@ def cmd_list(args: argparse.Namespace) -> int:
         key, enc = str(sample.key_expr), str(sample.encoding)
         seen[key] = enc
         if key.startswith(k.prefix + K.STATUS_GROUP + "/"):
-            try:
+            with contextlib.suppress(M.DecodeError):
                 beats[key.rsplit("/", 1)[-1]] = M.decode(key, sample.payload.to_bytes(), enc, M.Heartbeat)
-            except M.DecodeError:
-                pass
 
     sub = session.declare_subscriber(k.all_data(), on_sample)
     time.sleep(args.wait)

@@ -9,6 +9,7 @@ the supervisor even when it is killed with SIGKILL.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import logging
 import os
@@ -38,10 +39,8 @@ class StackError(RuntimeError):
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
-    try:
+    with contextlib.suppress(OSError):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:
-        pass
 
 
 @dataclass
@@ -233,10 +232,8 @@ class Supervisor:
                 break
             except subprocess.TimeoutExpired:
                 self.say("supervisor", f"{child.name} still running after {signal.Signals(sig).name}")
-        try:
+        with contextlib.suppress(subprocess.TimeoutExpired):
             proc.wait(timeout=grace)
-        except subprocess.TimeoutExpired:
-            pass
 
     def stop(self) -> None:
         """Stop every service in reverse order, then the router. Safe to call twice."""

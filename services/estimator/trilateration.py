@@ -121,7 +121,8 @@ def _inv_nb(N, max_cond):
         det = N[0, 0] * N[1, 1] - N[0, 1] * N[1, 0]
         if not (tr > 0.0 and det * max_cond > tr * tr):
             return out, False
-        out[0, 0], out[0, 1], out[1, 0], out[1, 1] = N[1, 1] / det, -N[0, 1] / det, -N[1, 0] / det, N[0, 0] / det
+        out[0, 0], out[0, 1] = N[1, 1] / det, -N[0, 1] / det
+        out[1, 0], out[1, 1] = -N[1, 0] / det, N[0, 0] / det
         return out, True
     tr = N[0, 0] + N[1, 1] + N[2, 2]
     c00 = N[1, 1] * N[2, 2] - N[1, 2] * N[2, 1]

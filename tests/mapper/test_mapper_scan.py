@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from services.mapper.mapper import Mapper
+from services.mapper.params import MapperParams
 from services.mapper.scan import project_scan, validate_scan
 
 
@@ -81,3 +82,45 @@ def test_floor_hits_are_dropped():
         np.array([8.0, 3.0]), np.array([0.0, 0.0]), pitch=-math.radians(20), height=0.5, wall_height=2.5
     )
     assert x.size == 1 and x[0] == pytest.approx(3.0 * math.cos(math.radians(20)))
+
+
+def tilted_ranges(room, pose, angles, roll, pitch, height):
+    """Ranges of a tilted LIDAR at `height` over a flat floor in the room: the wall (2D ray cast on the
+    horizontal projection of the beam) or the floor, whichever is nearer."""
+    from common.geometry import rpy_to_matrix
+
+    R = rpy_to_matrix(roll, pitch, 0.0)
+    d = R @ np.vstack([np.cos(angles), np.sin(angles), np.zeros_like(angles)])
+    horiz = np.hypot(d[0], d[1])
+    yaw_h = np.arctan2(d[1], d[0])
+    r_wall = room(pose, yaw_h) / horiz  # the wall is vertical: the beam reaches it after r_h / |d_xy|
+    with np.errstate(divide="ignore"):
+        r_floor = np.where(d[2] < 0, height / -d[2], np.inf)
+    return np.minimum(r_wall, r_floor)
+
+
+def test_tilted_flight_maps_no_floor(room, hokuyo_angles):
+    rng = np.random.default_rng(3)
+    m = Mapper(MapperParams(sensor_offset_z=0.0))  # the ray caster puts the LIDAR at the body origin
+    errs = []
+    for k in range(60):
+        true = np.array([1.0 + 0.1 * k, 1.2 + 0.02 * k, 0.2])
+        roll, pitch = math.radians(rng.uniform(-5, 5)), math.radians(rng.uniform(2, 6))  # nose down
+        r = tilted_ranges(room, true, hokuyo_angles, roll, pitch, 1.0)
+        prior = true + rng.normal(0, [0.03, 0.03, 0.01])
+        est, _ = m.process_scan(r, hokuyo_angles, prior if k else true, roll, pitch, height=1.0)
+        errs.append(math.hypot(est[0] - true[0], est[1] - true[1]))
+    assert np.mean(errs) < 0.03 and max(errs) < 0.06
+    # the floor is seen 10-30 m ahead, so in this 8 m room whenever a beam looks through a door-less corner...
+    # none of it may be in the map as an obstacle: the occupied cells are all within 15 cm of a wall
+    spec, occ = m.occupancy()
+    iy, ix = np.nonzero(occ >= 65)
+    x, y = spec.cell_to_world(ix, iy)
+    from conftest import ROOM_SEGMENTS
+
+    dist = np.full(x.shape, np.inf)
+    for (ax, ay), (bx, by) in ROOM_SEGMENTS:
+        ex, ey = bx - ax, by - ay
+        t = np.clip(((x - ax) * ex + (y - ay) * ey) / (ex * ex + ey * ey), 0, 1)
+        dist = np.minimum(dist, np.hypot(x - ax - t * ex, y - ay - t * ey))
+    assert x.size > 200 and dist.max() < 0.15, dist.max()

@@ -98,3 +98,14 @@ def test_params_validate():
         SimParams(physics_hz=400.0, truth_hz=300.0).validate()
     p = SimParams()
     assert p.physics_hz >= 240 and p.truth_hz >= 100 and p.cmd_timeout == 0.5
+
+
+def test_params_load_from_a_stack_config():
+    from common.config import ConfigError, load_config
+
+    over = ["sim.gains.tilt_max=0.3", "sim.start_pose=[1.0, 2.0, 0.5]"]
+    cfg = load_config(None, over, check_services=False)
+    p = cfg.service("sim")
+    assert isinstance(p, SimParams) and p.gains.tilt_max == 0.3 and tuple(p.start_pose) == (1.0, 2.0, 0.5)
+    with pytest.raises(ConfigError, match="physics_hz"):
+        load_config(None, ["sim.physics_hz=100"], check_services=False).service("sim")

@@ -1,0 +1,222 @@
+"""The metrics service as a real process: the test plays sim, mapper and mission, then reads the run folder."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from common import keys as K  # noqa: N812
+from common import messages as M  # noqa: N812
+from common.bus import zenoh_config
+from common.config import load_config
+from common.geometry import rpy_to_quat
+from common.grids import occupancy_to_classes
+from common.node import Node
+from common.world import load_world
+from services.mapper.persistence import load_map_server
+
+from ..conftest import REPO, free_port
+
+pytestmark = pytest.mark.integration
+
+DT = 0.005
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture
+def stack(tmp_path: Path):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    run_dir = tmp_path / "run"
+    cfg_path = tmp_path / "stack.toml"
+    cfg_path.write_text(
+        "[stack]\nservices = ['sim', 'metrics']\nmap = 'map1'\nstart = 0\nseed = 7\nlockstep = true\n"
+        "lag = { metrics = 1.0 }\n"
+        f"[zenoh]\nconnect = ['{ep}']\nrouter_listen = ['{ep}']\n"
+        f"[metrics]\nout_dir = '{run_dir}'\n")
+    cfg = load_config(cfg_path)
+    router = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=[], listen=[ep]))
+    log = open(tmp_path / "metrics.log", "w")
+    proc = subprocess.Popen([sys.executable, "-m", "services.metrics", "--config", str(cfg_path)], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=log)
+    yield cfg, proc, run_dir, tmp_path / "metrics.log"
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(5.0)
+    log.close()
+    router.close()
+
+
+def flight(t: float, start) -> np.ndarray:
+    """On the floor until 0.5 s, climb to 1 m by 1.5 s, fly 1 m north by 2.5 s, hover, land by 4 s."""
+    z = float(np.interp(t, [0.0, 0.5, 1.5, 3.0, 4.0], [0.0, 0.0, 1.0, 1.0, 0.0]))
+    y = start.y + float(np.interp(t, [1.5, 2.5], [0.0, 1.0]))
+    return np.array([start.x, y, z])
+
+
+def truth_map(world, unknown_from_x: float | None = None) -> M.OccupancyGrid:
+    """A 'mapper' grid made from the truth at 0.05 m: 100 in solids, 0 elsewhere, −1 east of unknown_from_x."""
+    spec, occ = world.occupancy(0.05, z=0.5)
+    data = np.where(occ, 100, 0).astype(np.int8)
+    if unknown_from_x is not None:
+        xs, _ = spec.cell_to_world(np.arange(spec.width), 0)
+        data[:, xs > unknown_from_x] = -1
+    return M.OccupancyGrid(M.Header(), spec.resolution, spec.origin_x, spec.origin_y, data)
+
+
+class Summaries:
+    def __init__(self, cfg) -> None:
+        self.session = zenoh.open(zenoh_config(cfg.zenoh))
+        self.got: list[M.MetricsReport] = []
+        self.lock = threading.Lock()
+        key = K.Keys(cfg.stack.vehicle).data(K.METRICS_SUMMARY)
+        self.sub = self.session.declare_subscriber(key, self._on)
+
+    def _on(self, s: zenoh.Sample) -> None:
+        with self.lock:
+            self.got.append(M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), M.MetricsReport))
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+def play(cfg, until: float, events: dict, deadline: float = 60.0) -> None:
+    """Be the sim (truth at 200 Hz, lockstep with metrics), the mapper and the mission.
+
+    events: stamp → list of (publisher name, topic, message) published right after the truth of that stamp.
+    """
+    world = load_world("map1")
+    start = world.starts[0]
+    sim = Node("sim", cfg)
+    others = {name: Node(name, cfg) for name in ("mapper", "mission")}
+    sim.track("metrics", wait_when_dead=True)
+    sim.start()
+    try:
+        assert sim.wait_alive(["metrics"], 60.0) == []
+        time.sleep(0.3)
+        t, end = 0.0, time.monotonic() + deadline
+
+        def publish(t: float) -> None:
+            sim.now = t
+            q = np.asarray(rpy_to_quat(0.0, 0.0, start.yaw), float)
+            sim.publish(K.SIM_TRUTH, M.Truth(sim.header(), flight(t, start), q, np.zeros(3), np.zeros(3),
+                                             np.zeros(3), True))
+            for who, topic, msg in events.get(round(t, 6), []):
+                msg.header.stamp = t
+                (sim if who == "sim" else others[who]).publish(topic, msg)
+            sim.report_progress(t)
+
+        publish(0.0)
+        while t < until - 1e-9:
+            assert time.monotonic() < end, f"sim stuck at t={t} waiting on {sim.waiting_on()}"
+            sim.pump()
+            if t + DT > sim.watermark() + 1e-9:
+                sim.wait(0.05)
+                continue
+            t = round(t + DT, 9)
+            publish(t)
+    finally:
+        for n in others.values():
+            n.close()
+        sim.close()
+
+
+def wait_for_file(path: Path, timeout: float, log: Path) -> None:
+    end = time.monotonic() + timeout
+    while not path.exists():
+        assert time.monotonic() < end, f"no {path} after {timeout} s\n{log.read_text()}"
+        time.sleep(0.1)
+
+
+def test_metrics_writes_a_complete_run_folder_when_the_mission_ends(stack) -> None:
+    cfg, proc, run_dir, log = stack
+    world = load_world("map1")
+    final_map = truth_map(world)
+    events = {
+        1.0: [("mapper", K.MAP_GRID, truth_map(world, unknown_from_x=6.0))],
+        2.0: [("sim", K.SIM_COLLISION, M.Collision(M.Header(), np.array([3.75, 3.5, 1.0]), "wall 3", 0.4, 1))],
+        3.0: [("mapper", K.MAP_GRID, final_map),
+              ("mission", K.MISSION_STATUS, M.MissionStatus(M.Header(), "return", False, False, "", 2.5))],
+        4.5: [("mission", K.MISSION_STATUS, M.MissionStatus(M.Header(), "landed", True, True, "explored", 4.0))],
+        5.0: [("mission", K.MISSION_STATUS, M.MissionStatus(M.Header(), "landed", True, True, "again", 4.5))],
+    }
+    summaries = Summaries(cfg)
+    play(cfg, 6.0, events)
+    report_path = run_dir / "report.json"
+    wait_for_file(report_path, 60.0, log)
+    time.sleep(0.5)
+    summaries.close()
+    rep = json.loads(report_path.read_text())
+    first = report_path.read_bytes()
+
+    # the thesis's metrics of the flight: 1 m north while airborne, take-off → landing
+    assert rep["d"] == pytest.approx(1.0, abs=0.02)
+    assert rep["takeoff_stamp"] == pytest.approx(0.6, abs=0.01)  # 0.1 m above the floor at 0.6 s
+    assert rep["landing_stamp"] == pytest.approx(4.5)
+    assert rep["t"] == pytest.approx(4.5 - rep["takeoff_stamp"])
+    assert rep["H"] is not None and rep["H"] > 0
+    assert rep["end_reason"] == "explored" and rep["mission_success"] is True
+    assert rep["collisions"]["count"] == 1 and rep["collisions"]["events"][0]["other"] == "wall 3"
+    # the final map is the truth itself: it covers the reachable space; the first one did not
+    cov = rep["coverage"]
+    assert cov["final"] > 0.97 and cov["curve"]["coverage"][0] < cov["final"] - 0.05
+    assert rep["map_iou"]["occupied"] > 0.8
+    assert rep["samples"]["truth"] >= 900 and rep["samples"]["maps"] == 2
+
+    run = rep["run"]
+    assert run["written_on"] == "mission ended" and run["complete"] is True
+    assert run["seed"] == 7 and run["map"] == "map1"
+    assert set(run["versions"]) >= {"python", "numpy", "pybullet", "eclipse-zenoh"}
+    assert run["wall_time_s"] > 0 and run["real_time_factor"] > 0
+    assert rep["config"]["stack"]["seed"] == 7 and rep["config"]["metrics"]["out_dir"] == str(run_dir)
+
+    for name in ("trajectory.png", "heatmap.png", "coverage.png"):
+        data = (run_dir / name).read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 10_000, name
+    spec, grid = load_map_server(str(run_dir / "map.yaml"))
+    assert grid.shape == final_map.data.shape
+    assert spec.origin_x == pytest.approx(final_map.origin_x) and spec.resolution == pytest.approx(0.05)
+    free, occ, _ = occupancy_to_classes(final_map.data, 65, 20)
+    assert np.array_equal(grid == 100, occ) and np.array_equal(grid == 0, free)
+    assert set(run["files"]) == {"trajectory.png", "heatmap.png", "coverage.png", "map.pgm", "map.yaml",
+                                 "report.json"}
+    assert not [p for p in run_dir.iterdir() if ".tmp" in p.name]
+
+    # live values every second of sim time, the last ones saying the report is out
+    stamps = [round(s.header.stamp, 6) for s in summaries.got]
+    assert {1.0, 2.0, 3.0, 4.0} <= set(stamps)
+    last = max(summaries.got, key=lambda s: s.header.stamp).values
+    assert last["report_written"] is True and last["collisions"] == 1 and last["coverage"] > 0.97
+
+    # written once: the second "ended" did not rewrite it; and kill -9 cannot spoil what is on disk
+    assert proc.poll() is None
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(5.0)
+    assert report_path.read_bytes() == first
+    assert json.loads(report_path.read_text())["end_reason"] == "explored"
+
+
+def test_metrics_writes_the_report_on_shutdown_when_no_mission_ended(stack) -> None:
+    cfg, proc, run_dir, log = stack
+    play(cfg, 2.0, {})
+    assert not (run_dir / "report.json").exists()  # nothing ended yet
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(60.0) == 0, log.read_text()
+    rep = json.loads((run_dir / "report.json").read_text())
+    assert rep["run"]["written_on"] == "shutdown"
+    assert rep["end_reason"] == "did not land"  # took off at 0.6 s, never landed
+    assert rep["coverage"]["final"] == 0.0 and rep["samples"]["maps"] == 0
+    # no map: the trajectory is drawn over the ground truth, the map files are absent
+    assert (run_dir / "trajectory.png").read_bytes().startswith(PNG_MAGIC)
+    assert not (run_dir / "map.pgm").exists()
+    assert "map.pgm" not in rep["run"]["files"]

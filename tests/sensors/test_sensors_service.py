@@ -1,0 +1,197 @@
+"""The sensors service as a real process: the test is the sim (Truth + progress), counts what comes out."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from common import keys as K  # noqa: N812
+from common import messages as M  # noqa: N812
+from common.bus import zenoh_config
+from common.config import load_config
+from common.geometry import rpy_to_quat
+from common.node import Node
+from common.world import load_world
+
+from ..conftest import REPO, free_port
+
+pytestmark = pytest.mark.integration
+
+DT = 0.005  # the sim's 200 Hz truth
+SENSOR_TOPICS = (K.SENSOR_IMU, K.SENSOR_SCAN, K.SENSOR_SONAR, K.SENSOR_UWB)
+
+
+@pytest.fixture
+def stack(tmp_path: Path):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    cfg_path = tmp_path / "stack.toml"
+    cfg_path.write_text(
+        "[stack]\nservices = ['sim', 'sensors']\nmap = 'map1'\nseed = 3\nlockstep = true\n"
+        f"[zenoh]\nconnect = ['{ep}']\nrouter_listen = ['{ep}']\n")
+    cfg = load_config(cfg_path)
+    router = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=[], listen=[ep]))
+    proc = subprocess.Popen([sys.executable, "-m", "services.sensors", "--config", str(cfg_path)], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=open(tmp_path / "sensors.log", "w"))
+    yield cfg, proc, tmp_path
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(10.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5.0)
+    router.close()
+
+
+class Listener:
+    """A plain Zenoh subscriber (no lockstep) that decodes and keeps every sensor message and heartbeat."""
+
+    def __init__(self, cfg) -> None:
+        self.keys = K.Keys(cfg.stack.vehicle)
+        self.session = zenoh.open(zenoh_config(cfg.zenoh))
+        self.msgs: dict[str, list] = defaultdict(list)
+        self.beats: list[M.Heartbeat] = []
+        self.lock = threading.Lock()
+        self.subs = [self.session.declare_subscriber(self.keys.data(t), self._cb(t)) for t in SENSOR_TOPICS]
+        self.subs.append(self.session.declare_subscriber(self.keys.heartbeat("sensors"), self._on_beat))
+
+    def _cb(self, topic: str):
+        def on_sample(s: zenoh.Sample) -> None:
+            msg = M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding))
+            with self.lock:
+                self.msgs[topic].append(msg)
+        return on_sample
+
+    def _on_beat(self, s: zenoh.Sample) -> None:
+        with self.lock:
+            self.beats.append(M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), M.Heartbeat))
+
+    def counts(self) -> dict[str, int]:
+        with self.lock:
+            return {t: len(self.msgs[t]) for t in SENSOR_TOPICS}
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+        self.session.close()
+
+
+def truth_at(node: Node, t: float, start) -> M.Truth:
+    """Hover 1 m over start pose 0 while yawing slowly: a valid, deterministic truth stream."""
+    yaw = start.yaw + 0.2 * t
+    q = rpy_to_quat(0.0, 0.0, yaw)
+    return M.Truth(node.header(stamp=t), np.array([start.x, start.y, 1.0]), np.asarray(q, float),
+                   np.zeros(3), np.zeros(3), np.array([0.0, 0.0, 0.2]), True)
+
+
+def run_sim(sim: Node, until: float, start, deadline: float = 60.0, bad_at: float | None = None) -> None:
+    """Publish truth every DT up to `until`, never further ahead of sensors than the lockstep allows."""
+    t, end = 0.0, time.monotonic() + deadline
+
+    def publish(t: float) -> None:
+        sim.now = t
+        sim.publish(K.SIM_TRUTH, truth_at(sim, t, start))
+        if bad_at is not None and abs(t - bad_at) < 1e-9:
+            bad = truth_at(sim, t + DT / 2, start)
+            bad.orientation = bad.orientation * 1.1  # finite but not a rotation: the codec lets it through
+            sim.publish(K.SIM_TRUTH, bad)
+        sim.report_progress(t)
+
+    publish(0.0)
+    while t < until - 1e-9:
+        assert time.monotonic() < end, f"sim stuck at t={t} waiting on {sim.waiting_on()}"
+        sim.pump()
+        if t + DT > sim.watermark() + 1e-9:
+            sim.wait(0.05)
+            continue
+        t = round(t + DT, 9)
+        publish(t)
+
+
+def wait_for(pred, timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while not pred():
+        assert time.monotonic() < end, f"timed out waiting for {what}"
+        time.sleep(0.05)
+
+
+def test_sensors_publish_every_sensor_at_its_rate_in_lockstep(stack) -> None:
+    cfg, proc, tmp = stack
+    world = load_world("map1")
+    start = world.starts[0]
+    listener = Listener(cfg)
+    sim = Node("sim", cfg)
+    sim.track("sensors", wait_when_dead=True)
+    sim.start()
+    try:
+        assert sim.wait_alive(["sensors"], 90.0) == [], (tmp / "sensors.log").read_text()
+        time.sleep(0.3)  # the listener's subscriptions reach the router
+        run_sim(sim, 2.0, start, bad_at=1.0)
+        # every output of stamp ≤ 2.0 is out once sensors' progress passes 2.0 − the sim's lag
+        expected = {K.SENSOR_IMU: 401, K.SENSOR_SCAN: 81, K.SENSOR_SONAR: 41, K.SENSOR_UWB: 21}
+        wait_for(lambda: listener.counts() == expected, 10.0, f"{expected}, have {listener.counts()}")
+        wait_for(lambda: any(b.counters.get("imu") == 401 for b in listener.beats), 5.0, "a heartbeat")
+    finally:
+        sim.close()
+    assert proc.poll() is None, "sensors died"
+    msgs = listener.msgs
+    listener.close()
+
+    # per sim second: exactly the configured rates, on the drift-free grid n / rate
+    for topic, rate in ((K.SENSOR_IMU, 200), (K.SENSOR_SCAN, 40), (K.SENSOR_SONAR, 20), (K.SENSOR_UWB, 10)):
+        stamps = np.array([m.header.stamp for m in msgs[topic]])
+        assert np.all(np.diff(stamps) > 0), topic
+        for sec in (0, 1):
+            assert np.count_nonzero((stamps >= sec) & (stamps < sec + 1 - 1e-9)) == rate, (topic, sec)
+        np.testing.assert_allclose(stamps * rate, np.round(stamps * rate), atol=1e-6)
+
+    scan = msgs[K.SENSOR_SCAN][0]
+    assert scan.header.frame == "laser" and len(scan.ranges) == 1081
+    assert scan.range_max == 30.0 and np.all(scan.ranges <= scan.range_max)
+    valid = scan.ranges[scan.ranges > scan.range_min]
+    # 1 m over the floor inside map1's first room: walls within a few metres, never further than the room
+    assert len(valid) > 1000 and 0.5 < np.median(valid) < 15.0
+    sonar = [m.range for m in msgs[K.SENSOR_SONAR]]
+    assert np.median(sonar) == pytest.approx(1.0 + (-0.05), abs=0.05)  # mount 0.05 m under the body
+    imu = np.array([m.specific_force for m in msgs[K.SENSOR_IMU]])
+    assert np.mean(imu[:, 2]) == pytest.approx(9.80665, abs=0.5)  # at rest: +g up (plus a turn-on bias)
+    gyro = np.array([m.angular_rate for m in msgs[K.SENSOR_IMU]])
+    assert np.mean(gyro[:, 2]) == pytest.approx(0.2, abs=0.05)
+    uwb = msgs[K.SENSOR_UWB][0]
+    assert len(uwb.anchor_ids) >= 1 and set(uwb.anchor_ids) <= {a.id for a in world.anchors}
+
+    beat = next(b for b in listener.beats if b.counters.get("imu") == 401)
+    assert beat.counters["scans"] == 81 and beat.counters["sonar"] == 41 and beat.counters["uwb"] == 21
+    assert beat.counters["bad_truth"] == 1  # the non-unit quaternion was counted and dropped
+    assert 0.0 < beat.counters["scan_ms"] < 100.0
+
+
+def test_sensors_late_joiner_gets_the_latched_anchors(stack) -> None:
+    cfg, proc, tmp = stack
+    world = load_world("map1")
+    probe = Node("probe", cfg)
+    try:
+        assert probe.wait_alive(["sensors"], 90.0) == [], (tmp / "sensors.log").read_text()
+        # joined after the anchors went out: a get on the key is answered by the latched value
+        key = probe.keys.data(K.SENSOR_UWB_ANCHORS)
+        replies = [r.ok for r in probe.bus.session.get(key, timeout=5.0) if r.ok is not None]
+    finally:
+        probe.close()
+    assert len(replies) == 1
+    msg = M.decode(key, replies[0].payload.to_bytes(), str(replies[0].encoding), M.UwbAnchors)
+    assert msg.anchor_ids.tolist() == [a.id for a in world.anchors]
+    np.testing.assert_allclose(msg.positions, world.anchor_positions())
+    assert proc.poll() is None
+    os.kill(proc.pid, signal.SIGTERM)  # a clean stop on SIGTERM
+    assert proc.wait(10.0) == 0
