@@ -209,6 +209,26 @@ class SimParams:
         },
     )
 
+    # --- crash detection (as autopilots have: a flipped vehicle is disarmed) ---
+    crash_tilt: float = field(
+        default=1.2,
+        metadata={
+            "doc": "tilt beyond which the vehicle counts as flipped (0: never disarm)",
+            "unit": "rad",
+            "min": 0.0,
+            "max": 3.2,
+        },
+    )
+    crash_time: float = field(
+        default=0.3,
+        metadata={
+            "doc": "flipped for this long (sim time): motors are cut (disarmed)",
+            "unit": "s",
+            "min": 0.0,
+            "max": 10.0,
+        },
+    )
+
     # --- start ---
     start: int = field(
         default=0, metadata={"doc": "index of the world's start pose (--start N)", "min": 0, "max": 99}

@@ -281,7 +281,11 @@ class Simulation:
             "collisions": 0,
             "arms": 0,
             "disarms": 0,
+            "crash_disarms": 0,
         }
+        self._crash_cos = math.cos(p.crash_tilt) if p.crash_tilt > 0.0 else -2.0
+        self._crash_steps = max(1, round(p.crash_time * p.physics_hz))
+        self._flipped_steps = 0
         self._pos, self._q = pb.getBasePositionAndOrientation(self._body, physicsClientId=self._cid)
         self._vel, self._w_world = pb.getBaseVelocity(self._body, physicsClientId=self._cid)
         self._vel_prev = self._vel
@@ -397,7 +401,7 @@ class Simulation:
     @property
     def counters(self) -> dict[str, int]:
         """Counts: steps, cmd_accepted, cmd_rejected (NaN/inf), cmd_clamped (over-limit, still accepted),
-        failsafe_entries, collisions, arms, disarms."""
+        failsafe_entries, collisions, arms, disarms (including) crash_disarms (flipped: motors cut)."""
         return {"steps": self._steps, **self._counters}
 
     @property
@@ -437,6 +441,7 @@ class Simulation:
         armed = bool(armed)
         if armed != self._armed:
             self._counters["arms" if armed else "disarms"] += 1
+            self._flipped_steps = 0
             self._integ[:] = 0.0
             self._sp[:] = 0.0
         self._armed = armed
@@ -532,6 +537,15 @@ class Simulation:
         self._vel_prev = v_before = self._vel
         self._pos, self._q = pb.getBasePositionAndOrientation(body, c)
         self._vel, self._w_world = pb.getBaseVelocity(body, c)
+        if self._armed and self._crash_cos > -1.0:
+            qx, qy = self._q[0], self._q[1]
+            if 1.0 - 2.0 * (qx * qx + qy * qy) < self._crash_cos:  # R[2, 2] = cos(tilt)
+                self._flipped_steps += 1
+                if self._flipped_steps >= self._crash_steps:
+                    self.arm(False)  # flipped: cut the motors, as an autopilot's crash detector does
+                    self._counters["crash_disarms"] += 1
+            else:
+                self._flipped_steps = 0
 
         # 7. contacts (bodyA, bodyB = any, linkA = any, linkB = any)
         contacts = pb.getContactPoints(body, -1, -2, -2, c) if near else ()

@@ -49,3 +49,8 @@ def hokuyo_angles() -> np.ndarray:
 @pytest.fixture
 def room():
     return raycast
+
+
+@pytest.fixture
+def room_segments():
+    return ROOM_SEGMENTS

@@ -99,27 +99,28 @@ def tilted_ranges(room, pose, angles, roll, pitch, height):
     return np.minimum(r_wall, r_floor)
 
 
-def test_tilted_flight_maps_no_floor(room, hokuyo_angles):
+def test_tilted_flight_maps_no_floor(room, room_segments, hokuyo_angles):
     rng = np.random.default_rng(3)
-    m = Mapper(MapperParams(sensor_offset_z=0.0))  # the ray caster puts the LIDAR at the body origin
+    m = Mapper(MapperParams(sensor_offset_z=0.0, floor_margin=-1.0, wall_height=5.0))  # the ray caster puts the LIDAR at the body origin
     errs = []
+    floor_hits = 0
     for k in range(60):
         true = np.array([1.0 + 0.1 * k, 1.2 + 0.02 * k, 0.2])
-        roll, pitch = math.radians(rng.uniform(-5, 5)), math.radians(rng.uniform(2, 6))  # nose down
-        r = tilted_ranges(room, true, hokuyo_angles, roll, pitch, 1.0)
+        roll, pitch = math.radians(rng.uniform(-4, 4)), math.radians(rng.uniform(2, 5))  # nose down
+        r = tilted_ranges(room, true, hokuyo_angles, roll, pitch, 0.5)
+        floor_hits += int((r < room(true, hokuyo_angles) - 0.3).sum())
         prior = true + rng.normal(0, [0.03, 0.03, 0.01])
-        est, _ = m.process_scan(r, hokuyo_angles, prior if k else true, roll, pitch, height=1.0)
+        est, _ = m.process_scan(r, hokuyo_angles, prior if k else true, roll, pitch, height=0.5)
         errs.append(math.hypot(est[0] - true[0], est[1] - true[1]))
     assert np.mean(errs) < 0.03 and max(errs) < 0.06
-    # the floor is seen 10-30 m ahead, so in this 8 m room whenever a beam looks through a door-less corner...
-    # none of it may be in the map as an obstacle: the occupied cells are all within 15 cm of a wall
+    # pitched 2-5 deg at 0.5 m the floor is seen 5.7-14 m ahead, before the far walls of this 8 m room; none
+    # of it may be in the map as an obstacle: the occupied cells are all within 15 cm of a wall
+    assert floor_hits > 100
     spec, occ = m.occupancy()
     iy, ix = np.nonzero(occ >= 65)
     x, y = spec.cell_to_world(ix, iy)
-    from conftest import ROOM_SEGMENTS
-
     dist = np.full(x.shape, np.inf)
-    for (ax, ay), (bx, by) in ROOM_SEGMENTS:
+    for (ax, ay), (bx, by) in room_segments:
         ex, ey = bx - ax, by - ay
         t = np.clip(((x - ax) * ex + (y - ay) * ey) / (ex * ex + ey * ey), 0, 1)
         dist = np.minimum(dist, np.hypot(x - ax - t * ex, y - ay - t * ey))

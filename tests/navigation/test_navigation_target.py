@@ -432,3 +432,29 @@ def test_params_defaults_are_the_thesis_values():
         assert "doc" in f.metadata, f.name
     with pytest.raises(ValueError):
         make_navigator("wall")
+
+
+def test_relaxed_astar_goes_through_a_narrow_corridor_along_its_middle():
+    # two rooms joined by a corridor 3 cells (1.5 m) wide: no path with the thesis's clearance 2
+    grid = np.full((20, 40), "#")
+    grid[1:19, 1:15] = "."
+    grid[1:19, 25:39] = "."
+    grid[9:12, 15:25] = "."  # corridor rows iy 9, 10, 11
+    rows = ["".join(r) for r in grid[::-1]]
+    spec, occ = fine_grid(rows)
+    target = (16.25, 5.25)
+    strict = make_navigator(
+        "target", TargetParams(astar_relax_clearance=False, min_discover_distance=100.0, min_worth_cells=0)
+    )
+    strict.s.to_visit = [Point(target)]
+    d = strict.update(spec, occ, (3.25, 5.25, 0.0), None, 0.0)
+    assert d.action == "wait" and strict.s.to_visit[0].tries == 1
+    nav = make_navigator("target", TargetParams(min_discover_distance=100.0, min_worth_cells=0))
+    nav.s.to_visit = [Point(target)]
+    d = nav.update(spec, occ, (3.25, 5.25, 0.0), None, 0.0)
+    assert d.action == "goal" and d.goal.mode == "astar"
+    wps = [(3.25, 5.25), *d.goal.waypoints]
+    legs = [(a, b) for a, b in zip(wps, wps[1:], strict=False) if a[0] <= 7.75 and b[0] >= 12.25]
+    assert len(legs) == 1  # one straight leg through the corridor, along its middle row (iy 10, y 5.25)
+    (a, b) = legs[0]
+    assert a[1] == pytest.approx(5.25) and b[1] == pytest.approx(5.25)
