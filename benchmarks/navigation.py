@@ -5,6 +5,9 @@ range sensor along the corridor, so the map is part known, part unknown, like mi
 timed, median of N repetitions:
 
     python benchmarks/navigation.py [--reps 20]
+
+With --compare it also runs the closed-loop test's floor plans (tests/navigation/...closed_loop.py: perfect
+8 m sensor, point vehicle) for both planners from several starts and prints path length, goals and coverage.
 """
 
 from __future__ import annotations
@@ -84,7 +87,10 @@ def median_ms(fn, reps: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--reps", type=int, default=20)
+    ap.add_argument("--compare", action="store_true", help="closed-loop comparison of target and frontier")
     args = ap.parse_args()
+    if args.compare:
+        compare()
     spec, walls = office()
     occ = reveal(spec, walls, [(x, 12.0) for x in np.arange(2.0, 44.0, 2.0)] + [(5.0, 5.0), (12.0, 18.0)])
     p = TargetParams()
@@ -146,6 +152,35 @@ def main() -> None:
     print(f"|{'-' * 54}|{'-' * 10}|")
     for name, ms in rows:
         print(f"| {name:<52} | {ms:8.2f} |")
+
+
+def compare() -> None:
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "tests/navigation/test_navigation_target_closed_loop.py"
+    spec = importlib.util.spec_from_file_location("closed_loop", path)
+    cl = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cl)
+    starts = {
+        "rooms": [(1.5, 7.0), (12.0, 3.0), (22.5, 1.0)],
+        "offices": [(28.0, 6.5), (2.0, 2.0), (15.0, 14.0)],
+    }
+    print(
+        f"| {'plan':<8} | {'start':<12} | {'planner':<8} | {'path m':>7} | {'goals':>5} | {'coverage':>8} | "
+        f"{'min wall m':>10} | {'done':<4} |"
+    )
+    print("|" + "|".join("-" * (n + 2) for n in (8, 12, 8, 7, 5, 8, 10, 4)) + "|")
+    for kind, poses in starts.items():
+        for start in poses:
+            for alg, params in (("target", TargetParams()), ("frontier", FrontierParams())):
+                r = cl.run(kind, alg, params, start)
+                print(
+                    f"| {kind:<8} | {str(start):<12} | {alg:<8} | {r['travelled']:7.1f} | "
+                    f"{r['status'].goals:5d} | {100 * r['coverage']:7.2f}% | {r['min_clearance']:10.2f} | "
+                    f"{str(r['done']):<4} |"
+                )
+    print()
 
 
 if __name__ == "__main__":

@@ -103,7 +103,7 @@ def components(world, params: SimParams, n: int = 4000, repeats: int = 7) -> lis
         S = sim._S.copy()
         args = (
             True,
-            (0.0, 0.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0, 0.0, 0.0),
             sim._pos,
             sim._q,
             sim._vel,

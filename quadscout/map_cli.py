@@ -93,7 +93,10 @@ def cmd_save(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] != "save":
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__.split("\n\n")[1])
+        return 0 if argv else 2
+    if argv[0] != "save":
         from quadscout import map_render
 
         return int(map_render.main(argv) or 0)

@@ -28,6 +28,7 @@ from common.grids import GridSpec
 from common.node import Node, run_service
 from common.world import load_world
 from quadscout import figures
+from services.mapper.persistence import save_map_server
 from services.metrics.accumulator import MetricsAccumulator, TruthGrids, _json_safe
 from services.metrics.params import MetricsParams
 
@@ -208,8 +209,6 @@ class MetricsService:
         last = self._grid
         if last is not None:
             try:
-                from services.mapper.persistence import save_map_server
-
                 pgm = str(out / f"{MAP_BASENAME}.pgm")
                 save_map_server(pgm, grid_spec(last), np.asarray(last.data, np.int8))
                 files += [f"{MAP_BASENAME}.pgm", f"{MAP_BASENAME}.yaml"]

@@ -561,15 +561,14 @@ class Simulation:
             if new:
                 self._events.extend(new)
                 self._counters["collisions"] += len(new)
-            if "floor" in touching:
-                if self._armed:
-                    # on the ground the rates and the horizontal velocity cannot follow their setpoints:
-                    # hold those integrators at zero (as autopilots do while landed), so no wind-up kicks the
-                    # take-off
-                    self._integ[0] = self._integ[1] = 0.0
-                    self._integ[3] = self._integ[4] = self._integ[5] = 0.0
-                elif self._can_park:
-                    self._park_if_at_rest()
+            if touching and self._armed:
+                # touching the floor or a solid, the rates and the horizontal velocity cannot follow their
+                # setpoints: hold those integrators at zero (as autopilots do while landed), so no wind-up
+                # kicks the take-off or the moment the vehicle comes free
+                self._integ[0] = self._integ[1] = 0.0
+                self._integ[3] = self._integ[4] = self._integ[5] = 0.0
+            elif "floor" in touching and self._can_park:
+                self._park_if_at_rest()
 
     def _park_if_at_rest(self) -> None:
         """Disarmed, rotors stopped, on the floor and still: stop stepping pybullet until armed. Exact (a body

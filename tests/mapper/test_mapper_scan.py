@@ -101,20 +101,20 @@ def tilted_ranges(room, pose, angles, roll, pitch, height):
 
 def test_tilted_flight_maps_no_floor(room, room_segments, hokuyo_angles):
     rng = np.random.default_rng(3)
-    m = Mapper(MapperParams(sensor_offset_z=0.0, floor_margin=-1.0, wall_height=5.0))  # the ray caster puts the LIDAR at the body origin
+    m = Mapper(MapperParams(sensor_offset_z=0.0))  # the ray caster puts the LIDAR at the body origin
     errs = []
     floor_hits = 0
     for k in range(60):
         true = np.array([1.0 + 0.1 * k, 1.2 + 0.02 * k, 0.2])
-        roll, pitch = math.radians(rng.uniform(-4, 4)), math.radians(rng.uniform(2, 5))  # nose down
+        # rolled 5-9 deg right: the left beams see the floor 3.2-5.7 m away, before the left wall
+        roll, pitch = math.radians(rng.uniform(-9, -5)), math.radians(rng.uniform(-2, 2))
         r = tilted_ranges(room, true, hokuyo_angles, roll, pitch, 0.5)
         floor_hits += int((r < room(true, hokuyo_angles) - 0.3).sum())
         prior = true + rng.normal(0, [0.03, 0.03, 0.01])
         est, _ = m.process_scan(r, hokuyo_angles, prior if k else true, roll, pitch, height=0.5)
         errs.append(math.hypot(est[0] - true[0], est[1] - true[1]))
     assert np.mean(errs) < 0.03 and max(errs) < 0.06
-    # pitched 2-5 deg at 0.5 m the floor is seen 5.7-14 m ahead, before the far walls of this 8 m room; none
-    # of it may be in the map as an obstacle: the occupied cells are all within 15 cm of a wall
+    # none of the floor may be in the map as an obstacle: the occupied cells are all within 15 cm of a wall
     assert floor_hits > 100
     spec, occ = m.occupancy()
     iy, ix = np.nonzero(occ >= 65)

@@ -45,14 +45,13 @@ def stack(tmp_path: Path):
         f"[metrics]\nout_dir = '{run_dir}'\n")
     cfg = load_config(cfg_path)
     router = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=[], listen=[ep]))
-    log = open(tmp_path / "metrics.log", "w")
-    proc = subprocess.Popen([sys.executable, "-m", "services.metrics", "--config", str(cfg_path)], cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=log)
-    yield cfg, proc, run_dir, tmp_path / "metrics.log"
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait(5.0)
-    log.close()
+    with open(tmp_path / "metrics.log", "w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "services.metrics", "--config", str(cfg_path)],
+                                cwd=REPO, stdout=subprocess.DEVNULL, stderr=log)
+        yield cfg, proc, run_dir, tmp_path / "metrics.log"
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5.0)
     router.close()
 
 

@@ -41,16 +41,17 @@ def stack(tmp_path: Path):
         f"[zenoh]\nconnect = ['{ep}']\nrouter_listen = ['{ep}']\n")
     cfg = load_config(cfg_path)
     router = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=[], listen=[ep]))
-    proc = subprocess.Popen([sys.executable, "-m", "services.sensors", "--config", str(cfg_path)], cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=open(tmp_path / "sensors.log", "w"))
-    yield cfg, proc, tmp_path
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(10.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5.0)
+    with open(tmp_path / "sensors.log", "w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "services.sensors", "--config", str(cfg_path)],
+                                cwd=REPO, stdout=subprocess.DEVNULL, stderr=log)
+        yield cfg, proc, tmp_path
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(10.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5.0)
     router.close()
 
 

@@ -5,7 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pybullet as pb
 
+from common.geometry import rpy_to_quat
 from services.sim.params import SimParams
 from services.sim.simulation import Simulation
 
@@ -94,3 +96,25 @@ def test_disarmed_ignores_commands(make_room):
         tr = sim.truth()
         assert tr.position[2] < 0.11 and abs(tr.position[0]) < 0.01
         assert sim.counters["cmd_accepted"] == 40
+
+
+def test_a_flipped_vehicle_is_disarmed(make_room):
+    """Crash detection: armed but upside down (tilt > crash_tilt) for crash_time -> motors cut, counted."""
+    p = SimParams()
+    with Simulation(make_room(), p) as sim:
+        sim.step_until(0.5)
+        pb.resetBasePositionAndOrientation(sim._body, (0.0, 0.0, 0.1), tuple(rpy_to_quat(math.pi, 0.0, 0.0)),
+                                           physicsClientId=sim._cid)
+        sim._parked = False  # moved by hand: let the physics see it
+        sim.arm(True)
+        sim.step_until(sim.time + p.crash_time - 0.05)
+        assert sim.armed
+        sim.step_until(sim.time + 0.1)
+        assert not sim.armed
+        assert sim.counters["crash_disarms"] == 1 and sim.counters["disarms"] == 1
+        # an upright vehicle arms again and flies
+        with Simulation(make_room(), p) as ok:
+            ok.arm(True)
+            fly(ok, (0.0, 0.0, 0.5, 0.0), 2.0)
+            fly(ok, (2.5, 0.0, 0.0, 0.0), 1.0)  # hard acceleration: tilt at the limit, no crash
+            assert ok.armed and ok.counters["crash_disarms"] == 0
