@@ -46,10 +46,11 @@ NX = len(STATE_NAMES)
 IP, IV, IYAW, IBA, IBG = 0, 3, 6, 7, 10
 
 COUNTER_NAMES = (
-    "imu", "imu_out_of_order", "imu_bad", "imu_gap", "imu_before_init",
+    "imu", "imu_out_of_order", "imu_jump", "imu_resync", "imu_bad", "imu_gap", "imu_before_init",
     "uwb_epochs", "uwb_bad", "uwb_unknown_anchor", "uwb_bad_range", "uwb_before_init",
     "uwb_range_used", "uwb_range_gated", "uwb_fix_used", "uwb_fix_gated", "uwb_fix_failed", "uwb_resets",
     "sonar_used", "sonar_gated", "sonar_bad", "sonar_steps", "sonar_step_pending", "sonar_tilted",
+    "sonar_before_init",
     "slam_used", "slam_gated", "slam_bad", "slam_too_old", "slam_before_init",
     "numerical",
 )
@@ -98,6 +99,7 @@ class Estimator:
         self._ekf.x = np.zeros(NX)
         self._anchors: dict[int, np.ndarray] = {}
         self._stamp: float | None = None  # last IMU stamp
+        self._imu_stamp_rejects = 0
         self._roll = 0.0
         self._pitch = 0.0
         self._ahrs_yaw: float | None = None
@@ -138,12 +140,23 @@ class Estimator:
         except (TypeError, ValueError):
             self.counters["imu_bad"] += 1
             return False
-        if not (_finite(f, w) and math.isfinite(stamp + roll + pitch + ahrs_yaw)):
+        p = self.params
+        if not (_finite(f, w) and all(math.isfinite(v) for v in (stamp, roll, pitch, ahrs_yaw))):
             self.counters["imu_bad"] += 1
             return False
-        if self._stamp is not None and stamp <= self._stamp:
-            self.counters["imu_out_of_order"] += 1
+        if (np.max(np.abs(f)) > p.imu_max_accel or np.max(np.abs(w)) > p.imu_max_rate
+                or abs(roll) > math.pi or abs(pitch) > 0.5 * math.pi - 1e-3 or abs(ahrs_yaw) > 100.0):
+            self.counters["imu_bad"] += 1
             return False
+        if self._stamp is not None and not (0.0 < stamp - self._stamp <= p.imu_max_jump):
+            self.counters["imu_out_of_order" if stamp <= self._stamp else "imu_jump"] += 1
+            self._imu_stamp_rejects += 1
+            if self._imu_stamp_rejects < p.imu_resync_after:
+                return False
+            # the time base itself was wrong (or time really jumped): start again from this sample
+            self.counters["imu_resync"] += 1
+            self._stamp = None
+        self._imu_stamp_rejects = 0
         prev = self._stamp
         self._stamp, self._roll, self._pitch, self._ahrs_yaw = stamp, roll, pitch, ahrs_yaw
         self.counters["imu"] += 1
@@ -152,9 +165,9 @@ class Estimator:
                 self.counters["imu_before_init"] += 1
             return self.initialized
         dt = stamp - prev
-        if dt > self.params.imu_max_dt:
+        if dt > p.imu_max_dt:
             self.counters["imu_gap"] += 1
-            dt = self.params.imu_max_dt
+            dt = p.imu_max_dt
         return self._predict(dt, f, w)
 
     def on_uwb(self, stamp: float, anchor_ids, ranges) -> bool:
@@ -174,7 +187,9 @@ class Estimator:
         for i, ri in zip(ids, r, strict=True):
             try:
                 key = int(i)
-            except (TypeError, ValueError):
+                if key != i:  # 10.5 is not anchor 10
+                    key = None
+            except (TypeError, ValueError, OverflowError):
                 key = None
             if key is None or key not in self._anchors or key in seen:
                 self.counters["uwb_unknown_anchor"] += 1
@@ -229,6 +244,7 @@ class Estimator:
         h = rng * c  # tilt-compensated height above the surface under the vehicle
         if not self.initialized:
             self._sonar_alt = h
+            self.counters["sonar_before_init"] += 1
             return False
         return self._sonar_update(stamp, h)
 
@@ -359,10 +375,11 @@ class Estimator:
         F[IYAW, IBG] = -dt * cr / cp
         ekf.F = F
         ekf.Q = self._process_noise(dt)
+        P0 = ekf.P
         ekf.predict(u=xn)
         if not (np.all(np.isfinite(ekf.x)) and np.all(np.isfinite(ekf.P))):
-            # cannot happen with finite inputs; keep the filter alive if it does
-            ekf.x, ekf.P = x, ekf.P_post.copy()
+            # should not happen with inputs inside the plausibility limits; keep the filter alive if it does
+            ekf.x, ekf.P = x, P0
             self.counters["numerical"] += 1
             return False
         return True

@@ -54,6 +54,16 @@ class EstimatorParams:
     imu_max_dt: float = field(default=0.1, metadata={"doc": "longest IMU interval integrated in one step; "
                               "a longer gap is integrated as this long (and counted)", "unit": "s",
                               "min": 0.001, "max": 1.0})
+    imu_max_accel: float = field(default=160.0, metadata={"doc": "a specific-force component beyond this "
+                                 "is a bad sample (16 g)", "unit": "m/s^2", "min": 10.0, "max": 1000.0})
+    imu_max_rate: float = field(default=35.0, metadata={"doc": "an angular-rate component beyond this is a bad "
+                                "sample (2000 deg/s)", "unit": "rad/s", "min": 1.0, "max": 100.0})
+    imu_max_jump: float = field(default=5.0, metadata={"doc": "an IMU stamp this far ahead of the last one is "
+                                "rejected (a corrupt stamp must not poison the time base)", "unit": "s",
+                                "min": 0.1, "max": 3600.0})
+    imu_resync_after: int = field(default=200, metadata={"doc": "after this many consecutive IMU samples "
+                                  "rejected for their stamp, the next one starts a new time base",
+                                  "unit": "", "min": 1, "max": 100000})
     # --- initial uncertainty ---------------------------------------------------------------------------
     init_vel_sigma: float = field(default=0.5, metadata={"doc": "initial velocity std", "unit": "m/s",
                                                           "min": 0.0, "max": 10.0})

@@ -20,6 +20,10 @@ sigma_i^2 = sigma0^2 + (sigma_per_m * r_i)^2:
 With more ranges than unknowns the fix tests its own residual, chi2 = sum e_i^2 / sigma_i^2 against
 chi2.ppf(prob, N - n), and drops the worst range (largest |e_i| / sigma_i) while the test fails and at least
 one degree of freedom would remain.
+
+The solver is one numba kernel (numpy's per-call overhead made the ~100 tiny array operations cost 64 us;
+the kernel takes ~19 us). It is compiled on first use (~8 s on a cold cache, then cached on disk): call
+``warm_up()`` at service start.
 """
 
 from __future__ import annotations
@@ -231,3 +235,11 @@ def _solve(anchors, ranges, keep, sigma0, sigma_per_m, weight_power, z_fixed, it
         return None
     return UwbFix(position=pos, cov=0.5 * (cov + cov.T), used=keep.copy(), chi2=float(chi), dof=len(r) - n,
                   ok=True)
+
+
+def warm_up() -> None:
+    """Compile (or load from the on-disk cache) the numba kernels, for both 2D and 3D fixes."""
+    a = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 1.0], [0.0, 5.0, 2.0], [5.0, 5.0, 0.5]])
+    r = np.linalg.norm(a - np.array([2.0, 2.0, 1.0]), axis=1)
+    trilaterate(a, r, z_fixed=1.0)
+    trilaterate(a, r, z_fixed=None)

@@ -35,6 +35,7 @@ class Mapper:
         self.n_updates = 0
         self.n_ambiguous = 0  # matches whose restarts disagreed (diagnostic)
         self.last_stamp = 0.0
+        self.last_score = 0.0  # match quality of the last scan: 1 - rms(1 - M) over its end points; 0 unmatched
 
     def _new_grid(self, centre: tuple[float, float]) -> MultiResGrid:
         p = self.params
@@ -88,6 +89,7 @@ class Mapper:
         )
         self.n_scans += 1
         self.last_stamp = float(stamp)
+        self.last_score = 0.0
         if self.grid is None:
             self.grid = self._new_grid((prior[0], prior[1]))
             pose, cov = prior.copy(), np.diag([1e-4, 1e-4, 1e-4])
@@ -111,6 +113,7 @@ class Mapper:
             )
             pose[2] = wrap_angle(float(pose[2]))
             cov = self._covariance(H, ssq, n)
+            self.last_score = max(0.0, 1.0 - math.sqrt(ssq / n)) if n > 0 else 0.0
             self.n_ambiguous += ambiguous
             if self._moved_enough(pose):
                 self._update(pose, sx, sy, sensor)

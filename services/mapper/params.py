@@ -169,11 +169,51 @@ class MapperParams:
         },
     )
     sensor_offset_z: float = field(
-        default=-0.05,
+        default=-0.097,
         metadata={
-            "doc": "LIDAR origin below (negative) the body origin, body frame",
+            "doc": "LIDAR origin below (negative) the body origin, body frame (= sensors.lidar.mount z)",
             "unit": "m",
             "min": -2.0,
             "max": 2.0,
         },
+    )
+
+    # --- the live service (services/mapper/main.py); the offline tools ignore these ---
+    expected_beams: int = field(
+        default=0,
+        metadata={"doc": "beams per scan; 0 = fixed by the first valid scan", "min": 0, "max": 100000},
+    )
+    map_period: float = field(
+        default=0.5,
+        metadata={"doc": "map/grid is published every this much sim time", "unit": "s", "min": 0.01, "max": 60.0},
+    )
+    snapshot_period: float = field(
+        default=5.0,
+        metadata={"doc": "a snapshot is written every this much sim time", "unit": "s", "min": 0.1, "max": 3600.0},
+    )
+    snapshot_dir: str = field(
+        default="",
+        metadata={"doc": "snapshot folder; empty = <system temp dir>/quadscout-<vehicle>/mapper"},
+    )
+    resume: bool = field(
+        default=True,
+        metadata={"doc": "reload the snapshot of the same run at start-up (false: always start afresh)"},
+    )
+    pose_cov_inflation: float = field(
+        default=1.0,
+        metadata={"doc": "slam/pose covariance = this x the matcher's + the floors below", "min": 1.0,
+                  "max": 1e6},
+    )
+    pose_sigma_floor_xy: float = field(
+        default=0.02,
+        metadata={"doc": "std added in quadrature to slam/pose x and y", "unit": "m", "min": 0.0, "max": 10.0},
+    )
+    pose_sigma_floor_yaw: float = field(
+        default=0.008726646259971648,  # 0.5 deg
+        metadata={"doc": "std added in quadrature to slam/pose yaw", "unit": "rad", "min": 0.0, "max": 3.2},
+    )
+    max_prior_age: float = field(
+        default=0.1,
+        metadata={"doc": "a state/pose older than this at a scan's stamp is used but counted (stale_prior)",
+                  "unit": "s", "min": 0.0, "max": 100.0},
     )

@@ -35,9 +35,11 @@ def _atomic_write(path: str, write) -> None:
     os.replace(tmp, path)
 
 
-def save_state(path: str, mapper: Mapper) -> None:
-    """Write a snapshot of `mapper` to `path` (npz), atomically."""
+def save_state(path: str, mapper: Mapper, meta: dict | None = None) -> None:
+    """Write a snapshot of `mapper` to `path` (npz), atomically. `meta` (JSON-able) is stored with it, for the
+    caller to tell whose snapshot it is (read it back with read_meta)."""
     d: dict[str, np.ndarray] = {
+        "meta": np.array(json.dumps(meta or {})),
         "version": np.array(SNAPSHOT_VERSION),
         "params": np.array(json.dumps(dataclasses.asdict(mapper.params))),
         "counters": np.array([mapper.n_scans, mapper.n_updates, mapper.n_ambiguous], np.int64),
@@ -55,12 +57,19 @@ def save_state(path: str, mapper: Mapper) -> None:
     _atomic_write(path, lambda fh: np.savez_compressed(fh, **d))
 
 
+def read_meta(path: str) -> dict:
+    """The `meta` dict a snapshot was saved with ({} if none)."""
+    with np.load(path, allow_pickle=False) as z:
+        return json.loads(str(z["meta"])) if "meta" in z.files else {}
+
+
 def load_state(path: str, expected_beams: int | None = None) -> Mapper:
     """A Mapper restored from a snapshot written by save_state."""
     with np.load(path, allow_pickle=False) as z:
         if int(z["version"]) != SNAPSHOT_VERSION:
             raise ValueError(f"{path}: snapshot version {int(z['version'])}, expected {SNAPSHOT_VERSION}")
-        params = MapperParams(**json.loads(str(z["params"])))
+        known = {f.name for f in dataclasses.fields(MapperParams)}
+        params = MapperParams(**{k: v for k, v in json.loads(str(z["params"])).items() if k in known})
         m = Mapper(params, expected_beams)
         m.n_scans, m.n_updates, m.n_ambiguous = (int(v) for v in z["counters"])
         m.last_stamp = float(z["last_stamp"])

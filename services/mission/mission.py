@@ -60,7 +60,8 @@ class MissionStatus:
     stamp: float
     phase: str
     elapsed: float  # s since the mission started
-    finished: bool  # landed after the mission, or ended
+    finished: bool  # landed after the mission, or ended (mission/status `ended`)
+    success: bool  # finished, navigation done (not failed), home reached and landed, nothing went wrong
     reason: str  # why exploring ended (and what happened after), "" while exploring
     home: tuple[float, float] | None  # world, m
     command_seq: int  # seq of the last command issued
@@ -84,6 +85,7 @@ class Mission:
         self._flight_t: float | None = None
         self._best_home = math.inf
         self._best_home_t = 0.0
+        self._clean = True  # nothing went wrong (timeouts, blocked return, unexpected landing)
 
     def _issue(self, stamp: float, kind: str, **kw: Any) -> None:
         self._seq += 1
@@ -94,6 +96,8 @@ class Mission:
         self.phase, self._phase_t = phase, stamp
 
     def _add_reason(self, text: str) -> None:
+        if self.reason:
+            self._clean = False  # anything after the end-of-exploring reason is a problem
         self.reason = f"{self.reason}; {text}" if self.reason else text
 
     def _start_return(self, stamp: float, why: str, nav_status: Any) -> None:
@@ -196,6 +200,7 @@ class Mission:
             phase=self.phase,
             elapsed=elapsed,
             finished=self.phase == LANDED,
+            success=self.phase == LANDED and self._clean and self.reason.startswith("navigation done"),
             reason=self.reason,
             home=self.home,
             command_seq=self._seq,

@@ -407,9 +407,19 @@ class WallParams:
                   "max": 10.0},
     )
     max_islands: int = field(
-        default=5,
+        default=3,
         metadata={"doc": "counter-clockwise laps (round obstacles) left before it gives up", "min": 0,
                   "max": 100},
+    )
+    escape_half_width: float = field(
+        default=6.0,
+        metadata={"doc": "leaving an island: a direction needs escape_min_range within ± this", "unit": "deg",
+                  "min": 0.5, "max": 45.0},
+    )
+    escape_min_range: float = field(
+        default=3.0,
+        metadata={"doc": "leaving an island: least free range around the direction taken", "unit": "m",
+                  "min": 0.5, "max": 30.0},
     )
     lap_min_distance: float = field(
         default=8.0,

@@ -511,6 +511,12 @@ class TargetNavigator:
     def _in_flight(self, xy: XY, stamp: float | None) -> Decision | None:
         """On a new map while a goal is flown: Algorithm 7's shortcut. A new goal, or None to continue."""
         g = self.goal
+        ix, iy = self.nav.cell_of(*g.destination)
+        if not (self.nav.spec.contains(ix, iy) and self.nav.free[iy, ix]):
+            # robustness (not in the thesis): the destination turned out not to be free; never fly into it
+            self._failed(g.destination, "destination not free", stamp, count_always=True)
+            self.goal = None
+            return self._plan(xy, stamp)
         if g.mode == "astar" and self.params.shortcut and self.flyable(xy, g.destination):
             ng = self._new_goal(g.destination, [g.destination], "shortcut", xy)
             return self._issue(ng, stamp)

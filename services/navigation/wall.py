@@ -34,8 +34,9 @@ heading within 45° — after travelling at least lap_min_distance and turning (
 lap_min_heading_change since that point, turning clockwise: with the wall on the left, a room's boundary is
 gone round clockwise. Normally that point is where it started following; if it left that wall (a 90° turn at a
 wall ahead can hop from an obstacle to the outer wall) the lap is the first cycle it repeats. A
-counter-clockwise lap is round an obstacle (an island, the thesis's known failure): ours, it turns 90° right,
-away, and seeks a new wall, at most max_islands times. Failed: stuck (moved < stuck_distance in stuck_window)
+counter-clockwise lap is round an obstacle (an island, the thesis's known failure): ours, it turns towards
+the open direction (room for the vehicle) whose far end is farthest from every trail so far, flies straight
+until a wall is ahead and follows that one, at most max_islands times. Failed: stuck (moved < stuck_distance in stuck_window)
 or time_limit.
 """
 
@@ -120,6 +121,8 @@ class WallFollower:
         self.turns = 0
         self.islands = 0  # counter-clockwise laps (round an obstacle) left so far
         self._trail: list[tuple[float, float, float, float, float]] = []  # x, y, yaw, travelled, heading
+        self._old_trail: list[tuple[float, float]] = []  # trails of the islands left so far
+        self._escaping = False
         self._turn_heading = 0.0
         self._after_turn = "following"
         self._arc_start: float | None = None
@@ -141,6 +144,33 @@ class WallFollower:
         self._last = (x, y, yaw)
         if on_trail and (not self._trail or self.travelled - self._trail[-1][3] >= self.p.trail_spacing):
             self._trail.append((x, y, yaw, self.travelled, self.heading_change))
+
+    def _escape_heading(self, pose, ranges, angles, range_min: float, range_max: float) -> float:
+        """World heading to leave an island by: the beam whose end is farthest from every trail so far.
+
+        Only beams with room for the vehicle (the beams within ±escape_half_width all at least
+        escape_min_range) count; none: turn 90° right, away from the wall on the left.
+        """
+        p = self.p
+        x, y, yaw = pose
+        r = np.asarray(ranges, dtype=float).copy()
+        a = np.asarray(angles, dtype=float)
+        r[~np.isfinite(r) | (r > range_max)] = range_max
+        r[r < range_min] = 0.0
+        step = float(np.median(np.abs(np.diff(a)))) if a.size > 1 else 1.0
+        k = max(1, int(round(math.radians(p.escape_half_width) / max(step, 1e-6))))
+        # the smallest range within ±k beams: the room a vehicle has along each direction
+        pad = np.pad(r, k, constant_values=0.0)
+        room = np.min(np.lib.stride_tricks.sliding_window_view(pad, 2 * k + 1), axis=1)
+        ok = room >= p.escape_min_range
+        if not np.any(ok) or not self._old_trail:
+            return float(wrap_angle(yaw - math.pi / 2))
+        d = np.minimum(room, 10.0) - 1.0
+        ex, ey = x + d * np.cos(yaw + a), y + d * np.sin(yaw + a)
+        tr = np.asarray(self._old_trail)[:: max(1, len(self._old_trail) // 400)]
+        dist = np.min(np.hypot(ex[:, None] - tr[None, :, 0], ey[:, None] - tr[None, :, 1]), axis=1)
+        dist[~ok] = -1.0
+        return float(wrap_angle(yaw + a[int(np.argmax(dist))]))
 
     def _reset_trail(self) -> None:
         self._trail, self.travelled, self.heading_change = [], 0.0, 0.0
@@ -200,9 +230,11 @@ class WallFollower:
             if self.islands > p.max_islands:
                 self._end(f"only islands found ({self.islands} counter-clockwise laps)", failed=False)
                 return None, self.status()
+            self._old_trail += [(t[0], t[1]) for t in self._trail]
             self._reset_trail()
-            self._turn_heading = float(wrap_angle(yaw - math.pi / 2))
+            self._turn_heading = self._escape_heading(pose, ranges, angles, range_min, range_max)
             self.state, self._after_turn = "turning", "seeking"
+            self._escaping = True
         if stamp - self._t0 > p.time_limit:
             self._end(f"time limit {p.time_limit:.0f} s", failed=True)
             return None, self.status()
@@ -223,11 +255,12 @@ class WallFollower:
                 return VelocityRequest(ax, ay, heading=self._turn_heading, altitude=p.altitude), self.status()
             self.state, self._after_turn = self._after_turn, "following"
         if self.state == "seeking":
-            if not front and not (left and abs(r2 - r1) < p.seek_parallel_tolerance):
+            parallel_left = left and abs(r2 - r1) < p.seek_parallel_tolerance and not self._escaping
+            if not front and not parallel_left:
                 self.action = GO_STRAIGHT  # a left "wall" that is not a wall along us (e.g. a far corner)
                 req = VelocityRequest(p.forward_speed + ax, ay, yaw_rate=0.0, altitude=p.altitude)
                 return req, self.status()
-            self.state = "following"
+            self.state, self._escaping = "following", False
 
         self.action = decide(left, front)
         if self.action == TURN_CW:

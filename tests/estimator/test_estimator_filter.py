@@ -273,6 +273,9 @@ def test_bad_inputs_are_rejected_and_counted():
     assert est.on_imu(t + 0.005, [0, float("nan"), 9.8], [0, 0, 0], 0, 0, 0) is False and c["imu_bad"] == 1
     assert est.on_imu(t + 0.005, [0, 0, 9.8], [0, 0, 0], float("inf"), 0, 0) is False and c["imu_bad"] == 2
     assert est.on_imu(t + 0.005, [0, 0], [0, 0, 0], 0, 0, 0) is False and c["imu_bad"] == 3
+    assert est.on_imu(t + 0.005, [0, 0, 1e300], [0, 0, 0], 0, 0, 0) is False and c["imu_bad"] == 4
+    assert est.on_imu(t + 0.005, [0, 0, 9.8], [0, 0, 0], 0, 1.6, 0) is False and c["imu_bad"] == 5
+    assert est.on_imu(t + 1e6, [0, 0, 9.8], [0, 0, 0], 0, 0, 0) is False and c["imu_jump"] == 1
     # sonar
     assert est.on_sonar(t, float("nan")) is False and c["sonar_bad"] == 1
     assert est.on_sonar(t, -0.2) is False and c["sonar_bad"] == 2
@@ -317,3 +320,48 @@ def test_latency_compensation_of_slam_pose():
     along = np.sum(e[m] * v[m], axis=1) / speed[m]  # error along the direction of motion
     # uncompensated, the error along track would be about -0.05 s * speed (~ -4 cm); compensated ~ 0
     assert abs(float(np.mean(along))) < 0.01, float(np.mean(along))
+
+
+def test_fuzzed_inputs_never_raise():
+    """Random garbage of every kind into every entry point: no exception, and the state stays finite."""
+    rng = np.random.default_rng(7)
+    _, est = _started()
+    t = est.state().stamp
+    junk = [None, "x", float("nan"), float("inf"), -1.0, 1e300, [], [1.0], [[1, 2], [3, 4]], np.zeros(5),
+            {"a": 1}, object()]
+
+    def pick():
+        return junk[rng.integers(len(junk))] if rng.random() < 0.5 else float(rng.normal(0, 5))
+
+    for _ in range(1500):
+        t += 0.005
+        k = rng.integers(4)
+        if k == 0:
+            est.on_imu(pick() if rng.random() < 0.2 else t, [pick(), 0, 9.8] if rng.random() < 0.3 else pick(),
+                       [0, 0, pick()], pick(), pick(), pick())
+        elif k == 1:
+            est.on_uwb(pick() if rng.random() < 0.2 else t, [10, pick(), 12], [pick(), pick(), pick()])
+        elif k == 2:
+            est.on_sonar(pick() if rng.random() < 0.2 else t, pick())
+        else:
+            est.on_slam_pose(pick(), pick(), pick(), pick(), pick())
+    s = est.state()
+    assert np.all(np.isfinite(s.position)) and np.all(np.isfinite(s.covariance))
+    assert np.all(np.linalg.eigvalsh(s.covariance) > -1e-9)
+
+
+def test_imu_time_base_resyncs_after_persistent_rejection():
+    """If the clock restarts (or the last stamp was corrupt but plausible), the filter must not refuse
+    every IMU sample forever: after imu_resync_after rejections it starts a new time base."""
+    _, est = _started()
+    n = est.params.imu_resync_after
+    t = 0.0
+    for _ in range(n - 1):
+        t += 0.005
+        assert est.on_imu(t, [0, 0, 9.80665], [0, 0, 0], 0, 0, 0) is False
+    assert est.counters["imu_resync"] == 0
+    t += 0.005
+    est.on_imu(t, [0, 0, 9.80665], [0, 0, 0], 0, 0, 0)  # the n-th rejection starts a new time base
+    assert est.counters["imu_resync"] == 1 and est.counters["imu_out_of_order"] == n
+    assert est.on_imu(t + 0.005, [0, 0, 9.80665], [0, 0, 0], 0, 0, 0) is True
+    assert est.state().stamp == pytest.approx(t + 0.005)

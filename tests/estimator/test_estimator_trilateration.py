@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from services.estimator.trilateration import trilaterate
+from services.estimator.trilateration import trilaterate, warm_up
 
 ANCHORS = np.array([[0.0, 0.0, 0.3], [12.0, 0.0, 2.5], [12.0, 8.0, 0.4], [0.0, 8.0, 2.2], [6.0, -0.5, 1.5]])
 
@@ -81,3 +81,7 @@ def test_outlier_with_one_dof_is_flagged_not_hidden():
     r[0] += 2.0
     fix = trilaterate(ANCHORS[:3], r, sigma0=0.05, z_fixed=0.5)
     assert fix is not None and not fix.ok
+
+
+def test_warm_up_runs():
+    warm_up()  # compiles / loads both kernels; must not raise

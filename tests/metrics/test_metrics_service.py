@@ -219,3 +219,74 @@ def test_metrics_writes_the_report_on_shutdown_when_no_mission_ended(stack) -> N
     assert (run_dir / "trajectory.png").read_bytes().startswith(PNG_MAGIC)
     assert not (run_dir / "map.pgm").exists()
     assert "map.pgm" not in rep["run"]["files"]
+
+
+class FakeNode:
+    """What MetricsService uses of a Node, without a bus: for the write-once rules, in process."""
+
+    def __init__(self, cfg) -> None:
+        from collections import defaultdict
+
+        self.cfg = cfg
+        self.counters: dict = defaultdict(int)
+        self.now = 0.0
+        self.published: list = []
+
+    def header(self, frame: str = "world", stamp: float | None = None) -> M.Header:
+        return M.Header(self.now if stamp is None else stamp, 0, frame)
+
+    def publish(self, topic: str, msg, *, latched: bool = False) -> None:
+        self.published.append((topic, msg))
+
+
+def service(tmp_path: Path, run_dir: Path):
+    from services.metrics.main import MetricsService
+
+    cfg = load_config(None, ["stack.map=map1", f"metrics.out_dir={json.dumps(str(run_dir))}"],
+                      check_services=False)
+    return MetricsService(FakeNode(cfg))
+
+
+def feed_truth(svc, t0: float, t1: float, z: float = 1.0) -> None:
+    q = np.array([0.0, 0.0, 0.0, 1.0])
+    for t in np.arange(t0, t1, 0.05):
+        svc.node.now = float(t)
+        svc.on_truth(M.Truth(M.Header(float(t)), np.array([3.75, 3.0 + 0.1 * t, z]), q))
+
+
+def test_the_report_is_written_once_and_a_restarted_service_keeps_it(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    svc = service(tmp_path, run_dir)
+    feed_truth(svc, 0.0, 3.0)
+    svc.on_tick(1.0)
+    topic, summary = svc.node.published[-1]
+    assert topic == K.METRICS_SUMMARY and summary.values["report_written"] is False
+    svc.on_mission_status(M.MissionStatus(M.Header(3.0), "landed", True, True, "explored", 3.0))
+    report = run_dir / "report.json"
+    first = report.read_bytes()
+    svc.on_mission_status(M.MissionStatus(M.Header(3.1), "landed", True, False, "other", 3.1))
+    svc.on_shutdown()
+    assert report.read_bytes() == first and svc.written == "mission ended"
+
+    # a metrics process restarted mid-run (its first truth at 10 s) must not replace the full report
+    late = service(tmp_path, run_dir)
+    feed_truth(late, 10.0, 12.0)
+    late.on_shutdown()
+    assert report.read_bytes() == first
+    # ... but with no report there it writes what it has, and says it is partial
+    report.unlink()
+    late2 = service(tmp_path, run_dir)
+    feed_truth(late2, 10.0, 12.0)
+    late2.on_shutdown()
+    rep = json.loads(report.read_text())
+    assert rep["run"]["complete"] is False and rep["run"]["first_truth_stamp"] == pytest.approx(10.0)
+
+
+def test_no_out_dir_writes_nothing(tmp_path: Path, monkeypatch) -> None:
+    from services.metrics.main import MetricsService
+
+    monkeypatch.chdir(tmp_path)
+    svc = MetricsService(FakeNode(load_config(None, ["stack.map=map1"], check_services=False)))
+    feed_truth(svc, 0.0, 1.0)
+    svc.on_shutdown()
+    assert svc.written == "shutdown" and list(tmp_path.iterdir()) == []

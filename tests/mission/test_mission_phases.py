@@ -69,7 +69,7 @@ def test_full_sequence_of_phases():
     cmd, st = m.step(9.5, None, fs(9.5, fi.LANDING, (1, 2, 0.2), seq=4))
     assert st.phase == LANDING
     cmd, st = m.step(10.0, None, fs(10.0, fi.LANDED, (1, 2, 0.0), seq=4))
-    assert st.phase == LANDED and st.finished and cmd is None
+    assert st.phase == LANDED and st.finished and st.success and cmd is None
 
 
 def to_exploring(m, t=1.0):
@@ -109,6 +109,8 @@ def test_return_blocked_and_timeout_land():
     for t in range(3, 16):
         cmd, st = m.step(float(t), None, fs(float(t), fi.FLYING_TO_DESTINATION, (5.9, 6, 0.5), seq=3))
     assert st.phase == LANDING and "return blocked" in st.reason
+    m.step(20.0, None, fs(20.0, fi.LANDED, (5.9, 6, 0.0), seq=4))
+    assert m.phase == LANDED and not m.step(20.1, None, fs(20.1, fi.LANDED, seq=4))[1].success
     m = Mission(MissionParams(return_timeout=5.0))
     to_exploring(m)
     m.step(2.0, {"done": True}, fs(2.0, fi.HOVERING, (6, 6, 0.5), seq=2))

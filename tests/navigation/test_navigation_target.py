@@ -458,3 +458,16 @@ def test_relaxed_astar_goes_through_a_narrow_corridor_along_its_middle():
     assert len(legs) == 1  # one straight leg through the corridor, along its middle row (iy 10, y 5.25)
     (a, b) = legs[0]
     assert a[1] == pytest.approx(5.25) and b[1] == pytest.approx(5.25)
+
+
+def test_destination_found_occupied_in_flight_is_abandoned():
+    spec, occ = fine_grid(l_shaped())
+    nav = make_navigator("target", TargetParams(min_worth_cells=0))
+    d = nav.update(spec, occ, (*START, 0.0), None, 0.0)
+    dest = d.goal.destination
+    occ2 = occ.copy()
+    ix, iy = spec.world_to_cell(*dest)
+    occ2[int(iy) - 2 : int(iy) + 3, int(ix) - 2 : int(ix) + 3] = 100  # an obstacle right at the destination
+    d2 = nav.update(spec, occ2, (*START, 0.0), None, 1.0)
+    assert d2.action == "goal" and d2.goal.destination != dest
+    assert dest not in nav.to_visit  # pruned: no longer open space

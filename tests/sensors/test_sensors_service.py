@@ -181,16 +181,21 @@ def test_sensors_publish_every_sensor_at_its_rate_in_lockstep(stack) -> None:
 def test_sensors_late_joiner_gets_the_latched_anchors(stack) -> None:
     cfg, proc, tmp = stack
     world = load_world("map1")
-    probe = Node("probe", cfg)
+    # an estimator that joins after the anchors went out, free-running so that nothing waits on sim time
+    late_cfg = load_config(cfg.source, ["stack.lockstep=false"])
+    probe = Node("estimator", late_cfg)
+    got: list[M.UwbAnchors] = []
     try:
         assert probe.wait_alive(["sensors"], 90.0) == [], (tmp / "sensors.log").read_text()
-        # joined after the anchors went out: a get on the key is answered by the latched value
-        key = probe.keys.data(K.SENSOR_UWB_ANCHORS)
-        replies = [r.ok for r in probe.bus.session.get(key, timeout=5.0) if r.ok is not None]
+        time.sleep(0.5)
+        probe.subscribe(K.SENSOR_UWB_ANCHORS, got.append, latched=True)
+        end = time.monotonic() + 10.0
+        while not got and time.monotonic() < end:
+            probe.spin_once(0.05)
     finally:
         probe.close()
-    assert len(replies) == 1
-    msg = M.decode(key, replies[0].payload.to_bytes(), str(replies[0].encoding), M.UwbAnchors)
+    assert len(got) == 1, "the latched anchors did not reach the late joiner"
+    msg = got[0]
     assert msg.anchor_ids.tolist() == [a.id for a in world.anchors]
     np.testing.assert_allclose(msg.positions, world.anchor_positions())
     assert proc.poll() is None

@@ -100,3 +100,14 @@ def test_tracker_debounces_chatter():
     assert tr.update(2.0, {"floor": (0.0, 0.0, 0.0)}, p, (0.0, 0.0, -0.3)) == []
     tr2 = ContactTracker(0.5, 0.7)
     assert [e.what for e in tr2.update(0.0, {"floor": (0.0, 0.0, 0.0)}, p, (0.0, 0.0, -2.0))] == ["floor"]
+
+
+def test_fast_impact_is_seen(make_room):
+    """At the speed limit (3 m/s) the contact query still runs in time: one event, on the right wall."""
+    with Simulation(make_room(half=10.0)) as sim:
+        take_off(sim)
+        fly(sim, (0.0, 3.0, 0.0, 0.0), 8.0)  # north: wall 2, inner face at y = 9.9
+        ev = sim.pop_collisions()
+        assert [e.what for e in ev] == ["wall 2"], ev
+        assert ev[0].speed > 2.5
+        assert ev[0].contact_point[1] == pytest.approx(9.9, abs=0.03)

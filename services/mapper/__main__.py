@@ -1,0 +1,5 @@
+import sys
+
+from services.mapper.main import main
+
+sys.exit(main())

@@ -1,0 +1,314 @@
+"""The mapper service: sensor/scan + state/pose in, slam/pose (every scan) and map/grid (latched) out.
+
+For each scan the prior is the newest state/pose stamped at or before the scan (the estimator comes before the
+mapper in stack.services, so in lockstep the pose of the scan's own stamp has been handled first: state/pose is
+subscribed first, and at equal stamps the runtime handles subscriptions in that order). Roll and pitch come from
+the same state/pose; the LIDAR's height above the floor is its z plus the rotated mount offset. Every scan is
+matched (Mapper.process_scan); slam/pose carries the matched pose with the matcher's covariance inflated and
+floored (docs/mapper.md, "Service"). map/grid (level 0) goes out every `map_period` of sim time, latched, so a
+late joiner gets the newest map at once.
+
+Snapshots (npz + map_server PGM/YAML) are written every `snapshot_period` of sim time and at shutdown. A
+restarted mapper reloads the snapshot when it belongs to this run (same vehicle, map, seed and grid layout, and
+the first scan is not older than the snapshot: sim time going backwards means a new run) and goes on from it.
+"""
+
+from __future__ import annotations
+
+import bisect
+import contextlib
+import logging
+import math
+import os
+import tempfile
+import time
+from collections import deque
+
+import numpy as np
+
+from common import keys as K  # noqa: N812 (the runtime's convention)
+from common import messages as M  # noqa: N812
+from common.node import Node, run_service
+from services.mapper.mapper import Mapper
+from services.mapper.params import MapperParams
+from services.mapper.persistence import load_state, read_meta, save_map_server, save_state
+
+log = logging.getLogger("quadscout.mapper")
+
+SNAPSHOT = "mapper.npz"
+MAP_PGM = "map.pgm"
+POSE_HISTORY = 2.0  # s of state/pose kept for the prior look-up
+TIMING_WINDOW = 400  # scans over which the median time per scan is taken
+# parameters that define the grid: a snapshot made with others cannot be continued
+GRID_FIELDS = ("resolution", "levels", "p_occupied", "p_free", "log_odds_clamp", "max_size")
+
+
+def default_snapshot_dir(vehicle: str) -> str:
+    return os.path.join(tempfile.gettempdir(), f"quadscout-{vehicle}", "mapper")
+
+
+def slam_covariance(cov: np.ndarray, params: MapperParams) -> np.ndarray:
+    """The published covariance: inflation x the matcher's (optimistic) one + diag of the floors squared.
+
+    Adding the floors keeps the matrix positive definite and makes every variance at least the floor's."""
+    floor = np.diag([params.pose_sigma_floor_xy ** 2, params.pose_sigma_floor_xy ** 2,
+                     params.pose_sigma_floor_yaw ** 2])
+    out = params.pose_cov_inflation * np.asarray(cov, np.float64) + floor
+    return 0.5 * (out + out.T)
+
+
+def lidar_height(z: float, roll: float, pitch: float, offset_z: float) -> float:
+    """Height (m) of the LIDAR origin above the floor for the body at height z with roll/pitch (rad):
+    z + (R(roll, pitch) [0, 0, offset_z])_z = z + cos(roll) cos(pitch) offset_z."""
+    return z + math.cos(roll) * math.cos(pitch) * offset_z
+
+
+class MapperService:
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.params: MapperParams = node.cfg.service("mapper")
+        st = node.cfg.stack
+        self.meta = {"vehicle": st.vehicle, "map": str(st.map), "seed": int(st.seed),
+                     **{k: getattr(self.params, k) for k in GRID_FIELDS}}
+        self.snapshot_dir = self.params.snapshot_dir or default_snapshot_dir(st.vehicle)
+        os.makedirs(self.snapshot_dir, exist_ok=True)
+        self.snapshot_path = os.path.join(self.snapshot_dir, SNAPSHOT)
+        self.expected_beams = self.params.expected_beams or None
+        self.angle_spec: tuple[float, float] | None = None  # (angle_min, angle_increment) of the first scan
+        self.mapper = Mapper(self.params, self.expected_beams)
+        self.pending: Mapper | None = None  # a snapshot loaded at start, adopted or dropped at the first scan
+        self.pose_stamps: deque[float] = deque()
+        self.poses: deque[tuple[float, float, float, float, float, float]] = deque()
+        self.times: deque[float] = deque(maxlen=TIMING_WINDOW)
+        self.last_scan_stamp = -math.inf
+        self.saved_scans = -1  # mapper.n_scans at the last snapshot
+        c = node.counters
+        for name in ("scans", "matched", "map_updates", "dropped_no_pose", "dropped_bad", "bad_length",
+                     "bad_angles", "bad_values", "stale_prior", "maps_published", "snapshots",
+                     "snapshot_errors", "resumed", "time_backwards", "bad_pose"):
+            c[name] = 0
+        for name in ("scan_ms", "scan_ms_median", "scan_ms_max", "snapshot_ms"):
+            c[name] = 0.0
+        self._check_mount()
+        self._warm_up()
+        self._load_snapshot()
+
+    # --- start-up -----------------------------------------------------------------------------------
+    def _check_mount(self) -> None:
+        try:
+            mount = self.node.cfg.service("sensors").lidar.mount
+        except (KeyError, AttributeError):
+            return
+        if abs(float(mount[2]) - self.params.sensor_offset_z) > 1e-6:
+            log.warning("mapper: sensor_offset_z = %.3f m but sensors.lidar.mount z = %.3f m: the floor filter "
+                        "uses the mapper's value", self.params.sensor_offset_z, float(mount[2]))
+
+    def _warm_up(self) -> None:
+        """Compile (or load from the numba cache) the grid update and matcher kernels before going alive:
+        two scans of a 6 m x 4 m box on a throwaway Mapper, then an int8 export."""
+        t0 = time.perf_counter()
+        m = Mapper(self.params)
+        a = np.linspace(-0.75 * math.pi, 0.75 * math.pi, 1081)
+        for x in (2.0, 2.05):
+            d = np.cos(a), np.sin(a)
+            with np.errstate(divide="ignore"):
+                tx = np.where(d[0] > 0, (6.0 - x) / d[0], -x / d[0])
+                ty = np.where(d[1] > 0, (4.0 - 2.0) / d[1], -2.0 / d[1])
+            r = np.minimum(np.abs(tx), np.abs(ty))
+            m.process_scan(r, a, (x, 2.0, 0.0), stamp=0.0)
+        m.occupancy(0)
+        log.info("mapper: matcher ready (%.2f s)", time.perf_counter() - t0)
+
+    def _load_snapshot(self) -> None:
+        if not self.params.resume or not os.path.exists(self.snapshot_path):
+            return
+        try:
+            meta = read_meta(self.snapshot_path)
+            if meta != self.meta:
+                log.info("mapper: %s is another run's (%s): starting afresh", self.snapshot_path, meta)
+                return
+            m = load_state(self.snapshot_path, self.expected_beams)
+        except (OSError, ValueError, KeyError) as e:
+            log.warning("mapper: cannot read %s (%s): starting afresh", self.snapshot_path, e)
+            return
+        if m.grid is None:
+            return
+        m.params = self.params  # the grid layout matches (meta); the matcher settings are this config's
+        m.expected_beams = self.expected_beams
+        self.pending = m
+        log.info("mapper: snapshot of t=%.2f loaded (%d scans); resumed if the first scan is not older",
+                 m.last_stamp, m.n_scans)
+
+    def _decide_resume(self, stamp: float) -> None:
+        """At the first scan: continue the loaded snapshot unless sim time went backwards (a new run)."""
+        m, self.pending = self.pending, None
+        if m is None:
+            return
+        if stamp + 1e-9 >= m.last_stamp:
+            self.mapper = m
+            self.node.counters["resumed"] = 1
+            log.info("mapper: resumed from the snapshot of t=%.2f at t=%.2f (%d scans, %d map updates)",
+                     m.last_stamp, stamp, m.n_scans, m.n_updates)
+        else:
+            log.info("mapper: snapshot of t=%.2f is newer than the first scan (t=%.2f): a new run, starting "
+                     "afresh", m.last_stamp, stamp)
+            self._discard_snapshot()
+
+    def _discard_snapshot(self) -> None:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(self.snapshot_path)
+
+    # --- inputs -------------------------------------------------------------------------------------
+    def on_pose(self, msg: M.PoseEstimate) -> None:
+        t = msg.header.stamp
+        p = msg.position
+        vals = (float(p[0]), float(p[1]), float(p[2]), float(msg.roll), float(msg.pitch), float(msg.yaw))
+        if not all(math.isfinite(v) for v in vals):
+            self.node.counters["bad_pose"] += 1
+            return
+        if self.pose_stamps and t < self.pose_stamps[-1]:  # out of order (free-running) or a new run
+            i = bisect.bisect_right(self.pose_stamps, t)
+            self.pose_stamps.insert(i, t)
+            self.poses.insert(i, vals)
+        else:
+            self.pose_stamps.append(t)
+            self.poses.append(vals)
+        while self.pose_stamps and self.pose_stamps[0] < self.pose_stamps[-1] - POSE_HISTORY:
+            self.pose_stamps.popleft()
+            self.poses.popleft()
+
+    def prior_at(self, stamp: float) -> tuple[float, tuple[float, ...]] | None:
+        """(stamp, (x, y, z, roll, pitch, yaw)) of the newest state/pose at or before `stamp`; None if none."""
+        i = bisect.bisect_right(self.pose_stamps, stamp + 1e-9)
+        if i == 0:
+            return None
+        return self.pose_stamps[i - 1], self.poses[i - 1]
+
+    def _reject(self, kind: str, why: str, stamp: float) -> None:
+        c = self.node.counters
+        c[kind] += 1
+        c["dropped_bad"] += 1
+        if c[kind] == 1:
+            log.warning("mapper: dropped a scan at t=%.3f (%s; further ones only counted as %s)", stamp, why, kind)
+
+    def _check_spec(self, msg: M.LaserScan) -> bool:
+        n = len(msg.ranges)
+        t = msg.header.stamp
+        if self.expected_beams is not None and n != self.expected_beams:
+            self._reject("bad_length", f"{n} beams, expected {self.expected_beams}", t)
+            return False
+        amin, inc = float(msg.angle_min), float(msg.angle_increment)
+        if not (math.isfinite(amin) and math.isfinite(inc) and inc > 0 and inc * (n - 1) <= 2 * math.pi + 1e-6):
+            self._reject("bad_angles", f"angle spec min {amin} increment {inc} over {n} beams is not one turn", t)
+            return False
+        if self.angle_spec is not None and (abs(amin - self.angle_spec[0]) > 1e-6
+                                            or abs(inc - self.angle_spec[1]) > 1e-9):
+            self._reject("bad_angles", f"angle spec ({amin}, {inc}) differs from the first scan's "
+                                       f"{self.angle_spec}", t)
+            return False
+        return True
+
+    def on_scan(self, msg: M.LaserScan) -> None:
+        node, c = self.node, self.node.counters
+        stamp = msg.header.stamp
+        c["scans"] += 1
+        if not self._check_spec(msg):
+            return
+        prior = self.prior_at(stamp)
+        if prior is None:
+            c["dropped_no_pose"] += 1
+            return
+        if stamp < self.last_scan_stamp - 1e-9:
+            c["time_backwards"] += 1
+            log.warning("mapper: scan at t=%.3f after one at t=%.3f: sim time went backwards, a new run; "
+                        "starting a new map", stamp, self.last_scan_stamp)
+            self.mapper = Mapper(self.params, self.expected_beams)
+            self.saved_scans = -1
+        if self.pending is not None:
+            self._decide_resume(stamp)
+        pose_stamp, (x, y, z, roll, pitch, yaw) = prior
+        if stamp - pose_stamp > self.params.max_prior_age:
+            c["stale_prior"] += 1
+        n = len(msg.ranges)
+        ranges = np.asarray(msg.ranges, np.float64)
+        # the message's own limits: "no return" reads range_max; below range_min is invalid. Both → no return.
+        with np.errstate(invalid="ignore"):
+            ranges = np.where((ranges >= msg.range_max) | ((ranges < msg.range_min) & (ranges >= 0)), np.inf,
+                              ranges)
+        angles = msg.angle_min + msg.angle_increment * np.arange(n)
+        height = lidar_height(z, roll, pitch, self.params.sensor_offset_z)
+        t0 = time.perf_counter()
+        try:
+            pose, cov = self.mapper.process_scan(ranges, angles, (x, y, yaw), roll=roll, pitch=pitch,
+                                                 stamp=stamp, height=height)
+        except ValueError as e:
+            self._reject("bad_values", str(e), stamp)
+            return
+        ms = (time.perf_counter() - t0) * 1e3
+        if self.expected_beams is None:
+            self.expected_beams = n
+            self.mapper.expected_beams = n
+        if self.angle_spec is None:
+            self.angle_spec = (float(msg.angle_min), float(msg.angle_increment))
+        self.last_scan_stamp = stamp
+        self.times.append(ms)
+        c["matched"] += 1
+        c["map_updates"] = self.mapper.n_updates
+        c["scan_ms"] = round(ms, 3)
+        if len(self.times) % 10 == 0 or len(self.times) < 10:
+            c["scan_ms_median"] = round(float(np.median(self.times)), 3)
+        c["scan_ms_max"] = round(max(float(c["scan_ms_max"]), ms), 3)
+        node.publish(K.SLAM_POSE, M.SlamPose(node.header("world", stamp=stamp), float(pose[0]), float(pose[1]),
+                                             float(pose[2]), slam_covariance(cov, self.params),
+                                             float(self.mapper.last_score)))
+
+    # --- timers ---------------------------------------------------------------------------------------
+    def on_map_tick(self, stamp: float) -> None:
+        if self.mapper.grid is None:
+            return
+        spec, data = self.mapper.occupancy(0)
+        self.node.publish(K.MAP_GRID, M.OccupancyGrid(self.node.header("world", stamp=stamp), spec.resolution,
+                                                      spec.origin_x, spec.origin_y, data), latched=True)
+        self.node.counters["maps_published"] += 1
+
+    def on_snapshot_tick(self, stamp: float) -> None:
+        self.snapshot()
+
+    def snapshot(self) -> None:
+        """npz (atomic) then the map_server pair; only when scans came in since the last one."""
+        m = self.mapper
+        if m.grid is None or m.n_scans == self.saved_scans:
+            return
+        t0 = time.perf_counter()
+        try:
+            save_state(self.snapshot_path, m, self.meta)
+            spec, data = m.occupancy(0)
+            save_map_server(os.path.join(self.snapshot_dir, MAP_PGM), spec, data)
+        except OSError as e:
+            self.node.counters["snapshot_errors"] += 1
+            log.warning("mapper: snapshot to %s failed: %s", self.snapshot_dir, e)
+            return
+        self.saved_scans = m.n_scans
+        self.node.counters["snapshots"] += 1
+        self.node.counters["snapshot_ms"] = round((time.perf_counter() - t0) * 1e3, 2)
+
+    def on_shutdown(self) -> None:
+        self.snapshot()
+        if self.mapper.grid is not None:
+            log.info("mapper: %d scans, %d map updates; snapshot in %s", self.mapper.n_scans,
+                     self.mapper.n_updates, self.snapshot_dir)
+
+
+def setup(node: Node) -> MapperService:
+    svc = MapperService(node)
+    # state/pose first: at equal stamps the runtime handles subscriptions in this order, so a scan's prior
+    # includes the pose of its own stamp
+    node.subscribe(K.STATE_POSE, svc.on_pose)
+    node.subscribe(K.SENSOR_SCAN, svc.on_scan, queue="latest")
+    node.timer(svc.params.map_period, svc.on_map_tick)
+    node.timer(svc.params.snapshot_period, svc.on_snapshot_tick)
+    return svc
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service("mapper", setup, argv)
