@@ -215,8 +215,8 @@ def main() -> None:
     ap.add_argument("--start", type=int, default=1, help="start pose (map2: 1 is in open space)")
     a = ap.parse_args()
     world = load_world(a.map)
-    p = SimParams(physics_hz=a.physics_hz, start=a.start)
-    with Simulation(world, p) as sim:  # compile (numba cache) and warm up outside the timings
+    p = SimParams(physics_hz=a.physics_hz)
+    with Simulation(world, p, start=a.start) as sim:  # compile (numba cache) and warm up outside the timings
         sim.arm(True)
         run(sim, 1.0, lambda t: (0.0, 0.0, 0.5, 0.0))
     load0 = os.getloadavg()[0]

@@ -19,7 +19,6 @@ import numpy as np
 
 from common import keys as K
 from common import messages as M
-from common.geometry import quat_to_rpy
 from common.node import Node, run_service
 from common.world import load_world
 from services.sim.simulation import Simulation
@@ -33,26 +32,14 @@ class SimService:
         self.node = node
         self.params = node.cfg.service("sim")
         self.world = load_world(st.map)
-        if len(self.params.start_pose) == 3:
-            start = tuple(self.params.start_pose)
-        else:
-            if not 0 <= st.start < len(self.world.starts):
-                raise ValueError(f"stack.start = {st.start}, but {self.world.name} has {len(self.world.starts)} starts")
-            s = self.world.starts[st.start]
-            start = (s.x, s.y, s.yaw)
-        self.sim = Simulation(self.world, self.params, seed=st.seed, start_pose=start)
+        self.sim = Simulation(self.world, self.params, seed=st.seed, start=st.start)
         self.collisions = 0
         node.subscribe(K.CMD_VEL, self.on_cmd_vel)
         node.subscribe(K.CMD_ARM, self.on_cmd_arm)
 
     def on_cmd_vel(self, msg: M.VelocityCommand) -> None:
-        vx, vy = msg.vx, msg.vy
-        if msg.header.frame == "world":  # rotate into the heading frame the autopilot takes
-            yaw = quat_to_rpy(self.sim.truth().orientation)[2]
-            c, s = math.cos(yaw), math.sin(yaw)
-            vx, vy = c * msg.vx + s * msg.vy, -s * msg.vx + c * msg.vy
-        if not self.sim.set_command(vx, vy, msg.vz, msg.yaw_rate):
-            self.node.counters["cmd_rejected"] += 1
+        # a world-frame command is re-rotated into the heading frame at every physics step
+        self.sim.set_command(msg.vx, msg.vy, msg.vz, msg.yaw_rate, frame=msg.header.frame)
 
     def on_cmd_arm(self, msg: M.ArmCommand) -> None:
         self.sim.arm(msg.arm)

@@ -230,12 +230,9 @@ class SimParams:
     )
 
     # --- start ---
-    start: int = field(
-        default=0, metadata={"doc": "index of the world's start pose (--start N)", "min": 0, "max": 99}
-    )
     start_pose: tuple[float, ...] = field(
         default=(),
-        metadata={"doc": "explicit start (x, y, yaw) in m, m, rad; empty: the world's start `start`"},
+        metadata={"doc": "explicit start (x, y, yaw) in m, m, rad; empty: the world's start `stack.start`"},
     )
 
     gains: ControllerGains = field(default_factory=ControllerGains)

@@ -200,10 +200,11 @@ class Simulation:
         seed: int = 0,
         start_pose: tuple[float, float, float] | None = None,
         vehicle: VehicleConstants = HECTOR,
+        start: int = 0,
     ):
         """world: a common.world.World (walls, boxes, cylinders, starts; static_boxes()/static_cylinders()
         are used when present). start_pose: (x, y, yaw) in m, m, rad; default params.start_pose, else
-        world.starts[params.start].
+        world.starts[start] (the stack's `stack.start`).
         The vehicle starts disarmed, resting on the floor."""
         self.params = params or SimParams()
         self.params.validate()
@@ -221,12 +222,12 @@ class Simulation:
             start_pose = tuple(p.start_pose)
         if start_pose is None:
             starts = tuple(getattr(world, "starts", ()))
-            if not 0 <= p.start < len(starts):
+            if not 0 <= start < len(starts):
                 raise ValueError(
-                    f"start: index {p.start} but the world '{getattr(world, 'name', '?')}' has "
+                    f"start: index {start} but the world '{getattr(world, 'name', '?')}' has "
                     f"{len(starts)} start pose(s)"
                 )
-            s = starts[p.start]
+            s = starts[start]
             start_pose = (float(s.x), float(s.y), float(s.yaw))
         self.start_pose = tuple(float(v) for v in start_pose)
 

@@ -165,15 +165,14 @@ def test_truth_rate_and_stamps(make_room):
 
 @pytest.mark.parametrize("index,expected", [(0, (0.0, 0.0, 0.0)), (1, (-2.0, 1.0, math.pi / 2))])
 def test_start_pose_from_world(make_room, index, expected):
-    p = SimParams(start=index)
-    with Simulation(make_room(), p) as sim:
+    with Simulation(make_room(), SimParams(), start=index) as sim:
         tr = sim.truth()
         assert tr.position[:2] == pytest.approx(expected[:2], abs=1e-3)
         assert quat_to_rpy(tr.orientation)[2] == pytest.approx(expected[2], abs=1e-3)
 
 
 def test_start_pose_from_config(make_room):
-    with Simulation(make_room(), SimParams(start=1, start_pose=(1.0, -2.0, -0.5))) as sim:
+    with Simulation(make_room(), SimParams(start_pose=(1.0, -2.0, -0.5)), start=1) as sim:
         tr = sim.truth()
         assert tr.position[:2] == pytest.approx((1.0, -2.0), abs=1e-3)
         assert quat_to_rpy(tr.orientation)[2] == pytest.approx(-0.5, abs=1e-3)
@@ -181,7 +180,7 @@ def test_start_pose_from_config(make_room):
 
 def test_bad_start_index_is_named(make_room):
     with pytest.raises(ValueError, match="start"):
-        Simulation(make_room(), SimParams(start=5))
+        Simulation(make_room(), SimParams(), start=5)
 
 
 def test_two_simulations_are_independent(make_room):

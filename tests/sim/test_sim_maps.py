@@ -18,7 +18,7 @@ def test_every_start_takes_off_without_collision(name):
     world = load_world(name)
     assert len(world.starts) >= 2
     for i in range(len(world.starts)):
-        with Simulation(world, SimParams(start=i)) as sim:
+        with Simulation(world, SimParams(), start=i) as sim:
             assert len(sim._solid_names) == len(world.walls) + len(world.boxes) + len(world.cylinders)
             sim.step_until(1.0)
             sim.arm(True)
@@ -35,7 +35,7 @@ def test_wall_names_match_the_world_file():
     """Fly from map1's first start towards +y (its yaw) until it hits something; the event names a wall
     whose box really is where the contact is."""
     world = load_world("map1")
-    with Simulation(world, SimParams(start=0)) as sim:
+    with Simulation(world, SimParams(), start=0) as sim:
         sim.arm(True)
         while sim.time < 2.0:
             sim.set_command(0.0, 0.0, 0.5, 0.0)
