@@ -127,6 +127,7 @@ class MavlinkProtocol:
         self.last_cmd_wall = -math.inf
         self.world_yaw: float | None = None  # from state/pose, for world-frame commands
         self.hovering = True
+        self.cmd_new = False
         self.want_armed: bool | None = None
         self.pending: list[PendingCommand] = []
         self.takeoff_sent = False
@@ -287,6 +288,7 @@ class MavlinkProtocol:
             vx, vy = frames.world_velocity_to_heading_frame(msg.vx, msg.vy, self.world_yaw)
         self.cmd = (float(vx), float(vy), float(msg.vz), float(msg.yaw_rate))
         self.last_cmd_wall = wall
+        self.cmd_new = True  # sent at the next poll, not at the next tick of the stream: no added latency
         return True
 
     def on_pose(self, msg: M.PoseEstimate) -> None:
@@ -346,11 +348,15 @@ class MavlinkProtocol:
         if self.target_system and not self.streams_requested:
             self.streams_requested = True
             self.request_streams()
-        if self.target_system and wall >= self.next_setpoint:
-            # keep the phase: a late loop sends at once, but never bursts to catch up
+        if self.target_system and (wall >= self.next_setpoint or self.cmd_new):
+            # the stream restarts its period at every new command; a late loop never bursts to catch up
             period = 1.0 / self.p.setpoint_rate
-            self.next_setpoint = max(self.next_setpoint + period, wall - period) if math.isfinite(
-                self.next_setpoint) else wall + period
+            if self.cmd_new or not math.isfinite(self.next_setpoint):
+                self.next_setpoint = wall + period
+            else:
+                nxt = self.next_setpoint + period
+                self.next_setpoint = nxt if nxt > wall else wall + period
+            self.cmd_new = False
             vx, vy, vz, yr = self.setpoint(wall)
             self.mav.set_position_target_local_ned_send(
                 boot_ms & 0xFFFFFFFF, self.target_system, self.target_component, MAV_FRAME_BODY_OFFSET_NED,

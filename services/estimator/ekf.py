@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from common.geometry import GRAVITY, wrap_angle
+from common.geometry import GRAVITY, rpy_to_matrix, wrap_angle
 from services.estimator.params import EstimatorParams
 from services.estimator.trilateration import UwbFix, chi2_threshold, range_sigma, trilaterate
 
@@ -116,13 +116,19 @@ class Estimator:
         self._q_dt = -1.0
         self._Q = np.zeros((NX, NX))
         self._gate = {k: chi2_threshold(self.params.gate_prob, k) for k in (1, 2, 3)}
+        self._R = np.eye(3)  # body -> world rotation of the last IMU sample (AHRS roll, pitch; yaw)
+        self._m_tag = np.asarray(self.params.uwb_tag_offset, dtype=float).reshape(3)
+        self._m_sonar = np.asarray(self.params.sonar_offset, dtype=float).reshape(3)
 
     # ------------------------------------------------------------------------------------------ inputs
     def set_anchors(self, ids, positions) -> None:
         """Anchor ids (ints) and their world positions (N x 3, m). Replaces the previous set."""
-        positions = np.asarray(positions, dtype=float).reshape(-1, 3)
-        ids = [int(i) for i in ids]
-        if len(ids) != len(positions) or not _finite(positions):
+        try:
+            positions = np.asarray(positions, dtype=float).reshape(-1, 3)
+            ids = [int(i) for i in ids]
+        except (TypeError, ValueError, OverflowError) as e:
+            raise ValueError(f"set_anchors: integer ids and N x 3 positions expected ({e})") from e
+        if len(ids) != len(positions) or len(set(ids)) != len(ids) or not _finite(positions):
             raise ValueError("set_anchors: ids and N x 3 finite positions expected")
         self._anchors = {i: positions[k].copy() for k, i in enumerate(ids)}
 
@@ -161,6 +167,8 @@ class Estimator:
         self._stamp, self._roll, self._pitch, self._ahrs_yaw = stamp, roll, pitch, ahrs_yaw
         self.counters["imu"] += 1
         if not self.initialized or prev is None:
+            yaw = float(self._ekf.x[IYAW]) if self.initialized else ahrs_yaw
+            self._R = rpy_to_matrix(roll, pitch, yaw)
             if not self.initialized:
                 self.counters["imu_before_init"] += 1
             return self.initialized
@@ -241,7 +249,8 @@ class Estimator:
         if math.acos(max(-1.0, min(1.0, c))) > p.sonar_max_tilt:
             self.counters["sonar_tilted"] += 1
             return False
-        h = rng * c  # tilt-compensated height above the surface under the vehicle
+        # tilt-compensated height of the body origin above the surface under the vehicle (lever arm too)
+        h = rng * c - float(self._R[2] @ self._m_sonar)
         if not self.initialized:
             self._sonar_alt = h
             self.counters["sonar_before_init"] += 1
@@ -349,6 +358,7 @@ class Estimator:
             [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
             [-sp, cp * sr, cp * cr],
         ])
+        self._R = R
         fb = f - x[IBA:IBA + 3]
         aw = R @ fb
         acc = aw.copy()
@@ -420,12 +430,15 @@ class Estimator:
         return range_sigma(r, self.params.uwb_sigma, self.params.uwb_sigma_per_m)
 
     def _fix(self, stamp: float, A: np.ndarray, r: np.ndarray, z: float) -> UwbFix | None:
+        """Trilateration of the tag, returned as the body origin's position (z: the body origin's altitude)."""
         p = self.params
         if len(r) < 3:
             return None
+        lever = self._R @ self._m_tag
         fix = trilaterate(A, r, p.uwb_sigma, p.uwb_sigma_per_m, p.trilat_weight_power,
-                          z if p.trilat_fix_z else None, p.trilat_iterations, p.trilat_residual_prob)
+                          z + lever[2] if p.trilat_fix_z else None, p.trilat_iterations, p.trilat_residual_prob)
         if fix is not None:
+            fix.position = fix.position - lever
             self._last_fix, self._last_fix_stamp, self._pending_fix = fix, stamp, None
         return fix
 
@@ -433,10 +446,12 @@ class Estimator:
         """Sequential scalar range updates; returns how many ranges were used."""
         lag = self._lag(stamp)
         sig = self._range_sigma(r)
+        # the tag's lever arm: its small dependence on yaw (through tilt x offset) is left out of H
+        lever = self._R @ self._m_tag
         used = 0
         for k in range(len(r)):
             x = self._ekf.x
-            p = x[IP:IP + 3] - lag * x[IV:IV + 3]
+            p = x[IP:IP + 3] - lag * x[IV:IV + 3] + lever  # the tag, not the body origin
             d = p - A[k]
             dist = math.sqrt(float(d @ d))
             if dist < 1e-3:

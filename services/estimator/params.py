@@ -25,6 +25,9 @@ class EstimatorParams:
                                    "unit": "m/m", "min": 0.0, "max": 1.0})
     uwb_max_range: float = field(default=50.0, metadata={"doc": "ranges beyond this are rejected as bad",
                                                          "unit": "m", "min": 1.0, "max": 1000.0})
+    uwb_tag_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.1], metadata={
+        "doc": "UWB tag position in the body frame (lever arm; services/sensors/params.py UwbParams)",
+        "unit": "m"})
     trilat_weight_power: float = field(default=1.0, metadata={"doc": "trilateration weight w_i = 1/d_i^p "
                                        "(thesis 4.1.2.4: nearer anchors are trusted more)",
                                        "unit": "", "min": 0.0, "max": 4.0})
@@ -80,7 +83,9 @@ class EstimatorParams:
     # --- sonar -----------------------------------------------------------------------------------------
     sonar_sigma: float = field(default=0.02, metadata={"doc": "sonar range noise std", "unit": "m",
                                                        "min": 0.001, "max": 1.0})
-    sonar_min_range: float = field(default=0.03, metadata={"doc": "shorter sonar ranges are rejected",
+    sonar_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, -0.05], metadata={
+        "doc": "sonar position in the body frame, looking down -z_body (SonarParams.mount)", "unit": "m"})
+    sonar_min_range: float = field(default=0.15, metadata={"doc": "shorter sonar ranges are rejected",
                                                            "unit": "m", "min": 0.0, "max": 1.0})
     sonar_max_range: float = field(default=6.0, metadata={"doc": "longer sonar ranges are rejected",
                                                           "unit": "m", "min": 0.1, "max": 30.0})

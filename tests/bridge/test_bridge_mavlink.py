@@ -227,6 +227,24 @@ def test_setpoints_frame_mask_and_rate_then_velocity_and_hover(px4):
     assert "commanding a hover" in px4.log()
 
 
+def test_command_latency(px4):
+    """A new cmd/vel goes out at once, not at the next tick of the 20 Hz stream."""
+    veh = px4.vehicle
+    lat = []
+    for i in range(15):
+        v = 0.1 * (i + 1)
+        t0 = time.monotonic()
+        px4.bus.publish(K.CMD_VEL, M.VelocityCommand(M.Header(0.0, 0, "body"), v, 0.0, 0.0, 0.0))
+        sp = wait_until(lambda v=v: next((s for s in reversed(veh.snapshot().setpoints)
+                                          if s.wall >= t0 and s.vx == pytest.approx(v)), None), 2.0, "the setpoint",
+                        period=0.001)
+        lat.append(sp.wall - t0)
+        time.sleep(0.07)
+    lat.sort()
+    print(f"cmd/vel → SET_POSITION_TARGET latency: median {lat[7] * 1e3:.1f} ms, max {lat[-1] * 1e3:.1f} ms")
+    assert lat[7] < 0.025  # half the stream period: it did not wait for the tick
+
+
 def test_world_frame_command_uses_the_estimated_yaw(px4):
     veh = px4.vehicle
     pose = M.PoseEstimate(M.Header(0.0, 0, "world"), yaw=math.pi / 2, covariance=M.np.zeros((0, 0)))
@@ -300,12 +318,17 @@ def test_ardupilot_guided_scaled_imu_and_takeoff(tmp_path):
 
 def test_no_vehicle_is_a_clear_error(tmp_path):
     port = free_port()
+    cfg = load_config(CONFIG, endpoint_overrides(port), check_services=False)
+    router = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=[], listen=cfg.zenoh.router_listen))
     log_path = tmp_path / "bridge.log"
     proc = start_bridge(port, free_udp_port(), log_path, "bridge_mavlink.connect_timeout=1.0")
     try:
+        t0 = time.monotonic()
         code = proc.wait(timeout=20)
+        assert time.monotonic() - t0 < 10.0  # bounded: 1 s of waiting plus start-up
     finally:
         stop(proc)
+        router.close()
     text = log_path.read_text()
     assert code == 2
     assert "no MAVLink heartbeat from a vehicle on udpin:127.0.0.1:" in text and "within 1.0 s" in text

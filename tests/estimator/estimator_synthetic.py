@@ -6,9 +6,9 @@ the specific force in the body is [0, 0, |a + g e_z|]); angular rates from R^T d
   IMU 200 Hz: white noise of the given densities (per-sample std = density * sqrt(rate)), constant biases;
     AHRS roll/pitch = truth + a first-order Gauss-Markov error (the tilt error of a real AHRS), AHRS yaw =
     truth + a constant offset (it is only used to start the filter).
-  UWB 10 Hz: ranges to 6 anchors, sigma 0.1 m; with nlos=True, positive NLOS biases behind an "obstacle"
+  UWB 10 Hz: ranges from the tag (0.1 m above the body origin) to 6 anchors, sigma 0.1 m; with nlos=True, positive NLOS biases behind an "obstacle"
     for two anchors and random gross outliers.
-  sonar 20 Hz: range along body -z to the ground, with a 0.3 m high box on the floor under part of the path.
+  sonar 20 Hz (mounted 0.05 m below the origin): range along body -z to the ground, with a 0.2 m high box on the floor under part of the path.
   slam/pose 40 Hz: truth + noise, stamped at the scan time and delivered ``slam_latency`` later.
 """
 
@@ -26,7 +26,9 @@ ANCHORS = np.array([
     [0.0, 8.0, 2.2], [6.0, -0.5, 1.5], [6.0, 8.5, 0.9],
 ])
 ANCHOR_IDS = [10, 11, 12, 13, 14, 15]
-BOX = (6.8, 7.6, 4.8, 5.9, 0.3)  # x0, x1, y0, y1, height (m): an obstacle on the floor
+BOX = (6.8, 7.6, 4.8, 5.9, 0.2)  # x0, x1, y0, y1, height (m): an obstacle on the floor
+TAG_OFFSET = np.array([0.0, 0.0, 0.1])  # body frame, m: the estimator's defaults (and the sensors')
+SONAR_OFFSET = np.array([0.0, 0.0, -0.05])
 
 
 @dataclass
@@ -154,12 +156,15 @@ def make_scenario(cfg: ScenarioConfig | None = None) -> Scenario:
     for k in range(n):
         ahrs = (roll[k] + tilt[k, 0], pitch[k] + tilt[k, 1], float(wrap_angle(yaw[k] + cfg.ahrs_yaw_offset)))
         events.append((t[k], 0, "imu", (t[k], f_meas[k], w_meas[k], *ahrs)))
+    Rk = [rpy_to_matrix(roll[k], pitch[k], yaw[k]) for k in range(n)]
+    tag = pos + np.array([R @ TAG_OFFSET for R in Rk])
+    sonar_pt = pos + np.array([R @ SONAR_OFFSET for R in Rk])
     every = lambda rate: max(1, int(round(cfg.imu_rate / rate)))  # noqa: E731
     nlos_count = total = 0
     for k in range(0, n, every(cfg.uwb_rate)):
         if cfg.uwb_dropout and cfg.uwb_dropout[0] <= t[k] < cfg.uwb_dropout[1]:
             continue
-        d = np.linalg.norm(ANCHORS - pos[k], axis=1)
+        d = np.linalg.norm(ANCHORS - tag[k], axis=1)
         r = d + rng.normal(0, cfg.uwb_sigma, len(d))
         if cfg.nlos:
             # two anchors are blocked from part of the path: positive bias 0.3-1.2 m
@@ -175,7 +180,7 @@ def make_scenario(cfg: ScenarioConfig | None = None) -> Scenario:
         total += len(d)
         events.append((t[k], 1, "uwb", (t[k], list(ANCHOR_IDS), r)))
     for k in range(0, n, every(cfg.sonar_rate)):
-        hgt = pos[k, 2] - ground_height(pos[k, 0], pos[k, 1], cfg.box)
+        hgt = sonar_pt[k, 2] - ground_height(sonar_pt[k, 0], sonar_pt[k, 1], cfg.box)
         ct = math.cos(roll[k]) * math.cos(pitch[k])
         events.append((t[k], 1, "sonar", (t[k], hgt / ct + rng.normal(0, cfg.sonar_sigma))))
     if cfg.slam:

@@ -7,7 +7,7 @@ from functools import cache
 
 import numpy as np
 import pytest
-from estimator_synthetic import ANCHOR_IDS, ANCHORS, ScenarioConfig, make_scenario, run
+from estimator_synthetic import ANCHOR_IDS, ANCHORS, TAG_OFFSET, ScenarioConfig, make_scenario, run
 from scipy.stats import chi2
 
 from services.estimator.ekf import NX, STATE_NAMES, Estimator
@@ -66,7 +66,7 @@ def test_yaw_without_slam_pose_is_worse_but_bounded():
 
 
 def test_altitude_over_the_box():
-    """The sonar sees a 0.3 m box twice per lap; re-referencing keeps the altitude right over it."""
+    """The sonar sees a 0.2 m box twice per lap; re-referencing keeps the altitude right over it."""
     sc, est, res = _flight("ranges", False, False)
     z_rmse = float(np.sqrt(np.mean((res.pos[:, 2] - res.true_pos[:, 2]) ** 2)))
     assert z_rmse < 0.03, z_rmse
@@ -173,7 +173,7 @@ def test_gating_rejects_injected_outlier(mode):
     sc, est = _started(mode)
     s0 = est.state()
     t = s0.stamp
-    r = np.linalg.norm(ANCHORS - s0.position, axis=1)
+    r = np.linalg.norm(ANCHORS - (s0.position + TAG_OFFSET), axis=1)
     if mode == "ranges":
         r_bad = r.copy()
         r_bad[3] += 2.0  # one NLOS range
@@ -183,7 +183,7 @@ def test_gating_rejects_injected_outlier(mode):
         assert est.counters["uwb_range_used"] == before["uwb_range_used"] + 5
     else:
         shifted = s0.position + np.array([1.5, 0.0, 0.0])  # a consistent but wrong fix
-        r_bad = np.linalg.norm(ANCHORS - shifted, axis=1)
+        r_bad = np.linalg.norm(ANCHORS - (shifted + TAG_OFFSET), axis=1)
         before = dict(est.counters)
         assert est.on_uwb(t, ANCHOR_IDS, r_bad) is False
         assert est.counters["uwb_fix_gated"] == before["uwb_fix_gated"] + 1
@@ -213,7 +213,7 @@ def test_reset_after_persistent_rejection():
     for _ in range(est.params.uwb_reset_after + 1):
         t += 0.1
         est.on_imu(t, [0, 0, 9.80665], [0, 0, 0], 0.0, 0.0, 0.0)
-        est.on_uwb(t, ANCHOR_IDS, np.linalg.norm(ANCHORS - sc.pos[-1], axis=1))
+        est.on_uwb(t, ANCHOR_IDS, np.linalg.norm(ANCHORS - (sc.pos[-1] + TAG_OFFSET), axis=1))
     assert est.counters["uwb_resets"] == 1
     assert np.linalg.norm(est.state().position[:2] - sc.pos[-1, :2]) < 0.3
 
@@ -224,7 +224,7 @@ def test_not_initialised_until_a_good_fix():
     est.set_anchors(ANCHOR_IDS, ANCHORS)
     assert not est.initialized and est.state() is None and est.last_fix() is None
     p = np.array([3.0, 4.0, 0.0])
-    r = np.linalg.norm(ANCHORS - p, axis=1)
+    r = np.linalg.norm(ANCHORS - (p + est.params.uwb_tag_offset), axis=1)  # ranges are to the tag
     est.on_imu(0.0, [0, 0, 9.80665], [0, 0, 0], 0.0, 0.0, 0.3)
     est.on_uwb(0.0, ANCHOR_IDS[:2], r[:2])  # two ranges are not a fix
     assert not est.initialized
@@ -258,7 +258,7 @@ def test_bad_inputs_are_rejected_and_counted():
     s0 = est.state()
     t = s0.stamp
     c = est.counters
-    r = np.linalg.norm(ANCHORS - s0.position, axis=1)
+    r = np.linalg.norm(ANCHORS - (s0.position + TAG_OFFSET), axis=1)
     # UWB
     assert est.on_uwb(t, [99], [3.0]) is False and c["uwb_unknown_anchor"] == 1
     assert est.on_uwb(t, [10, 11], [-1.0, float("nan")]) is False and c["uwb_bad_range"] == 2
@@ -303,9 +303,14 @@ def test_imu_gap_is_clamped_and_counted():
     assert np.all(np.isfinite(est.state().covariance))
 
 
-def test_bad_mode_raises_at_construction():
+def test_bad_configuration_raises_value_error():
     with pytest.raises(ValueError):
         Estimator(EstimatorParams(uwb_mode="magic"))
+    est = Estimator(EstimatorParams())
+    for ids, pos in (([1, 2], [[0, 0, 0]]), (["a"], [[0, 0, 0]]), ([1], [[0, 0, float("nan")]]),
+                     ([1, 1], [[0, 0, 0], [1, 1, 1]]), ([1], [[0, 0]])):
+        with pytest.raises(ValueError):
+            est.set_anchors(ids, pos)
 
 
 def test_latency_compensation_of_slam_pose():

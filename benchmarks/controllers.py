@@ -1,0 +1,121 @@
+"""Cost of the controllers' steps: `python benchmarks/controllers.py [--n N]`.
+
+Prints a table (median and p95 over 5 repeats of N calls, µs per call) for FlightController (pose + scan +
+velocity + step, 1081 beams), FlightController with a 3-waypoint goal, WallFollower.step, OpeningExplorer's
+first step (with an opening selection), detect_openings, the stopping-distance limit, and Mission.step.
+Scans are ray-cast from a two-room world (14 × 8 m, a door, 6 walls).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+import numpy as np
+
+from services.flight import interface as fi
+from services.flight.controller import FlightController
+from services.flight.interface import Goal, MissionCommand, VelocityRequest
+from services.flight.safety import limit_velocity
+from services.mission.mission import Mission
+from services.navigation.opening import OpeningExplorer, detect_openings
+from services.navigation.params import OpeningParams
+from services.navigation.wall import WallFollower
+
+ANGLES = np.deg2rad(-135.0 + 0.25 * np.arange(1081))
+WALLS = np.array(
+    [[0, 0, 14, 0], [14, 0, 14, 8], [14, 8, 0, 8], [0, 8, 0, 0], [7, 0, 7, 3], [7, 4.5, 7, 8]], dtype=float
+)
+
+
+def scan_of(pose):
+    x, y, yaw = pose
+    a = ANGLES + yaw
+    dx, dy = np.cos(a)[:, None], np.sin(a)[:, None]
+    x1, y1 = WALLS[:, 0][None], WALLS[:, 1][None]
+    ex, ey = (WALLS[:, 2] - WALLS[:, 0])[None], (WALLS[:, 3] - WALLS[:, 1])[None]
+    den = dx * ey - dy * ex
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = ((x1 - x) * ey - (y1 - y) * ex) / den
+        u = ((x1 - x) * dy - (y1 - y) * dx) / den
+    hit = (np.abs(den) > 1e-12) & (t > 0) & (u >= 0) & (u <= 1)
+    return np.where(hit, t, np.inf).min(axis=1)
+
+
+def timeit(f, n):
+    reps = []
+    for _ in range(5):
+        t = time.perf_counter()
+        for _ in range(n):
+            f()
+        reps.append((time.perf_counter() - t) / n * 1e6)
+    return float(np.median(reps)), float(np.percentile(reps, 95))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=2000)
+    n = ap.parse_args().n
+    pose = (3.0, 3.0, 0.2)
+    scan = scan_of(pose)
+    clock = [0.0]
+
+    fc = FlightController()
+    fc.on_mission_command(MissionCommand("takeoff", 1))
+    fc.on_mission_command(MissionCommand("navigate", 2))
+
+    def flight_velocity():
+        clock[0] += 0.02
+        t = clock[0]
+        fc.on_pose(t, 3.0, 3.0, 0.5, 0.2)
+        fc.on_scan(scan, ANGLES, stamp=t)
+        fc.on_velocity(VelocityRequest(0.5, 0.0, yaw_rate=0.1), t)
+        fc.step(t)
+
+    fc2 = FlightController()
+    fc2.on_mission_command(MissionCommand("takeoff", 1))
+    fc2.on_mission_command(MissionCommand("navigate", 2))
+
+    def flight_goal():
+        clock[0] += 0.02
+        t = clock[0]
+        fc2.on_pose(t, 3.0, 3.0, 0.5, 0.2)
+        fc2.on_scan(scan, ANGLES, stamp=t)
+        if fc2.state == fi.HOVERING:
+            fc2.on_goal(Goal(((5.0, 3.0), (5.0, 6.0), (2.0, 6.0)), goal_id=int(t * 50)))
+        fc2.step(t)
+
+    wf = WallFollower()
+
+    def wall():
+        clock[0] += 0.02
+        wf.step(clock[0], (3.0 + 0.01 * (clock[0] % 10), 3.0, 0.2), scan, ANGLES)
+
+    op = OpeningParams()
+    m = Mission()
+    fstat = fc.step(clock[0] + 0.02)[2]
+    rows = [
+        ("FlightController: pose + scan + velocity + step", timeit(flight_velocity, n)),
+        ("FlightController: pose + scan + step, 3-waypoint goal", timeit(flight_goal, n)),
+        ("WallFollower.step", timeit(wall, n)),
+        (
+            "OpeningExplorer first step (opening selection)",
+            timeit(lambda: OpeningExplorer(op).step(0.0, pose, scan, ANGLES), n),
+        ),
+        ("detect_openings", timeit(lambda: detect_openings(scan, ANGLES, pose, op), n)),
+        (
+            "limit_velocity (stopping distance)",
+            timeit(lambda: limit_velocity(0.8, 0.2, scan, ANGLES, 1.5, 0.25, 0.3, 0.2), n),
+        ),
+        ("Mission.step", timeit(lambda: m.step(fstat.stamp, {"done": False}, fstat), n)),
+    ]
+    print(f"machine: {platform.machine()}, Python {platform.python_version()}, numpy {np.__version__}, n={n}")
+    print(f"| {'operation':<55} | median µs | p95 µs |")
+    print(f"|{'-' * 57}|-----------|--------|")
+    for name, (med, p95) in rows:
+        print(f"| {name:<55} | {med:9.1f} | {p95:6.1f} |")
+
+
+if __name__ == "__main__":
+    main()
