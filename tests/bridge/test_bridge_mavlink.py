@@ -235,7 +235,7 @@ def test_command_latency(px4):
         v = 0.1 * (i + 1)
         t0 = time.monotonic()
         px4.bus.publish(K.CMD_VEL, M.VelocityCommand(M.Header(0.0, 0, "body"), v, 0.0, 0.0, 0.0))
-        sp = wait_until(lambda v=v: next((s for s in reversed(veh.snapshot().setpoints)
+        sp = wait_until(lambda v=v, t0=t0: next((s for s in reversed(veh.snapshot().setpoints)
                                           if s.wall >= t0 and s.vx == pytest.approx(v)), None), 2.0, "the setpoint",
                         period=0.001)
         lat.append(sp.wall - t0)
