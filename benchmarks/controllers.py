@@ -20,7 +20,7 @@ from services.flight.interface import Goal, MissionCommand, VelocityRequest
 from services.flight.safety import limit_velocity
 from services.mission.mission import Mission
 from services.navigation.opening import OpeningExplorer, detect_openings
-from services.navigation.params import OpeningParams
+from services.navigation.params import OpeningParams, WallParams
 from services.navigation.wall import WallFollower
 
 ANGLES = np.deg2rad(-135.0 + 0.25 * np.arange(1081))
@@ -85,8 +85,9 @@ def main() -> None:
         if fc2.state == fi.HOVERING:
             fc2.on_goal(Goal(((5.0, 3.0), (5.0, 6.0), (2.0, 6.0)), goal_id=int(t * 50)))
         fc2.step(t)
+        assert fc2.armed
 
-    wf = WallFollower()
+    wf = WallFollower(WallParams(stuck_window=1e5, time_limit=1e7))  # never ends during the benchmark
 
     def wall():
         clock[0] += 0.02
@@ -97,7 +98,7 @@ def main() -> None:
     fstat = fc.step(clock[0] + 0.02)[2]
     rows = [
         ("FlightController: pose + scan + velocity + step", timeit(flight_velocity, n)),
-        ("FlightController: pose + scan + step, 3-waypoint goal", timeit(flight_goal, n)),
+        ("FlightController: goal, correcting heading (static pose)", timeit(flight_goal, n)),
         ("WallFollower.step", timeit(wall, n)),
         (
             "OpeningExplorer first step (opening selection)",

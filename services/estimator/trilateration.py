@@ -52,6 +52,7 @@ class UwbFix:
     chi2: float
     dof: int
     ok: bool
+    residual: float = 0.0  # RMS of the used ranges' residuals r_i - |p - a_i| (m)
 
     @property
     def dim(self) -> int:
@@ -233,8 +234,9 @@ def _solve(anchors, ranges, keep, sigma0, sigma_per_m, weight_power, z_fixed, it
     pos = _full(p, n, z_fixed).astype(float)
     if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(cov))):
         return None
+    res = r - np.sqrt(np.sum((a - pos) ** 2, axis=1))
     return UwbFix(position=pos, cov=0.5 * (cov + cov.T), used=keep.copy(), chi2=float(chi), dof=len(r) - n,
-                  ok=True)
+                  ok=True, residual=float(np.sqrt(np.mean(res * res))))
 
 
 def warm_up() -> None:

@@ -1,0 +1,119 @@
+"""Stack speed: the real-time factor of the full multi-process stack at rtf = max, and where the CPU goes.
+
+    python benchmarks/stack.py [--map map1] [--seconds 60] [--warmup 10] [--set k=v ...]
+
+Starts the default stack (every service its own process, every 40 Hz scan matched) through the supervisor
+on a free port, lets the mission fly, and over a window of wall time measures sim seconds per wall second
+and each process's CPU time (utime + stime from /proc), per wall second and per sim second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import platform
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import zenoh  # noqa: E402
+
+from common import keys as K  # noqa: E402
+from common import messages as M  # noqa: E402
+from common.bus import open_session  # noqa: E402
+from common.config import load_config  # noqa: E402
+from quadscout.supervisor import Supervisor  # noqa: E402
+
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int) -> float:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / TICK
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return float("nan")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--map", default="map1")
+    ap.add_argument("--algorithm", default="target")
+    ap.add_argument("--seconds", type=float, default=60.0, help="wall seconds measured")
+    ap.add_argument("--warmup", type=float, default=10.0, help="sim seconds before measuring")
+    ap.add_argument("--set", dest="overrides", action="append", default=[])
+    args = ap.parse_args()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ep = f'["tcp/127.0.0.1:{port}"]'
+    overrides = [f"zenoh.router_listen={ep}", f"zenoh.connect={ep}", f'stack.map="{args.map}"',
+                 f'navigation.algorithm="{args.algorithm}"', 'stack.rtf="max"', *args.overrides]
+    cfg = load_config(None, overrides)
+    sup = Supervisor(cfg, config_path=cfg.source, overrides=overrides, out=io.StringIO(), color=False)
+    clock = {"t": 0.0}
+    lock = threading.Lock()
+
+    def on_clock(sample: zenoh.Sample) -> None:
+        try:
+            msg = M.decode(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), M.Clock)
+        except M.DecodeError:
+            return
+        with lock:
+            clock["t"] = msg.header.stamp
+
+    def sim_time() -> float:
+        with lock:
+            return clock["t"]
+
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
+          f"map {args.map}, {args.algorithm}", flush=True)
+    sup.start()
+    session = open_session(cfg.zenoh)
+    sub = session.declare_subscriber(K.Keys(cfg.stack.vehicle).data(K.SIM_CLOCK), on_clock)
+    try:
+        end = time.monotonic() + 300
+        while sim_time() < args.warmup and time.monotonic() < end:
+            time.sleep(0.2)
+            sup.poll()
+        pids = {n: c.proc.pid for n, c in sup.children.items() if c.proc is not None}
+        cpu0 = {n: cpu_seconds(p) for n, p in pids.items()}
+        me0 = time.process_time()
+        w0, s0 = time.monotonic(), sim_time()
+        while time.monotonic() - w0 < args.seconds:
+            time.sleep(0.5)
+            if not sup.poll():
+                print(f"stack stopped: {sup.failure}")
+                break
+        w1, s1 = time.monotonic(), sim_time()
+        cpu1 = {n: cpu_seconds(p) for n, p in pids.items()}
+        me1 = time.process_time()
+    finally:
+        sub.undeclare()
+        session.close()
+        sup.stop()
+    wall, simt = w1 - w0, s1 - s0
+    rtf = simt / wall if wall > 0 else float("nan")
+    print(f"real-time factor: {rtf:.2f}×  ({simt:.1f} sim s in {wall:.1f} wall s, from t={s0:.1f})")
+    print(f"{'process':<12} {'CPU cores':>9} {'CPU s per sim s':>16}")
+    rows = {}
+    for n in pids:
+        d = cpu1[n] - cpu0[n]
+        rows[n] = d
+        print(f"{n:<12} {d / wall:9.2f} {d / max(simt, 1e-9):16.3f}")
+    router = me1 - me0
+    print(f"{'router+tool':<12} {router / wall:9.2f} {router / max(simt, 1e-9):16.3f}")
+    total = sum(rows.values()) + router
+    print(f"{'total':<12} {total / wall:9.2f} {total / max(simt, 1e-9):16.3f}")
+    print(json.dumps({"map": args.map, "rtf": rtf, "cpu_per_sim_s": {n: v / max(simt, 1e-9) for n, v in rows.items()}}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
