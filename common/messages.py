@@ -335,6 +335,11 @@ def from_json(cls: type, obj: dict, key: str = "<json>") -> Any:
                 h = cls().header  # the type's own default frame
                 d[name] = {"stamp": h.stamp, "seq": h.seq, "frame": h.frame}
                 continue
+            if kind == _FLOAT_ANY or (kind == _ARRAY and None in spec.shape):
+                # fields whose default means "absent" (NaN, an empty list) may be left out by hand
+                default = getattr(cls(), name)
+                d[name] = _encode_array(default, spec) if kind == _ARRAY else default
+                continue
             raise DecodeError(key, cls.TYPE, name, "missing field")
         v = obj[name]
         if kind == _ARRAY:
@@ -402,6 +407,8 @@ class VelocityCommand:
     vy: float = 0.0
     vz: float = 0.0
     yaw_rate: float = 0.0
+    heading: float = nonfinite()  # nav/velocity only: a heading to turn to (rad, world), NaN = use yaw_rate
+    altitude: float = nonfinite()  # nav/velocity only: an altitude to hold (m), NaN = the operating altitude
 
     def check(self) -> None:
         if self.header.frame not in ("body", "world"):
@@ -586,6 +593,7 @@ class NavStatus:
     visited: int = 0
     to_visit: int = 0
     dropped: int = 0
+    return_path: np.ndarray = array("<f8", (None, 2))  # when done: a planned path home (world x, y; m)
 
 
 @message("FlightStatus")
@@ -594,20 +602,25 @@ class FlightStatus:
 
     header: Header = field(default_factory=Header)
     state: str = "GroundAtRest"
+    mode: str = ""  # what it follows: "", "mission", "navigation"
     goal_id: int = 0
-    outcome: str = ""  # "", "DestinationReached" or "DestinationNotReached"
+    mission_seq: int = 0  # seq of the last mission command taken
+    outcome: str = ""  # "", "DestinationReached", "DestinationNotReached", ...
     destination: np.ndarray = array("<f8", (3,), finite=False)  # NaN when none
+    position: np.ndarray = array("<f8", (3,), finite=False)  # the pose it flies by (world, m); NaN before one
     armed: bool = False
+    pose_stale: bool = False
 
 
 @message("MissionCommand")
 class MissionCommand:
     """mission/command: what the flight controller should do next."""
 
-    COMMANDS: ClassVar[tuple[str, ...]] = ("takeoff", "explore", "goto", "hold", "land")
+    COMMANDS: ClassVar[tuple[str, ...]] = ("takeoff", "navigate", "goto", "hold", "land")
     header: Header = field(default_factory=Header)
     command: str = "hold"
-    target: np.ndarray = array("<f8", (3,), finite=False)  # for goto: world x, y, z (m); NaN otherwise
+    seq: int = 0  # the mission's command number: a repeat has the same seq
+    waypoints: np.ndarray = array("<f8", (None, 2))  # for goto: a path (world x, y; m), the last the target
     altitude: float = 0.5
 
     def check(self) -> None:
@@ -674,3 +687,33 @@ TOPIC_TYPES: dict[str, type] = {
     keys.MISSION_STATUS: MissionStatus,
 }
 GROUP_TYPES: dict[str, type] = {keys.STATUS_GROUP: Heartbeat, keys.SYNC_GROUP: Progress, "metrics": MetricsReport}
+
+
+def markdown_reference() -> str:
+    """docs/messages.md: every topic and type, generated from the schemas above."""
+    kinds = {_FLOAT: "float", _FLOAT_ANY: "float (NaN/inf allowed)", _INT: "int", _BOOL: "bool", _STR: "str",
+             _HEADER: "Header", _DICT: "map", _STRLIST: "list[str]"}
+    out = ["# Messages", "",
+           "Generated from `common/messages.py` by `markdown_reference()` (a test keeps this page equal to it).",
+           "Every message is a msgpack map of its fields with a `header` {stamp (sim s), seq, frame}; arrays",
+           "are {dtype, shape, data} with little-endian `data` (zlib-compressed where marked). The Zenoh",
+           "encoding is `application/msgpack;quadscout.<Type>/<version>`. Floats and arrays must be finite",
+           "unless marked. Units SI, angles rad, frames as in common/geometry.py.", "",
+           "| topic | type | producer |", "|---|---|---|"]
+    out += [f"| `{t}` | {c.TYPE} | {keys.PRODUCERS.get(t, '—')} |" for t, c in TOPIC_TYPES.items()]
+    out += [f"| `{g}/<name>` | {c.TYPE} | {'every service' if g in ('status', 'sync') else 'metrics'} |"
+            for g, c in GROUP_TYPES.items()]
+    out.append("")
+    for name, cls in sorted(REGISTRY.items()):
+        doc = (cls.__doc__ or "").strip()
+        out += [f"## {name} (version {cls.VERSION})", "", " ".join(doc.split()), "", "| field | type |", "|---|---|"]
+        for fname, k, spec in cls._FIELDS:
+            if k == _ARRAY:
+                shape = "×".join("N" if n is None else str(n) for n in spec.shape)
+                ty = f"array {spec.dtype} [{shape}]" + ("" if spec.finite else ", NaN allowed") + (
+                    ", zlib" if spec.compress else "")
+            else:
+                ty = kinds[k]
+            out.append(f"| `{fname}` | {ty} |")
+        out.append("")
+    return "\n".join(out)

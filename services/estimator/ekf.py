@@ -320,6 +320,11 @@ class Estimator:
         return self._last_fix_stamp, self._last_fix
 
     @property
+    def n_anchors(self) -> int:
+        """How many anchors set_anchors gave (0: UWB cannot be used yet)."""
+        return len(self._anchors)
+
+    @property
     def ground_offset(self) -> float:
         """Height (m) of the surface under the vehicle that the sonar is referenced to (0 = the floor)."""
         return self._ground_offset

@@ -90,7 +90,10 @@ class Mapper:
         self.n_scans += 1
         self.last_stamp = float(stamp)
         self.last_score = 0.0
-        if self.grid is None:
+        if self.grid is None and sx.size < p.min_beams:
+            # nothing to start a map with (e.g. on the ground, every beam a floor hit): wait for a usable scan
+            pose, cov = prior.copy(), UNMATCHED_COV.copy()
+        elif self.grid is None:
             self.grid = self._new_grid((prior[0], prior[1]))
             pose, cov = prior.copy(), np.diag([1e-4, 1e-4, 1e-4])
             self._update(pose, sx, sy, sensor)

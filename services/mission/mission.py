@@ -136,11 +136,16 @@ class Mission:
         fstate = _get(flight_status, "state")
         fpos = _get(flight_status, "position")
         fseq = _get(flight_status, "mission_seq")
-        accepted = fseq is not None and int(fseq) >= self._seq
+        # Without a mission_seq field (an older flight/status) acceptance cannot be checked: assume it.
+        accepted = fseq is None or int(fseq) >= self._seq
 
         if self.phase == IDLE:
-            if not lost and fpos is not None and not _get(flight_status, "pose_stale", False):
-                self.home = (float(fpos[0]), float(fpos[1]))
+            if not lost and not _get(flight_status, "pose_stale", False) and (
+                fpos is not None or _get(flight_status, "state") is not None
+            ):
+                # Home is where it takes off; a flight/status without a position leaves it unknown (then the
+                # return needs the navigation's return_path, or it lands where it is).
+                self.home = None if fpos is None else (float(fpos[0]), float(fpos[1]))
                 self._issue(stamp, "takeoff", altitude=p.operating_altitude)
                 self._enter(stamp, TAKING_OFF)
             elif elapsed > p.time_limit:

@@ -386,7 +386,7 @@ class WallParams:
     lap_radius: float = field(
         default=1.0,
         metadata={
-            "doc": "lap done when back within this of the lap start ...",
+            "doc": "lap done when back within this of a point of its trail ...",
             "unit": "m",
             "min": 0.1,
             "max": 10.0,
@@ -433,7 +433,7 @@ class WallParams:
     lap_min_heading_change: float = field(
         default=300.0,
         metadata={
-            "doc": "... and turning (net, either way) at least this much",
+            "doc": "... and turning (net, clockwise) at least this much since that point",
             "unit": "deg",
             "min": 0.0,
             "max": 3600.0,

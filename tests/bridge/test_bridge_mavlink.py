@@ -213,14 +213,16 @@ def test_setpoints_frame_mask_and_rate_then_velocity_and_hover(px4):
     # a body-frame command at 10 Hz for 1 s
     for _ in range(10):
         px4.bus.publish(K.CMD_VEL, M.VelocityCommand(M.Header(0.0, 0, "body"), 1.0, 0.5, 0.2, 0.3))
+        last_cmd = time.monotonic()
         time.sleep(0.1)
-    last_cmd = time.monotonic()
     sp = veh.snapshot().setpoints[-1]
     assert (sp.vx, sp.vy, sp.vz, sp.yaw_rate) == pytest.approx((1.0, -0.5, -0.2, -0.3))  # FLU → FRD
     # stop commanding: within cmd_timeout (0.5 s) + a setpoint period the bridge commands a hover
     wait_until(lambda: veh.snapshot().setpoints[-1].vx == 0.0, 2.0, "the hover")
     first_zero = next(s for s in veh.snapshot().setpoints if s.wall > last_cmd and s.vx == 0.0)
-    assert 0.4 <= first_zero.wall - last_cmd <= 0.8
+    print(f"hover {first_zero.wall - last_cmd:.3f} s after the last cmd/vel; "
+          f"setpoint rate {veh.setpoint_rate(now):.1f} Hz")
+    assert 0.5 <= first_zero.wall - last_cmd <= 0.8
     zero = veh.snapshot().setpoints[-1]
     assert (zero.vy, zero.vz, zero.yaw_rate) == (0.0, 0.0, 0.0)
     assert veh.snapshot().errors == []

@@ -1,15 +1,14 @@
-"""docs/messages.md names every message type and topic of common/messages.py."""
+"""docs/messages.md is the reference generated from common/messages.py."""
 
 from common import messages as M
 
 from ..conftest import REPO
 
 
-def test_messages_doc_is_complete() -> None:
+def test_messages_doc_is_the_generated_reference() -> None:
     text = (REPO / "docs" / "messages.md").read_text()
-    for name, cls in M.REGISTRY.items():
-        assert f"## {name} (version {cls.VERSION})" in text, name
-        for fname, _, _ in cls._FIELDS:
-            assert f"`{fname}`" in text
-    for topic in M.TOPIC_TYPES:
-        assert f"`{topic}`" in text, topic
+    assert text == M.markdown_reference(), (
+        "docs/messages.md is stale: python -c \"from common.messages import markdown_reference; "
+        "open('docs/messages.md','w').write(markdown_reference())\"")
+    for name in M.REGISTRY:
+        assert f"## {name} " in text

@@ -33,7 +33,7 @@ def sample(cls: type) -> object:
         elif kind == M._BOOL:
             kwargs[name] = True
         elif kind == M._STR:
-            kwargs[name] = "explore" if cls is M.MissionCommand else "x"
+            kwargs[name] = "navigate" if cls is M.MissionCommand else "x"
         elif kind == M._DICT:
             kwargs[name] = {"a": 1, "b": 2.5, "c": "s", "d": {"e": 1}}
         elif kind == M._STRLIST:

@@ -164,3 +164,20 @@ def test_closed_loop_with_flight_controller():
     assert phases == [TAKING_OFF, EXPLORING, RETURNING, LANDING, LANDED]  # a pose at once: no Idle step
     assert np.hypot(veh.pos[0] - 1.0, veh.pos[1] + 1.0) < fc.p.position_tolerance + 0.05
     assert veh.pos[2] < 0.1 and st.reason == "navigation done: no point left"
+
+
+def test_minimal_flight_status_dict_without_position_or_seq():
+    """A decoded flight/status with only the message's v1 fields (state, outcome, ...): still flies."""
+    m = Mission()
+
+    def d(t, state, outcome=fi.DESTINATION_NOT_REACHED):
+        return {"stamp": t, "state": state, "outcome": outcome, "goal_id": 0, "armed": True}
+
+    cmd, st = m.step(0.0, None, d(0.0, fi.GROUND_AT_REST))
+    assert st.phase == TAKING_OFF and st.home is None
+    cmd, st = m.step(1.0, None, d(1.0, fi.HOVERING))
+    assert st.phase == EXPLORING
+    cmd, st = m.step(2.0, {"state": "done", "reason": "all visited"}, d(2.0, fi.HOVERING))
+    assert st.phase == LANDING and "no home position" in st.reason  # no home, no return path: land here
+    cmd, st = m.step(3.0, None, d(3.0, fi.LANDED))
+    assert st.phase == LANDED and not st.success

@@ -149,6 +149,19 @@ def test_record_writes_a_standard_mcap_with_decodable_messages(recorded):
     assert all(0.7 < s.range < 1.3 for s in sonar)  # the talker's 1 m ± 0.2 m sine
 
 
+def test_a_second_mcap_implementation_reads_it(recorded):
+    """Rerun's MCAP reader (Rust, independent of the `mcap` Python library) opens the file too."""
+    from rerun.chunk import McapReader
+
+    msgs, _, _ = read_mcap(recorded / "run.mcap")
+    info = McapReader(str(recorded / "run.mcap")).info()
+    assert info.library == "quadscout record" and info.message_count == len(msgs)
+    assert info.statistics_present and info.summary_source == "embedded"
+    chans = {c.topic: c for c in info.channels}
+    assert chans[SONAR].message_encoding == "msgpack" and chans[SONAR].schema.name == "quadscout.Range/1"
+    assert chans[CLOCK].schema.encoding == "jsonschema"
+
+
 def test_sigint_finalises_the_file_with_every_key(recorded):
     msgs, _, summary = read_mcap(recorded / "sigint.mcap")
     topics = {ch.topic for _, ch, _ in msgs}

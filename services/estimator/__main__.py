@@ -1,0 +1,5 @@
+import sys
+
+from services.estimator.main import main
+
+sys.exit(main())

@@ -1,0 +1,5 @@
+import sys
+
+from services.flight.main import main
+
+sys.exit(main())

@@ -1,0 +1,5 @@
+import sys
+
+from services.mission.main import main
+
+sys.exit(main())

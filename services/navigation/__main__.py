@@ -1,0 +1,5 @@
+import sys
+
+from services.navigation.main import main
+
+sys.exit(main())
