@@ -78,7 +78,7 @@ class SupervisorParams:
     restart_limit: int = field(default=3, metadata={"doc": "restarts of one service before giving up", "min": 0})
     restart_backoff: float = field(default=0.5, metadata={"doc": "first restart delay, doubled each time", "unit": "s",
                                                           "min": 0.0})
-    grace_period: float = field(default=3.0, metadata={"doc": "SIGINT → SIGTERM → SIGKILL step", "unit": "s", "min": 0.1})
+    grace_period: float = field(default=6.0, metadata={"doc": "SIGINT → SIGTERM → SIGKILL step", "unit": "s", "min": 0.1})
 
 
 BASE_SECTIONS: dict[str, type] = {"stack": StackParams, "zenoh": ZenohParams, "supervisor": SupervisorParams}

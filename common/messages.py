@@ -689,6 +689,31 @@ TOPIC_TYPES: dict[str, type] = {
 GROUP_TYPES: dict[str, type] = {keys.STATUS_GROUP: Heartbeat, keys.SYNC_GROUP: Progress, "metrics": MetricsReport}
 
 
+def json_schema(cls: type) -> dict:
+    """A JSON Schema of a message type's wire map (what msgpack carries; arrays are {dtype, shape, data})."""
+    props: dict[str, Any] = {}
+    for name, kind, spec in cls._FIELDS:
+        if spec is not None:  # an array field
+            props[name] = {"type": "object", "description": "numpy array, little-endian bytes",
+                           "properties": {"dtype": {"const": spec.dtype},
+                                          "shape": {"type": "array", "items": {"type": "integer"},
+                                                    "x-shape": [n if n is not None else "N" for n in spec.shape]},
+                                          "data": {"type": "string", "contentEncoding": "binary"},
+                                          "zlib": {"type": "boolean"}},
+                           "required": ["dtype", "shape", "data"]}
+            continue
+        t = {_HEADER: {"type": "object", "properties": {"stamp": {"type": "number", "description": "sim time, s"},
+                                                             "seq": {"type": "integer"},
+                                                             "frame": {"type": "string"}}},
+             _FLOAT: {"type": "number"}, _FLOAT_ANY: {"type": "number"}, _INT: {"type": "integer"},
+             _BOOL: {"type": "boolean"}, _STR: {"type": "string"}, _DICT: {"type": "object"},
+             _STRLIST: {"type": "array", "items": {"type": "string"}}}[kind]
+        props[name] = t
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": f"quadscout.{cls.TYPE}/{cls.VERSION}",
+            "description": (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else "",
+            "type": "object", "properties": props, "required": list(props), "additionalProperties": False}
+
+
 def markdown_reference() -> str:
     """docs/messages.md: every topic and type, generated from the schemas above."""
     kinds = {_FLOAT: "float", _FLOAT_ANY: "float (NaN/inf allowed)", _INT: "int", _BOOL: "bool", _STR: "str",

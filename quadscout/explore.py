@@ -40,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rtf", default=None, help="real-time factor: max or a number")
     p.add_argument("--out", default=None, help="run folder (default runs/<map>-<algorithm>-s<start>-<time>)")
     p.add_argument("--timeout", type=float, default=3600.0, help="wall-clock limit, s")
+    p.add_argument("--record", action="store_true", help="also record every message into DIR/run.mcap")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     add_config_args(p)
     return p
@@ -138,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     session = None
+    recorder = None
     wall0 = time.monotonic()
     reason = ""
     try:
@@ -148,10 +150,16 @@ def main(argv: list[str] | None = None) -> int:
         k = K.Keys(cfg.stack.vehicle)
         subs = [session.declare_subscriber(k.data(t), progress.on_sample)
                 for t in (K.SIM_CLOCK, K.MISSION_STATUS, K.METRICS_SUMMARY)]
+        if args.record:
+            from quadscout.recording import Recorder
+
+            recorder = Recorder(out / "run.mcap", [k.all_data()], session, {"vehicle": k.vehicle}).start()
         tty = sys.stdout.isatty() and not args.quiet
         last_print = 0.0
         while not stop.is_set() and progress.ended is None:
             progress.changed.wait(0.25)
+            if recorder is not None:
+                recorder.drain()
             if not sup.poll():
                 reason = sup.failure or "the stack stopped"
                 break
@@ -173,6 +181,9 @@ def main(argv: list[str] | None = None) -> int:
         reason = str(e)
         report = None
     finally:
+        if recorder is not None:
+            recorder.drain()
+            recorder.close()
         if session is not None:
             session.close()
         sup.stop()  # metrics writes the report on shutdown if the mission did not end

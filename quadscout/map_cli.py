@@ -15,8 +15,8 @@ import sys
 import time
 from pathlib import Path
 
-from common import keys as K  # noqa: N812 (the runtime's convention)
-from common import messages as M  # noqa: N812
+from common import keys as K (the runtime's convention)
+from common import messages as M
 from common.bus import open_session
 from common.config import ConfigError, load_config
 from common.grids import GridSpec

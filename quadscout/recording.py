@@ -47,31 +47,6 @@ def schema_name(cls: type) -> str:
     return f"quadscout.{cls.TYPE}/{cls.VERSION}"
 
 
-def json_schema(cls: type) -> dict:
-    """A JSON Schema of a message type's wire map (what msgpack carries; arrays are {dtype, shape, data})."""
-    props: dict[str, Any] = {}
-    for name, kind, spec in cls._FIELDS:
-        if spec is not None:  # an array field
-            props[name] = {"type": "object", "description": "numpy array, little-endian bytes",
-                           "properties": {"dtype": {"const": spec.dtype},
-                                          "shape": {"type": "array", "items": {"type": "integer"},
-                                                    "x-shape": [n if n is not None else "N" for n in spec.shape]},
-                                          "data": {"type": "string", "contentEncoding": "binary"},
-                                          "zlib": {"type": "boolean"}},
-                           "required": ["dtype", "shape", "data"]}
-            continue
-        t = {M._HEADER: {"type": "object", "properties": {"stamp": {"type": "number", "description": "sim time, s"},
-                                                             "seq": {"type": "integer"},
-                                                             "frame": {"type": "string"}}},
-             M._FLOAT: {"type": "number"}, M._FLOAT_ANY: {"type": "number"}, M._INT: {"type": "integer"},
-             M._BOOL: {"type": "boolean"}, M._STR: {"type": "string"}, M._DICT: {"type": "object"},
-             M._STRLIST: {"type": "array", "items": {"type": "string"}}}[kind]
-        props[name] = t
-    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": schema_name(cls),
-            "description": (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else "",
-            "type": "object", "properties": props, "required": list(props), "additionalProperties": False}
-
-
 def header_of(payload: bytes) -> tuple[float, int] | None:
     """(stamp, seq) from a quadscout payload without decoding its arrays, or None."""
     try:
@@ -129,7 +104,7 @@ class Recorder:
             name = schema_name(cls)
             schema_id = self._schemas.get(name, 0)
             if not schema_id:
-                schema_id = self.writer.register_schema(name, SCHEMA_ENCODING, json.dumps(json_schema(cls)).encode())
+                schema_id = self.writer.register_schema(name, SCHEMA_ENCODING, json.dumps(M.json_schema(cls)).encode())
                 self._schemas[name] = schema_id
         msg_enc = MESSAGE_ENCODING if cls is not None or "msgpack" in encoding else (encoding or "unknown")
         ch = self.writer.register_channel(key, msg_enc, schema_id, {"encoding": encoding})

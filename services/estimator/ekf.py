@@ -48,7 +48,7 @@ IP, IV, IYAW, IBA, IBG = 0, 3, 6, 7, 10
 COUNTER_NAMES = (
     "imu", "imu_out_of_order", "imu_jump", "imu_resync", "imu_bad", "imu_gap", "imu_before_init",
     "uwb_epochs", "uwb_bad", "uwb_unknown_anchor", "uwb_bad_range", "uwb_before_init",
-    "uwb_range_used", "uwb_range_gated", "uwb_fix_used", "uwb_fix_gated", "uwb_fix_failed", "uwb_resets",
+    "uwb_range_used", "uwb_range_gated", "uwb_range_nlos", "uwb_fix_used", "uwb_fix_gated", "uwb_fix_failed", "uwb_resets",
     "sonar_used", "sonar_gated", "sonar_bad", "sonar_steps", "sonar_step_pending", "sonar_tilted",
     "sonar_before_init",
     "slam_used", "slam_gated", "slam_bad", "slam_too_old", "slam_before_init",
@@ -110,6 +110,7 @@ class Estimator:
         self._ground_offset_var = 0.0
         self._step_candidates: list[float] = []
         self._uwb_bad_epochs = 0
+        self._epoch_nlos = 0  # ranges of the current epoch set aside as NLOS
         self._last_fix: UwbFix | None = None
         self._last_fix_stamp: float | None = None
         self._pending_fix: tuple | None = None
@@ -215,6 +216,7 @@ class Estimator:
         if not self.initialized:
             self.counters["uwb_before_init"] += 1
             return self._try_init(stamp, A, rr)
+        self._epoch_nlos = 0
         try:
             if self.params.uwb_mode == "ranges":
                 used = self._uwb_ranges(stamp, A, rr)
@@ -225,7 +227,8 @@ class Estimator:
             return False
         # an epoch in which most of what UWB said was gated is a sign that the estimate walked off (a few
         # ranges can still pass the gate then, along directions where the error happens to be small)
-        if used >= 0.5 * len(rr):
+        # (ranges set aside as NLOS count neither way: long ranges are normal in a building)
+        if used >= 0.5 * (len(rr) - self._epoch_nlos):
             self._uwb_bad_epochs = 0
         else:
             self._uwb_bad_epochs += 1
@@ -453,7 +456,8 @@ class Estimator:
         sig = self._range_sigma(r)
         # the tag's lever arm: its small dependence on yaw (through tilt x offset) is left out of H
         lever = self._R @ self._m_tag
-        used = 0
+        used = nlos = 0
+        k_nlos = self.params.uwb_nlos_gate
         for k in range(len(r)):
             x = self._ekf.x
             p = x[IP:IP + 3] - lag * x[IV:IV + 3] + lever  # the tag, not the body origin
@@ -466,6 +470,15 @@ class Estimator:
             u = d / dist
             H[0, IP:IP + 3] = u
             H[0, IV:IV + 3] = -lag * u
+            if k_nlos > 0.0:
+                # NLOS only ever lengthens a range (the first path is delayed or lost): a range longer than
+                # predicted by more than k_nlos innovation stds is taken for NLOS and not used
+                hp = H[0, :6]
+                s_ = float(hp @ self._ekf.P[:6, :6] @ hp) + sig[k] ** 2
+                if r[k] - dist > k_nlos * math.sqrt(s_):
+                    nlos += 1
+                    self.counters["uwb_range_nlos"] += 1
+                    continue
             ok = self._gated_update(np.array([r[k]]), np.array([dist]), H, np.array([[sig[k] ** 2]]))
             if ok:
                 used += 1
@@ -474,6 +487,7 @@ class Estimator:
                 self.counters["uwb_range_gated"] += 1
         if len(r) >= 3:  # the debug fix (state/uwb_fix) is solved only when last_fix() asks for it
             self._pending_fix = (stamp, A, r, float(self._ekf.x[IP + 2]))
+        self._epoch_nlos = nlos
         return used
 
     def _uwb_fix(self, stamp: float, A: np.ndarray, r: np.ndarray) -> int:

@@ -16,8 +16,8 @@ import time
 
 import numpy as np
 
-from common import keys as K  # noqa: N812 (the runtime's convention)
-from common import messages as M  # noqa: N812
+from common import keys as K (the runtime's convention)
+from common import messages as M
 from common.node import Node, run_service
 from services.estimator import trilateration
 from services.estimator.ekf import COUNTER_NAMES, STATE_NAMES, Estimator

@@ -28,6 +28,11 @@ class EstimatorParams:
     uwb_tag_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.1], metadata={
         "doc": "UWB tag position in the body frame (lever arm; services/sensors/params.py UwbParams)",
         "unit": "m"})
+    uwb_nlos_gate: float = field(default=2.0, metadata={"doc": "NLOS test: a range longer than predicted by "
+                                 "more than this many innovation stds is not used (NLOS only lengthens "
+                                 "ranges); in trilateration mode the fix drops the most positive residual "
+                                 "first. 0 = symmetric Mahalanobis gate only", "unit": "sigma",
+                                 "min": 0.0, "max": 10.0})
     trilat_weight_power: float = field(default=1.0, metadata={"doc": "trilateration weight w_i = 1/d_i^p "
                                        "(thesis 4.1.2.4: nearer anchors are trusted more)",
                                        "unit": "", "min": 0.0, "max": 4.0})

@@ -8,12 +8,13 @@ rad/s), cmd/arm on change (and once a second, so a restarted sim gets it), fligh
 scan and goals of its own stamp. A stale pose makes the core hover (zero velocities).
 
 Message → core mapping:
-- mission/command: "explore" is the core's "navigate"; "goto" flies to `target` (x, y) at target z (or
-  `altitude`); the mission repeats its current command every second, so a command identical to the last one
-  received is the same command (the core ignores a seq not newer than the last).
-- nav/velocity: vx, vy in header.frame, yaw_rate as is; vz is followed through the altitude loop as the
-  setpoint z + vz / Kp_vertical (the core holds an altitude, not a climb rate).
-- flight/status: state, goal_id (0 for none), outcome, destination (x, y, z; NaN when none), armed.
+- mission/command: command, seq (the core ignores a seq not newer than the last: the mission's periodic
+  repeats), waypoints (goto's path), altitude.
+- nav/velocity: vx, vy in header.frame; `heading` (world yaw, rad) when finite, else yaw_rate; `altitude`
+  when finite, else vz followed through the altitude loop as the setpoint z + vz / Kp_vertical (the core
+  holds an altitude, not a climb rate), else the operating altitude.
+- flight/status: state, mode, goal_id (0 for none), mission_seq, outcome, destination (x, y, z; NaN when
+  none), position (NaN before a pose), armed, pose_stale.
 """
 
 from __future__ import annotations
@@ -23,8 +24,8 @@ import math
 
 import numpy as np
 
-from common import keys as K  # noqa: N812 (the runtime's convention)
-from common import messages as M  # noqa: N812
+from common import keys as K (the runtime's convention)
+from common import messages as M
 from common.node import Node, run_service
 from services.flight.controller import FlightController
 from services.flight.interface import Goal, MissionCommand, VelocityRequest
@@ -35,7 +36,6 @@ log = logging.getLogger("quadscout.flight")
 CONTROL_PERIOD = 0.02  # s of sim time (50 Hz)
 STATUS_PERIOD = 0.2  # s: flight/status at least this often (5 Hz)
 ARM_PERIOD = 1.0  # s: cmd/arm repeated this often
-KINDS = {"takeoff": "takeoff", "explore": "navigate", "goto": "goto", "hold": "hold", "land": "land"}
 
 
 class FlightService:
@@ -44,9 +44,8 @@ class FlightService:
         self.params: FlightParams = node.cfg.service("flight")
         self.core = FlightController(self.params)
         self.z = 0.0
-        self.last_cmd: tuple | None = None
-        self.cmd_seq = 0
         self.armed: bool | None = None
+        self.last_seq = -1
         self.arm_t = -math.inf
         self.status_key: tuple | None = None
         self.status_t = -math.inf
@@ -75,49 +74,49 @@ class FlightService:
 
     def on_velocity(self, msg: M.VelocityCommand) -> None:
         kp = self.params.vertical.kp
-        alt = self.z + msg.vz / kp if kp > 0 else None
-        req = VelocityRequest(float(msg.vx), float(msg.vy), msg.header.frame, yaw_rate=float(msg.yaw_rate),
+        if math.isfinite(msg.altitude):
+            alt = float(msg.altitude)
+        elif msg.vz != 0.0 and kp > 0:
+            alt = self.z + msg.vz / kp
+        else:
+            alt = None
+        heading = float(msg.heading) if math.isfinite(msg.heading) else None
+        req = VelocityRequest(float(msg.vx), float(msg.vy), msg.header.frame,
+                              yaw_rate=None if heading is not None else float(msg.yaw_rate), heading=heading,
                               altitude=alt)
         self.core.on_velocity(req, msg.header.stamp)
         self.node.counters["velocities"] += 1
 
     def on_command(self, msg: M.MissionCommand) -> None:
-        t = np.asarray(msg.target, float)
-        key = (msg.command, tuple(np.round(np.nan_to_num(t, nan=1e9), 6)), round(float(msg.altitude), 6))
-        if key == self.last_cmd:
-            return  # the mission's periodic repeat of its current command
-        self.last_cmd = key
-        self.cmd_seq += 1
-        kind = KINDS[msg.command]
-        waypoints: tuple[tuple[float, float], ...] = ()
+        wps = tuple((float(x), float(y)) for x, y in np.asarray(msg.waypoints).reshape(-1, 2))
         altitude = float(msg.altitude) if math.isfinite(msg.altitude) and msg.altitude > 0 else None
-        if kind == "goto":
-            if not (math.isfinite(t[0]) and math.isfinite(t[1])):
-                raise ValueError("mission/command goto: target x, y must be finite")
-            waypoints = ((float(t[0]), float(t[1])),)
-            if math.isfinite(t[2]) and t[2] > 0:
-                altitude = float(t[2])
-        log.info("flight: mission command %s at t=%.2f", msg.command, self.node.now)
-        self.core.on_mission_command(MissionCommand(kind, self.cmd_seq, waypoints, altitude))
+        if int(msg.seq) > self.last_seq:
+            self.last_seq = int(msg.seq)
+            log.info("flight: mission command %s (seq %d) at t=%.2f", msg.command, msg.seq, self.node.now)
+        self.core.on_mission_command(MissionCommand(msg.command, int(msg.seq), wps, altitude))
         self.node.counters["commands"] += 1
 
     def on_tick(self, stamp: float) -> None:
         cmd, armed, st = self.core.step(stamp)
         node = self.node
         node.counters["ticks"] += 1
-        node.publish(K.CMD_VEL, M.VelocityCommand(node.header("body"), cmd.vx, cmd.vy, cmd.vz, cmd.yaw_rate))
+        node.publish(K.CMD_VEL, M.VelocityCommand(header=node.header("body"), vx=cmd.vx, vy=cmd.vy, vz=cmd.vz,
+                                                   yaw_rate=cmd.yaw_rate))
         if armed != self.armed or stamp - self.arm_t >= ARM_PERIOD:
-            node.publish(K.CMD_ARM, M.ArmCommand(node.header(), bool(armed)))
+            node.publish(K.CMD_ARM, M.ArmCommand(header=node.header(), arm=bool(armed)))
             self.armed, self.arm_t = armed, stamp
         dest = np.full(3, np.nan) if st.destination is None else np.asarray(st.destination, float)
         gid = int(st.goal_id) if st.goal_id is not None else 0
-        key = (st.state, gid, st.outcome, st.armed, tuple(np.round(np.nan_to_num(dest, nan=1e9), 3)))
+        key = (st.state, st.mode, gid, st.mission_seq, st.outcome, st.armed, tuple(np.round(np.nan_to_num(dest, nan=1e9), 3)))
         if key != self.status_key or stamp - self.status_t >= STATUS_PERIOD - 1e-9:
             if st.state != self.state:
                 log.info("flight: %s -> %s at t=%.2f (%s)", self.state or "start", st.state, stamp, st.reason)
                 self.state = st.state
-            node.publish(K.FLIGHT_STATUS, M.FlightStatus(node.header(), st.state, gid, st.outcome, dest,
-                                                         bool(st.armed)))
+            pos = np.full(3, np.nan) if st.position is None else np.asarray(st.position, float)
+            node.publish(K.FLIGHT_STATUS, M.FlightStatus(
+                header=node.header(), state=st.state, mode=st.mode, goal_id=gid, mission_seq=int(st.mission_seq),
+                outcome=st.outcome, destination=dest, position=pos, armed=bool(st.armed),
+                pose_stale=bool(st.pose_stale)))
             self.status_key, self.status_t = key, stamp
             node.counters["speed_limit"] = round(st.speed_limit, 3) if math.isfinite(st.speed_limit) else -1
 

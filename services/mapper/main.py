@@ -26,8 +26,8 @@ from collections import deque
 
 import numpy as np
 
-from common import keys as K  # noqa: N812 (the runtime's convention)
-from common import messages as M  # noqa: N812
+from common import keys as K (the runtime's convention)
+from common import messages as M
 from common.node import Node, run_service
 from services.mapper.mapper import Mapper
 from services.mapper.params import MapperParams

@@ -104,19 +104,19 @@ class _PoseStream:
         )
 
 
-def _json_safe(v):
+def json_safe(v):
     """NaN/inf → None, numpy scalars → Python, recursively: the report goes to JSON as is."""
     if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
+        return {k: json_safe(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
+        return [json_safe(x) for x in v]
     if isinstance(v, (np.integer,)):
         return int(v)
     if isinstance(v, (float, np.floating)):
         f = float(v)
         return f if math.isfinite(f) else None
     if isinstance(v, np.ndarray):
-        return _json_safe(v.tolist())
+        return json_safe(v.tolist())
     return v
 
 
@@ -366,4 +366,4 @@ class MetricsAccumulator:
                 "slam_poses": len(self.slam.t),
             },
         }
-        return _json_safe(rep)
+        return json_safe(rep)

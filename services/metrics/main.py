@@ -22,14 +22,14 @@ from typing import Any
 
 import numpy as np
 
-from common import keys as K  # noqa: N812 (the runtime's convention)
-from common import messages as M  # noqa: N812
+from common import keys as K (the runtime's convention)
+from common import messages as M
 from common.grids import GridSpec
 from common.node import Node, run_service
 from common.world import load_world
 from quadscout import figures
 from services.mapper.persistence import save_map_server
-from services.metrics.accumulator import MetricsAccumulator, TruthGrids, _json_safe
+from services.metrics.accumulator import MetricsAccumulator, TruthGrids, json_safe
 from services.metrics.params import MetricsParams
 
 log = logging.getLogger("quadscout.metrics")
@@ -219,7 +219,7 @@ class MetricsService:
         info["write_s"] = time.monotonic() - t0
         rep["run"] = info
         rep["config"] = self.node.cfg.to_dict()
-        write_json_atomic(report_path, _json_safe(rep))
+        write_json_atomic(report_path, json_safe(rep))
         log.info("metrics: wrote %s (%s; %d files, %.2f s)%s", report_path, why, len(info["files"]),
                  info["write_s"], f"; errors: {errors}" if errors else "")
 

@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 
-from common import keys as K  # noqa: N812 (the runtime's convention)
-from common import messages as M  # noqa: N812
+from common import keys as K (the runtime's convention)
+from common import messages as M
 from common.node import Node, run_service
 from common.world import load_world
 from services.sensors.params import SensorsParams

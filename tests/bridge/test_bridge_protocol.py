@@ -76,7 +76,7 @@ def test_mode_then_arm_in_order_with_retries():
     assert proto.on_cmd_arm(True, 0.1)
     proto.poll(0.1, 100)
     assert len(mav.commands(P.MAV_CMD_DO_SET_MODE)) == 1 and mav.commands(P.MAV_CMD_COMPONENT_ARM_DISARM) == []
-    assert mav.commands(P.MAV_CMD_DO_SET_MODE)[0][4] == P.PX4_MAIN_MODE_OFFBOARD  # param2
+    assert mav.commands(P.MAV_CMD_DO_SET_MODE)[0][5] == P.PX4_MAIN_MODE_OFFBOARD  # param2
     proto.poll(0.3, 300)  # before the timeout: no resend
     assert len(mav.commands(P.MAV_CMD_DO_SET_MODE)) == 1
     proto.poll(0.7, 700)  # resent, confirmation counter 1
@@ -85,7 +85,7 @@ def test_mode_then_arm_in_order_with_retries():
     proto.handle(Msg("COMMAND_ACK", command=P.MAV_CMD_DO_SET_MODE, result=P.MAV_RESULT_ACCEPTED), 0.8)
     proto.poll(0.8, 800)
     arms = mav.commands(P.MAV_CMD_COMPONENT_ARM_DISARM)
-    assert len(arms) == 1 and arms[0][3 + 1] == 1.0
+    assert len(arms) == 1 and arms[0][4] == 1.0
     # never acknowledged: given up after command_retries sends
     for t in (1.4, 2.0, 2.6):
         proto.poll(t, int(t * 1000))
@@ -97,7 +97,7 @@ def test_rejected_mode_cancels_the_arm():
     proto, mav = connected(P.MAV_AUTOPILOT_ARDUPILOTMEGA)
     proto.on_cmd_arm(True, 0.1)
     proto.poll(0.1, 100)
-    assert mav.commands(P.MAV_CMD_DO_SET_MODE)[0][4] == P.ARDUCOPTER_MODE_GUIDED
+    assert mav.commands(P.MAV_CMD_DO_SET_MODE)[0][5] == P.ARDUCOPTER_MODE_GUIDED
     proto.handle(Msg("COMMAND_ACK", command=P.MAV_CMD_DO_SET_MODE, result=4), 0.2)  # MAV_RESULT_FAILED
     for t in (0.3, 2.0, 4.0):
         proto.poll(t, int(t * 1000))

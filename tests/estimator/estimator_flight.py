@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common import keys as K  # noqa: N812
-from common import messages as M  # noqa: N812
+from common import keys as K
+from common import messages as M
 from common.config import load_config
 from common.geometry import quat_to_rpy, wrap_angle
 from common.node import Node
@@ -238,6 +238,8 @@ def run_flight(mode: str = "ranges", *, nlos: bool = True, slam: bool = False, s
         f"stack.seed={seed}",
         f"estimator.uwb_mode=\"{mode}\"",
         f"sensors.uwb.sigma_los={sigma_uwb}",
+        # nothing here reads the scan: a light lidar keeps the sensors process (the bottleneck) fast
+        "sensors.lidar.rate=5.0", "sensors.lidar.n_beams=32",
         *([] if nlos else ["sensors.uwb.nlos_bias_min=0.0", "sensors.uwb.nlos_bias_max=0.0",
                            f"sensors.uwb.sigma_nlos={sigma_uwb}"]),
         *(extra or []),
@@ -354,3 +356,42 @@ def nees(lg: FlightLog, every: float = 5.0, t0: float = 2.0, idx=(0, 1, 2, 3, 4,
         P = lg.pose_cov[b][np.ix_(idx, idx)]
         out.append(float(e @ np.linalg.solve(P, e)))
     return np.array(out)
+
+
+# --- offline replay of recorded sensor messages ---------------------------------------------------------
+def replay(lg: FlightLog, params, *, uwb_gap: tuple[float, float] | None = None):
+    """Feed the recorded sensor messages of a run (record_sensors=True) to a fresh Estimator, in the order the
+    service handles them (stamp, then subscription order imu, uwb, sonar), leaving out UWB epochs stamped
+    inside `uwb_gap` (t0, t1). Returns (stamps, positions (N, 3), yaws, covariances (N, 11, 11)) after each
+    accepted IMU sample, and the estimator."""
+    from services.estimator.ekf import Estimator
+
+    est = Estimator(params)
+    est.set_anchors(lg.anchors.anchor_ids.tolist(), lg.anchors.positions)
+    events = [(m.header.stamp, 0, k, m) for k, m in enumerate(lg.imu)]
+    events += [(m.header.stamp, 1, k, m) for k, m in enumerate(lg.uwb)]
+    events += [(m.header.stamp, 2, k, m) for k, m in enumerate(lg.sonar)]
+    events.sort(key=lambda e: (e[0], e[1], e[2]))
+    ts, ps, ys, cs = [], [], [], []
+    for stamp, kind, _, m in events:
+        if kind == 0:
+            if est.on_imu(stamp, m.specific_force, m.angular_rate, m.roll, m.pitch, m.yaw):
+                s = est.state()
+                ts.append(s.stamp)
+                ps.append(s.position)
+                ys.append(s.yaw)
+                cs.append(s.covariance)
+        elif kind == 1:
+            if uwb_gap is not None and uwb_gap[0] <= stamp < uwb_gap[1]:
+                continue
+            est.on_uwb(stamp, m.anchor_ids.tolist(), m.ranges)
+        elif m.min_range < m.range < m.max_range:
+            est.on_sonar(stamp, m.range)
+    return np.array(ts), np.array(ps).reshape(-1, 3), np.array(ys), np.array(cs), est
+
+
+def truth_at(lg: FlightLog, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Truth position (N, 3) and yaw (N,) at the given stamps (truth and IMU share stamps)."""
+    idx = np.searchsorted(lg.truth_t, stamps - 1e-7)
+    idx = np.clip(idx, 0, len(lg.truth_t) - 1)
+    return lg.truth_p[idx], lg.truth_yaw[idx]

@@ -24,8 +24,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from common import keys as K  # noqa: N812
-from common import messages as M  # noqa: N812
+from common import keys as K
+from common import messages as M
 from common.bus import zenoh_config
 from common.config import load_config
 from common.geometry import rpy_to_quat, wrap_angle

@@ -17,7 +17,8 @@ from mcap.reader import make_reader
 from common import messages as M
 from common.bus import zenoh_config
 from common.config import load_config
-from quadscout.recording import json_schema, schema_name
+from common.messages import json_schema
+from quadscout.recording import schema_name
 from quadscout.replay import is_latched, parse_rate
 
 from ..conftest import REPO, endpoint_overrides, free_port, quadscout_cmd

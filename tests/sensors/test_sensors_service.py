@@ -15,13 +15,14 @@ import numpy as np
 import pytest
 import zenoh
 
-from common import keys as K  # noqa: N812
-from common import messages as M  # noqa: N812
+from common import keys as K
+from common import messages as M
 from common.bus import zenoh_config
 from common.config import load_config
 from common.geometry import rpy_to_quat
 from common.node import Node
 from common.world import load_world
+from services.sensors.suite import check_truth
 
 from ..conftest import REPO, free_port
 
@@ -201,3 +202,12 @@ def test_sensors_late_joiner_gets_the_latched_anchors(stack) -> None:
     assert proc.poll() is None
     os.kill(proc.pid, signal.SIGTERM)  # a clean stop on SIGTERM
     assert proc.wait(10.0) == 0
+
+
+def test_check_truth_refuses_what_is_not_a_pose() -> None:
+    check_truth(np.zeros(3), np.asarray(rpy_to_quat(0.1, -0.2, 2.0)))
+    check_truth(np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0005]))  # within the tolerance
+    for pos, q in ((np.zeros(3), np.array([0.0, 0.0, 0.0, 1.01])), (np.zeros(3), np.zeros(4)),
+                   (np.zeros(2), np.array([0.0, 0.0, 0.0, 1.0])), (np.array([np.inf, 0, 0]), np.array([0, 0, 0, 1.0]))):
+        with pytest.raises(ValueError):
+            check_truth(pos, q)
