@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from common import keys as K (the runtime's convention)
+from common import keys as K
 from common import messages as M
 from common.bus import open_session
 from common.config import ConfigError, load_config

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from common import keys as K (the runtime's convention)
+from common import keys as K
 from common import messages as M
 from common.node import Node, run_service
 from services.estimator import trilateration

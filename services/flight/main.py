@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from common import keys as K (the runtime's convention)
+from common import keys as K
 from common import messages as M
 from common.node import Node, run_service
 from services.flight.controller import FlightController

@@ -26,7 +26,7 @@ from collections import deque
 
 import numpy as np
 
-from common import keys as K (the runtime's convention)
+from common import keys as K
 from common import messages as M
 from common.node import Node, run_service
 from services.mapper.mapper import Mapper

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from common import keys as K (the runtime's convention)
+from common import keys as K
 from common import messages as M
 from common.grids import GridSpec
 from common.node import Node, run_service

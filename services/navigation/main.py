@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from common import keys as K (the runtime's convention)
+from common import keys as K
 from common import messages as M
 from common.grids import GridSpec
 from common.node import Node, run_service

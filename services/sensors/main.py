@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from common import keys as K (the runtime's convention)
+from common import keys as K
 from common import messages as M
 from common.node import Node, run_service
 from common.world import load_world
