@@ -32,6 +32,7 @@ in ``counters`` when it was not.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -111,6 +112,8 @@ class Estimator:
         self._step_candidates: list[float] = []
         self._uwb_bad_epochs = 0
         self._epoch_nlos = 0  # ranges of the current epoch set aside as NLOS
+        self._epoch_ids: list[int] = []  # anchor ids of the current epoch's ranges (after validation)
+        self._innov: dict[int, deque] = {}  # per anchor: its latest range innovations (NLOS test)
         self._last_fix: UwbFix | None = None
         self._last_fix_stamp: float | None = None
         self._pending_fix: tuple | None = None
@@ -193,6 +196,7 @@ class Estimator:
             return False
         self.counters["uwb_epochs"] += 1
         apos, rr, seen = [], [], set()
+        self._epoch_ids: list[int] = []
         for i, ri in zip(ids, r, strict=True):
             try:
                 key = int(i)
@@ -208,6 +212,7 @@ class Estimator:
                 continue
             seen.add(key)
             apos.append(self._anchors[key])
+            self._epoch_ids.append(key)
             rr.append(ri)
         if not rr:
             return False
@@ -457,7 +462,6 @@ class Estimator:
         # the tag's lever arm: its small dependence on yaw (through tilt x offset) is left out of H
         lever = self._R @ self._m_tag
         used = nlos = 0
-        k_nlos = self.params.uwb_nlos_gate
         for k in range(len(r)):
             x = self._ekf.x
             p = x[IP:IP + 3] - lag * x[IV:IV + 3] + lever  # the tag, not the body origin
@@ -470,15 +474,12 @@ class Estimator:
             u = d / dist
             H[0, IP:IP + 3] = u
             H[0, IV:IV + 3] = -lag * u
-            if k_nlos > 0.0:
-                # NLOS only ever lengthens a range (the first path is delayed or lost): a range longer than
-                # predicted by more than k_nlos innovation stds is taken for NLOS and not used
-                hp = H[0, :6]
-                s_ = float(hp @ self._ekf.P[:6, :6] @ hp) + sig[k] ** 2
-                if r[k] - dist > k_nlos * math.sqrt(s_):
-                    nlos += 1
-                    self.counters["uwb_range_nlos"] += 1
-                    continue
+            hp = H[0, :6]
+            s_ = float(hp @ self._ekf.P[:6, :6] @ hp) + sig[k] ** 2
+            if self._is_nlos(self._epoch_ids[k], float(r[k] - dist), sig[k], s_):
+                nlos += 1
+                self.counters["uwb_range_nlos"] += 1
+                continue
             ok = self._gated_update(np.array([r[k]]), np.array([dist]), H, np.array([[sig[k] ** 2]]))
             if ok:
                 used += 1
@@ -490,13 +491,47 @@ class Estimator:
         self._epoch_nlos = nlos
         return used
 
+    def _is_nlos(self, anchor: int, y: float, sigma: float, s: float) -> bool:
+        """The NLOS test of one range with innovation y (m), range std sigma and innovation variance s (m^2).
+
+        NLOS (the direct path blocked by a wall) makes a range longer and much noisier. Two signs of it:
+        - its anchor's latest `uwb_nlos_window` innovations spread more than `uwb_nlos_std` range stds (the
+          spread does not depend on the state error, which shifts every innovation alike);
+        - the range is longer than predicted by more than `uwb_nlos_gate` innovation stds.
+        """
+        p = self.params
+        hist = self._innov.get(anchor)
+        if hist is None:
+            hist = self._innov[anchor] = deque(maxlen=max(2, p.uwb_nlos_window))
+        hist.append(y)
+        if p.uwb_nlos_std > 0.0 and len(hist) >= min(4, hist.maxlen):
+            if float(np.std(hist, ddof=1)) > p.uwb_nlos_std * sigma:
+                return True
+        return p.uwb_nlos_gate > 0.0 and y > p.uwb_nlos_gate * math.sqrt(s)
+
     def _uwb_fix(self, stamp: float, A: np.ndarray, r: np.ndarray) -> int:
         """The trilateration fix as one position update; returns the number of ranges it used (0 if gated)."""
-        fix = self._fix(stamp, A, r, float(self._ekf.x[IP + 2]))
+        lag = self._lag(stamp)
+        # the NLOS test of each range against the prediction (as in ranges mode), before the fix
+        x, P = self._ekf.x, self._ekf.P
+        tag = x[IP:IP + 3] - lag * x[IV:IV + 3] + self._R @ self._m_tag
+        d = tag - A
+        dist = np.sqrt(np.sum(d * d, axis=1))
+        u = d / np.maximum(dist, 1e-3)[:, None]
+        sig = self._range_sigma(r)
+        s = np.einsum("ij,jk,ik->i", u, P[IP:IP + 3, IP:IP + 3], u) + sig * sig
+        keep = np.array([not self._is_nlos(self._epoch_ids[k], float(r[k] - dist[k]), sig[k], float(s[k]))
+                         for k in range(len(r))], dtype=bool)
+        self._epoch_nlos = int(len(r) - np.count_nonzero(keep))
+        self.counters["uwb_range_nlos"] += self._epoch_nlos
+        if self._epoch_nlos > len(r) - 3:  # too few ranges left for a fix: not a sign of divergence
+            self._epoch_nlos = len(r)
+            self.counters["uwb_fix_failed"] += 1
+            return 0
+        fix = self._fix(stamp, A[keep], r[keep], float(x[IP + 2]))
         if fix is None or not fix.ok:
             self.counters["uwb_fix_failed"] += 1
             return 0
-        lag = self._lag(stamp)
         n = fix.dim
         x = self._ekf.x
         H = np.zeros((n, NX))

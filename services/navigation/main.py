@@ -5,8 +5,11 @@ Nothing is planned before the mission says so: the navigator starts when mission
 phase "Exploring" (the mission has taken off and put the flight controller in navigation mode), and stops
 publishing goals or velocities once the mission has left that phase (time limit, landing).
 
-- target / frontier (map-based): `update` on every map/grid (2 Hz) and on every change of the flight
-  controller's (goal_id, outcome); a "goal" decision goes out on nav/goal.
+- target / frontier (map-based): first a look-around — one full turn in place on nav/velocity (LOOK_RATE):
+  the LIDAR covers 270°, and the mapper updates its map only after turning or moving (on the ground the
+  LIDAR is too low to map anything, so the first airborne map is empty until then). Then `update` on every
+  map/grid (2 Hz) and on every change of the flight controller's (goal_id, outcome); a "goal" decision goes
+  out on nav/goal.
 - wall / opening (reactive): a sim-time timer (`CONTROL_PERIOD`, 20 Hz) steps the follower with the newest
   sensor/scan and state/pose and publishes its request on nav/velocity in header.frame "body" (yaw-only
   body frame: vx forward, vy left, m/s), with `heading` (world yaw, rad) for the 90° turns, else yaw_rate,
@@ -28,6 +31,7 @@ import numpy as np
 
 from common import keys as K
 from common import messages as M
+from common.geometry import wrap_angle
 from common.grids import GridSpec
 from common.node import Node, run_service
 from services.navigation import make_navigator
@@ -41,6 +45,8 @@ log = logging.getLogger("quadscout.navigation")
 EXPLORING = "Exploring"  # the mission phase in which navigation steers
 CONTROL_PERIOD = 0.05  # s of sim time: the reactive algorithms' control rate (20 Hz)
 STATUS_PERIOD = 0.5  # s: nav/status at least this often
+LOOK_RATE = 0.6  # rad/s: the look-around turn before the first plan (map-based)
+LOOK_TURN = 2.0 * math.pi  # rad turned in place before the first plan
 HOME_TOLERANCE = 0.3  # m: closer than this to home, the way home is home itself
 HOME_PERIOD = 2.0  # s of sim time between replans of the way home (and at the end)
 
@@ -122,6 +128,9 @@ class NavigationService:
         self.counts: dict = {}
         self.state = "waiting"
         self.goal_id = 0
+        self.looking = self.map_based  # the look-around turn is still to do
+        self.look_turned = 0.0
+        self.look_yaw: float | None = None
         for name in ("maps", "updates", "goals", "velocities", "home_plans", "no_path_home"):
             node.counters[name] = 0
 
@@ -139,7 +148,7 @@ class NavigationService:
         self.map = (grid_spec(msg), msg.data)
         self.nav = None
         self.node.counters["maps"] += 1
-        if self.active and self.map_based and not self.done:
+        if self.active and self.map_based and not self.done and not self.looking:
             self.update(new_map=True, outcome=None, goal_id=None)
         self.publish_status()
 
@@ -162,7 +171,8 @@ class NavigationService:
         if key == self.flight_key:
             return
         self.flight_key = key
-        if self.active and self.map_based and not self.done and msg.outcome and msg.outcome != NOT_REACHED:
+        if self.active and self.map_based and not self.done and not self.looking and msg.outcome \
+                and msg.outcome != NOT_REACHED:
             self.update(new_map=False, outcome=msg.outcome, goal_id=int(msg.goal_id))
 
     # --- map-based planners --------------------------------------------------------------------------
@@ -184,7 +194,24 @@ class NavigationService:
         self.publish_status()
 
     # --- reactive followers --------------------------------------------------------------------------
+    def look_around(self) -> None:
+        """One full turn in place at LOOK_RATE before the first plan; then planning starts with the next map."""
+        yaw = self.pose[3]
+        if self.look_yaw is not None:
+            self.look_turned += abs(float(wrap_angle(yaw - self.look_yaw)))
+        self.look_yaw = yaw
+        if self.look_turned >= LOOK_TURN:
+            self.looking = False
+            self.publish_velocity(0.0, 0.0, 0.0, math.nan, math.nan, "body")
+            log.info("navigation: looked around (%.0f°) at t=%.2f: planning", math.degrees(self.look_turned),
+                     self.node.now)
+            return
+        self.state = "looking around"
+        self.publish_velocity(0.0, 0.0, LOOK_RATE, math.nan, math.nan, "body")
+
     def on_tick(self, stamp: float) -> None:
+        if self.map_based and self.looking and self.active and self.pose is not None:
+            self.look_around()
         if not self.map_based and self.active and not self.done and self.pose is not None \
                 and self.scan is not None:
             x, y, z, yaw = self.pose

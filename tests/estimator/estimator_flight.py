@@ -37,12 +37,12 @@ from common.node import Node
 from quadscout.supervisor import Supervisor
 
 # Start 0 of map2_obstacles is (2.5, 2.5), in the south-west corner of the outer corridor. The path goes
-# east along the south corridor (anchors 3-5 stand inside the ring, behind its wall: NLOS), turns before
-# the standing man at x = 14, comes back, and flies up the west corridor past the stub at y = 11.25 and
-# the bin at (1, 18), where the ring's anchors are behind the wall at x = 5 (NLOS again).
+# east along the south corridor, where the ring's anchors (3-5, at x = 5.4 inside the ring) are behind its
+# wall (NLOS), turns north through the ring's south doorway (x 8-11.2), flies round inside the ring's west
+# part (anchors 3-5 in line of sight, the south ones now behind the wall) and comes back the same way.
 FLIGHT_ALT = 0.8
-PATH_MAP2 = [(2.5, 2.5), (11.0, 2.5), (11.0, 3.6), (3.0, 3.6), (2.5, 9.0), (3.2, 16.0), (2.6, 16.5),
-             (2.6, 8.0)]
+PATH_MAP2 = [(2.5, 2.5), (9.6, 2.6), (9.6, 7.0), (7.0, 7.2), (7.0, 10.5), (6.6, 7.0), (9.4, 6.8), (9.5, 2.4),
+             (4.0, 2.4)]
 
 IN_PROCESS = ("flight", "mapper")
 
