@@ -23,6 +23,10 @@ services:
     <<: *service
     command: ["python", "-m", "services.estimator", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']"]
     depends_on: [router]
+  flight:
+    <<: *service
+    command: ["python", "-m", "services.flight", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']"]
+    depends_on: [router]
   mapper:
     <<: *service
     command: ["python", "-m", "services.mapper", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']"]
@@ -38,8 +42,4 @@ services:
   mission:
     <<: *service
     command: ["python", "-m", "services.mission", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']"]
-    depends_on: [router]
-  flight:
-    <<: *service
-    command: ["python", "-m", "services.flight", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']"]
     depends_on: [router]

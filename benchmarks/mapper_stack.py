@@ -46,11 +46,12 @@ EST_STANDIN, FLY_STANDIN = "demo_talker", "demo_listener"
 ROUTES = {
     "map2_obstacles": [
         (3.0, 2.5), (3.0, 19.8), (27.5, 19.8), (27.5, 15.5), (7.0, 15.5), (7.0, 7.5), (9.5, 7.5),
-        (9.5, 1.2), (20.5, 1.2), (9.5, 1.2), (9.5, 7.5), (17.0, 8.3), (9.5, 7.5), (7.0, 11.5), (11.0, 11.5),
+        (9.5, 1.2), (20.5, 1.2), (9.5, 1.2), (9.5, 7.5), (17.0, 8.6), (9.5, 7.5), (11.0, 10.5), (11.5, 11.5),
         (24.0, 11.5), (27.0, 11.5), (27.0, 7.5), (20.5, 7.5), (27.0, 7.5), (27.0, 15.5), (27.5, 19.8),
         (34.5, 19.8), (34.5, 2.5), (24.0, 2.5),
     ],
-    "map1": [(3.75, 3.0), (3.75, 10.5), (11.25, 10.5), (11.25, 2.0), (18.75, 2.0), (18.75, 10.5)],
+    "map1": [(3.75, 3.0), (5.5, 3.0), (5.5, 10.5), (11.25, 10.5), (11.25, 2.0), (18.75, 2.0), (17.0, 5.0),
+             (17.0, 10.5), (20.5, 10.5), (20.5, 8.0)],
 }
 
 
@@ -63,6 +64,8 @@ class Truths:
         self.sub = session.declare_subscriber(keys.data(K.SIM_TRUTH), self._on)
         self.slam: list[M.SlamPose] = []
         self.sub2 = session.declare_subscriber(keys.data(K.SLAM_POSE), self._on_slam)
+        self.est: list[tuple[float, float, float, float]] = []
+        self.sub4 = session.declare_subscriber(keys.data(K.STATE_POSE), self._on_est)
         self.beat: M.Heartbeat | None = None
         self.sub3 = session.declare_subscriber(keys.heartbeat("mapper"), self._on_beat)
 
@@ -76,6 +79,11 @@ class Truths:
         m = M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), M.SlamPose)
         with self.lock:
             self.slam.append(m)
+
+    def _on_est(self, s) -> None:
+        m = M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), M.PoseEstimate)
+        with self.lock:
+            self.est.append((m.header.stamp, float(m.position[0]), float(m.position[1]), float(m.yaw)))
 
     def _on_beat(self, s) -> None:
         self.beat = M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), M.Heartbeat)
@@ -200,6 +208,10 @@ def main() -> int:
     ok = True
     try:
         while not flier.done.wait(1.0):
+            if int(time.monotonic() - wall0) % 30 == 0:
+                st = flier.state
+                print(f"  wall {time.monotonic() - wall0:.0f} s: waypoint {flier.i}/{len(flier.route)}, "
+                      f"at {None if st is None else np.round(st[0], 2)}", flush=True)
             if time.monotonic() - wall0 > args.timeout:
                 print(f"timeout: waypoint {flier.i}/{len(flier.route)}")
                 ok = False
@@ -256,14 +268,28 @@ def report(args, truths: Truths, grid, wall: float, tmp: Path, ok: bool, real_es
         exy.append(math.hypot(p.x - tr[0], p.y - tr[1]))
         eyaw.append(abs(wrap_angle(p.yaw - tr[2])))
     exy, eyaw = np.array(exy), np.degrees(np.array(eyaw))
+    tr_t = np.array(sorted(truths.by_stamp))
+    np.savez(tmp / "series.npz", slam=np.array([[p.header.stamp, p.x, p.y, p.yaw, p.score] for p in truths.slam]),
+             est=np.array(truths.est), truth=np.array([[t, *truths.by_stamp[t]] for t in tr_t]))
+    pxy, pyaw = [], []
+    for t, x, y, yaw in truths.est:
+        tr = truths.by_stamp.get(round(t, 6))
+        if tr is not None:
+            pxy.append(math.hypot(x - tr[0], y - tr[1]))
+            pyaw.append(abs(wrap_angle(yaw - tr[2])))
+    pxy, pyaw = np.array(pxy), np.degrees(np.array(pyaw))
     sim_t = max(truths.by_stamp) if truths.by_stamp else 0.0
     print(f"map {args.map}, estimator {'real' if real_est else 'stand-in'}, speed {args.speed} m/s, "
-          f"{'completed' if ok else 'NOT completed'}: {sim_t:.1f} s sim in {wall:.1f} s wall; logs in {tmp}")
+          f"{'completed' if ok else 'NOT completed'}: {sim_t:.1f} s sim in {wall:.1f} s wall; logs in {tmp}; "
+          f"{missing} slam/pose without truth", flush=True)
     print("| slam/pose | n | RMSE m | max m | RMSE deg | max deg |")
     print("|---|---|---|---|---|---|")
     if len(exy):
         print(f"| all | {len(exy)} | {np.sqrt(np.mean(exy ** 2)):.4f} | {exy.max():.3f} | "
               f"{np.sqrt(np.mean(eyaw ** 2)):.3f} | {eyaw.max():.2f} |")
+    if len(pxy):
+        print(f"| state/pose (prior) | {len(pxy)} | {np.sqrt(np.mean(pxy ** 2)):.4f} | {pxy.max():.3f} | "
+              f"{np.sqrt(np.mean(pyaw ** 2)):.3f} | {pyaw.max():.2f} |")
     if truths.beat is not None:
         c = truths.beat.counters
         print(f"mapper: scans {c.get('scans')}, matched {c.get('matched')}, updates {c.get('map_updates')}, "

@@ -43,9 +43,9 @@ class StackParams:
     required: list[str] = field(default_factory=list, metadata={"doc": "services whose repeated death stops the stack"})
     lockstep: bool = field(default=True, metadata={"doc": "sim waits for the stack (deterministic runs)"})
     lockstep_delay: float = field(
-        default=0.02, metadata={"doc": "latency of an input that flows against the service order", "unit": "s",
+        default=0.05, metadata={"doc": "latency of an input that flows against the service order", "unit": "s",
                                 "min": 0.001, "max": 1.0})
-    sync_period: float = field(default=0.005, metadata={"doc": "progress report quantum", "unit": "s",
+    sync_period: float = field(default=0.025, metadata={"doc": "progress report quantum", "unit": "s",
                                                           "min": 0.0, "max": 0.5})
     lag: dict[str, float] = field(default_factory=dict,
                                   metadata={"doc": "per-service lag the sim allows (default lockstep_delay)", "unit": "s"})
@@ -306,6 +306,10 @@ def _check_stack(cfg: Config, check_services: bool) -> None:
             REPO_ROOT / "services" / name / "main.py"
         ).exists():
             raise ConfigError(cfg.source, "stack.services", f"no service named {name!r} (services/{name}/ has no main)")
+    if st.lockstep and st.sync_period > st.lockstep_delay / 2:
+        # a feedback edge must span two progress reports, or producer and consumer wait on each other
+        raise ConfigError(cfg.source, "stack.sync_period",
+                          f"expected ≤ lockstep_delay / 2 = {st.lockstep_delay / 2:g}, got {st.sync_period:g}")
     missing = sorted(set(st.required) - set(st.services))
     if missing:
         raise ConfigError(cfg.source, "stack.required", f"{missing[0]!r} is not in stack.services")

@@ -50,6 +50,7 @@ COUNTER_NAMES = (
     "imu", "imu_out_of_order", "imu_jump", "imu_resync", "imu_bad", "imu_gap", "imu_before_init",
     "uwb_epochs", "uwb_bad", "uwb_unknown_anchor", "uwb_bad_range", "uwb_before_init",
     "uwb_range_used", "uwb_range_gated", "uwb_range_nlos", "uwb_fix_used", "uwb_fix_gated", "uwb_fix_failed", "uwb_resets",
+    "uwb_reacquired",
     "sonar_used", "sonar_gated", "sonar_bad", "sonar_steps", "sonar_step_pending", "sonar_tilted",
     "sonar_before_init",
     "slam_used", "slam_gated", "slam_bad", "slam_too_old", "slam_before_init",
@@ -113,7 +114,7 @@ class Estimator:
         self._uwb_bad_epochs = 0
         self._epoch_nlos = 0  # ranges of the current epoch set aside as NLOS
         self._epoch_ids: list[int] = []  # anchor ids of the current epoch's ranges (after validation)
-        self._innov: dict[int, deque] = {}  # per anchor: its latest range innovations (NLOS test)
+        self._innov: dict[int, deque] = {}  # per anchor: its latest normalised range innovations (NLOS test)
         self._last_fix: UwbFix | None = None
         self._last_fix_stamp: float | None = None
         self._pending_fix: tuple | None = None
@@ -222,6 +223,13 @@ class Estimator:
             self.counters["uwb_before_init"] += 1
             return self._try_init(stamp, A, rr)
         self._epoch_nlos = 0
+        P = self._ekf.P
+        if max(P[IP, IP], P[IP + 1, IP + 1]) > self.params.init_max_pos_sigma ** 2 and len(rr) >= 3:
+            # re-acquisition after a long outage: from metres off, a linearised range update can settle in
+            # a wrong place; a fresh fix (linear start + Gauss-Newton) cannot
+            if self._reset_from_fix(stamp, A, rr):
+                self.counters["uwb_reacquired"] += 1
+                return True
         try:
             if self.params.uwb_mode == "ranges":
                 used = self._uwb_ranges(stamp, A, rr)
@@ -233,7 +241,8 @@ class Estimator:
         # an epoch in which most of what UWB said was gated is a sign that the estimate walked off (a few
         # ranges can still pass the gate then, along directions where the error happens to be small)
         # (ranges set aside as NLOS count neither way: long ranges are normal in a building)
-        if used >= 0.5 * (len(rr) - self._epoch_nlos):
+        # but an epoch of >= 3 ranges of which nothing could be used is bad too: never lock UWB out)
+        if used >= 0.5 * (len(rr) - self._epoch_nlos) and (used > 0 or len(rr) < 3):
             self._uwb_bad_epochs = 0
         else:
             self._uwb_bad_epochs += 1
@@ -455,14 +464,35 @@ class Estimator:
             self._last_fix, self._last_fix_stamp, self._pending_fix = fix, stamp, None
         return fix
 
+    def _nlos_screen(self, lag: float, A: np.ndarray, r: np.ndarray, sig: np.ndarray) -> np.ndarray:
+        """The NLOS test (`_is_nlos`) of every range of the epoch against the prediction at the epoch's start
+        (before any of its updates); returns the mask of the ranges kept."""
+        x, P = self._ekf.x, self._ekf.P
+        tag = x[IP:IP + 3] - lag * x[IV:IV + 3] + self._R @ self._m_tag
+        d = tag - A
+        dist = np.sqrt(np.sum(d * d, axis=1))
+        u = d / np.maximum(dist, 1e-3)[:, None]
+        hp = np.hstack([u, -lag * u])  # H on position and velocity
+        s = np.einsum("ij,jk,ik->i", hp, P[:6, :6], hp) + sig * sig
+        # the one-sided test needs a prediction better than a range; right after an outage a true range can
+        # be far longer than predicted
+        one_sided = float(np.max(np.diag(P)[IP:IP + 3])) <= float(np.min(sig)) ** 2
+        keep = np.array([not self._is_nlos(self._epoch_ids[k], float(r[k] - dist[k]), float(s[k]), one_sided)
+                         for k in range(len(r))], dtype=bool)
+        n = int(len(r) - np.count_nonzero(keep))
+        self._epoch_nlos = n
+        self.counters["uwb_range_nlos"] += n
+        return keep
+
     def _uwb_ranges(self, stamp: float, A: np.ndarray, r: np.ndarray) -> int:
         """Sequential scalar range updates; returns how many ranges were used."""
         lag = self._lag(stamp)
         sig = self._range_sigma(r)
+        keep = self._nlos_screen(lag, A, r, sig)
         # the tag's lever arm: its small dependence on yaw (through tilt x offset) is left out of H
         lever = self._R @ self._m_tag
-        used = nlos = 0
-        for k in range(len(r)):
+        used = 0
+        for k in np.flatnonzero(keep):
             x = self._ekf.x
             p = x[IP:IP + 3] - lag * x[IV:IV + 3] + lever  # the tag, not the body origin
             d = p - A[k]
@@ -474,12 +504,6 @@ class Estimator:
             u = d / dist
             H[0, IP:IP + 3] = u
             H[0, IV:IV + 3] = -lag * u
-            hp = H[0, :6]
-            s_ = float(hp @ self._ekf.P[:6, :6] @ hp) + sig[k] ** 2
-            if self._is_nlos(self._epoch_ids[k], float(r[k] - dist), sig[k], s_):
-                nlos += 1
-                self.counters["uwb_range_nlos"] += 1
-                continue
             ok = self._gated_update(np.array([r[k]]), np.array([dist]), H, np.array([[sig[k] ** 2]]))
             if ok:
                 used += 1
@@ -488,42 +512,35 @@ class Estimator:
                 self.counters["uwb_range_gated"] += 1
         if len(r) >= 3:  # the debug fix (state/uwb_fix) is solved only when last_fix() asks for it
             self._pending_fix = (stamp, A, r, float(self._ekf.x[IP + 2]))
-        self._epoch_nlos = nlos
         return used
 
-    def _is_nlos(self, anchor: int, y: float, sigma: float, s: float) -> bool:
-        """The NLOS test of one range with innovation y (m), range std sigma and innovation variance s (m^2).
+    def _is_nlos(self, anchor: int, y: float, s: float, one_sided: bool = True) -> bool:
+        """The NLOS test of one range with innovation y (m) and innovation variance s (m^2).
 
         NLOS (the direct path blocked by a wall) makes a range longer and much noisier. Two signs of it:
-        - its anchor's latest `uwb_nlos_window` innovations spread more than `uwb_nlos_std` range stds (the
-          spread does not depend on the state error, which shifts every innovation alike);
-        - the range is longer than predicted by more than `uwb_nlos_gate` innovation stds.
+        - its anchor's latest `uwb_nlos_window` normalised innovations y / sqrt(s) spread (sample std) more
+          than `uwb_nlos_std` (1 for a line-of-sight anchor; a steady state error shifts them alike and does
+          not spread them; normalised, the large innovations of an uncertain state right after an outage
+          do not count as spread either, so the test never locks UWB out);
+        - the range is longer than predicted by more than `uwb_nlos_gate` innovation stds (`one_sided`: only
+          while every position variance is below the range variance, i.e. not right after an outage).
+        Both are evaluated against the prediction at the epoch's start (`_nlos_screen`): after an outage the
+        first updates of an epoch shrink P, and the epoch's other ranges, still far off, must not look NLOS.
         """
         p = self.params
         hist = self._innov.get(anchor)
         if hist is None:
             hist = self._innov[anchor] = deque(maxlen=max(2, p.uwb_nlos_window))
-        hist.append(y)
-        if p.uwb_nlos_std > 0.0 and len(hist) >= min(4, hist.maxlen):
-            if float(np.std(hist, ddof=1)) > p.uwb_nlos_std * sigma:
-                return True
-        return p.uwb_nlos_gate > 0.0 and y > p.uwb_nlos_gate * math.sqrt(s)
+        hist.append(y / math.sqrt(s))
+        if p.uwb_nlos_std > 0.0 and len(hist) >= min(4, hist.maxlen) and float(np.std(hist, ddof=1)) > p.uwb_nlos_std:
+            return True
+        return one_sided and p.uwb_nlos_gate > 0.0 and y > p.uwb_nlos_gate * math.sqrt(s)
 
     def _uwb_fix(self, stamp: float, A: np.ndarray, r: np.ndarray) -> int:
         """The trilateration fix as one position update; returns the number of ranges it used (0 if gated)."""
         lag = self._lag(stamp)
-        # the NLOS test of each range against the prediction (as in ranges mode), before the fix
-        x, P = self._ekf.x, self._ekf.P
-        tag = x[IP:IP + 3] - lag * x[IV:IV + 3] + self._R @ self._m_tag
-        d = tag - A
-        dist = np.sqrt(np.sum(d * d, axis=1))
-        u = d / np.maximum(dist, 1e-3)[:, None]
-        sig = self._range_sigma(r)
-        s = np.einsum("ij,jk,ik->i", u, P[IP:IP + 3, IP:IP + 3], u) + sig * sig
-        keep = np.array([not self._is_nlos(self._epoch_ids[k], float(r[k] - dist[k]), sig[k], float(s[k]))
-                         for k in range(len(r))], dtype=bool)
-        self._epoch_nlos = int(len(r) - np.count_nonzero(keep))
-        self.counters["uwb_range_nlos"] += self._epoch_nlos
+        keep = self._nlos_screen(lag, A, r, self._range_sigma(r))
+        x = self._ekf.x
         if self._epoch_nlos > len(r) - 3:  # too few ranges left for a fix: not a sign of divergence
             self._epoch_nlos = len(r)
             self.counters["uwb_fix_failed"] += 1
@@ -611,12 +628,12 @@ class Estimator:
         self.initialized = True
         return True
 
-    def _reset_from_fix(self, stamp: float, A: np.ndarray, r: np.ndarray) -> None:
+    def _reset_from_fix(self, stamp: float, A: np.ndarray, r: np.ndarray) -> bool:
         """Most of what UWB said was gated for a while: the estimate walked off. Restart from a fix."""
         p = self.params
         fix = self._fix(stamp, A, r, float(self._ekf.x[IP + 2]))
         if fix is None or not fix.ok or math.sqrt(max(fix.cov[0, 0], fix.cov[1, 1])) > p.init_max_pos_sigma:
-            return
+            return False
         ekf = self._ekf
         n = fix.dim
         ekf.x[IP:IP + n] = fix.position[:n]
@@ -628,3 +645,4 @@ class Estimator:
             ekf.P[IV + k, IV + k] = p.init_vel_sigma**2
         self._uwb_bad_epochs = 0
         self.counters["uwb_resets"] += 1
+        return True

@@ -35,9 +35,9 @@ class EstimatorParams:
                                  "min": 0.0, "max": 10.0})
     uwb_nlos_window: int = field(default=10, metadata={"doc": "NLOS test: number of an anchor's latest range "
                                  "innovations whose spread is tested", "unit": "", "min": 2, "max": 1000})
-    uwb_nlos_std: float = field(default=1.8, metadata={"doc": "NLOS test: an anchor whose latest innovations "
-                                "spread (sample std) more than this many range stds is taken for NLOS and "
-                                "its ranges are not used; 0 = off", "unit": "sigma", "min": 0.0, "max": 100.0})
+    uwb_nlos_std: float = field(default=1.8, metadata={"doc": "NLOS test: an anchor whose latest normalised "
+                                "innovations y/sqrt(S) spread (sample std) more than this is taken for NLOS "
+                                "and its ranges are not used; 0 = off", "unit": "sigma", "min": 0.0, "max": 100.0})
     trilat_weight_power: float = field(default=1.0, metadata={"doc": "trilateration weight w_i = 1/d_i^p "
                                        "(thesis 4.1.2.4: nearer anchors are trusted more)",
                                        "unit": "", "min": 0.0, "max": 4.0})

@@ -81,6 +81,9 @@ def project_scan(
     bx = r * np.cos(a)
     by = r * np.sin(a)
     if roll == 0.0 and pitch == 0.0:
+        # level: every end point is at the sensor's height, so the floor/ceiling test keeps all or none
+        if not (floor_margin <= height <= wall_height):
+            return bx[:0], by[:0], np.zeros(2)
         return bx, by, np.zeros(2)
     R = rpy_to_matrix(roll, pitch, 0.0)
     o = R[:, 2] * offset_z  # sensor origin in the level frame

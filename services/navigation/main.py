@@ -79,7 +79,12 @@ def plan_home(
         goal = nearest_passable(passable, nav.cell_of(*home), p.start_search_radius + 2)
         if start is None or goal is None:
             continue
-        found = astar(passable, start, goal, p.astar_diagonal)
+        cost = None
+        if c == 0 and p.clearance_for_flight > 0:  # relaxed: keep as far from walls as the space allows
+            level = sum(nav.passable(k, p.unknown_is_flyable).astype(float)
+                        for k in range(1, p.clearance_for_flight + 1))
+            cost = 1.0 + p.relax_penalty * (p.clearance_for_flight - level)
+        found = astar(passable, start, goal, p.astar_diagonal, math.inf, cost)
         if found is None:
             continue
         cells = turning_points(found[0])
@@ -188,6 +193,9 @@ class NavigationService:
         self.counts = {"visited": st.visited, "to_visit": st.to_visit, "dropped": st.dropped}
         if d.action == "goal" and d.goal is not None:
             self.goal_id = d.goal.id
+            log.info("navigation: goal %d (%s, %d waypoints, %.1f m) to (%.2f, %.2f) at t=%.2f; %d to visit",
+                     d.goal.id, d.goal.mode, len(d.goal.waypoints), d.goal.path_length, *d.goal.destination,
+                     self.node.now, st.to_visit)
             self.publish_goal(d.goal.id, d.goal.waypoints)
         elif d.action == "done":
             self.finish(d.reason or st.reason, failed=False)

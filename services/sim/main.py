@@ -71,6 +71,7 @@ def loop(node: Node, svc: SimService) -> None:
     if missing:
         log.warning("starting without %s (not alive)", ", ".join(missing))
     sim, period = svc.sim, svc.sim.truth_period
+    clock_every = max(1, round(svc.params.physics_hz / svc.params.clock_hz))  # in physics steps
     rtf = st.rtf_value()
     wall0, sim0 = time.monotonic(), 0.0
     rate_window = (time.monotonic(), 0.0)
@@ -112,7 +113,8 @@ def loop(node: Node, svc: SimService) -> None:
             rate_window = (now, sim.time)
             node.counters["real_time_factor"] = round(achieved, 2)
             node.counters.update(sim.counters)
-        node.publish(K.SIM_CLOCK, M.Clock(node.header(), achieved))
+        if sim.steps % clock_every == 0:
+            node.publish(K.SIM_CLOCK, M.Clock(node.header(), achieved))
         node.report_progress(sim.time)
 
 

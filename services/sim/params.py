@@ -134,6 +134,15 @@ class SimParams:
             "max": 1000.0,
         },
     )
+    clock_hz: float = field(
+        default=50.0,
+        metadata={
+            "doc": "rate of sim/clock (must divide truth_hz); lockstep services follow sync/sim instead",
+            "unit": "Hz",
+            "min": 1.0,
+            "max": 1000.0,
+        },
+    )
     solver_iterations: int = field(
         default=10,
         metadata={"doc": "pybullet constraint solver iterations (contacts only)", "min": 1, "max": 200},
@@ -242,6 +251,9 @@ class SimParams:
         ratio = self.physics_hz / self.truth_hz
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(f"truth_hz ({self.truth_hz}) must divide physics_hz ({self.physics_hz})")
+        ratio = self.truth_hz / self.clock_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"clock_hz ({self.clock_hz}) must divide truth_hz ({self.truth_hz})")
         if len(self.wind) != 3:
             raise ValueError(f"wind must be 3 numbers (m/s), got {self.wind!r}")
         if len(self.start_pose) not in (0, 3):

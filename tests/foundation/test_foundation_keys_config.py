@@ -62,6 +62,8 @@ def test_unknown_key_wrong_type_out_of_range(tmp_path: Path) -> None:
     expect_error(write(tmp_path, "[nosuchservice]\nx = 1\n"), "nosuchservice", "unknown section")
     expect_error(write(tmp_path, "[demo_talker]\nrate = 0.0\n"), "demo_talker.rate", "≥ 0.1")
     expect_error(write(tmp_path, "[stack\n"), "<file>", "not valid TOML")
+    expect_error(write(tmp_path, "[stack]\nlockstep_delay = 0.02\nsync_period = 0.015\n"), "stack.sync_period",
+                 "lockstep_delay / 2")
     expect_error(tmp_path / "missing.toml", "<file>", "no such file")
 
 

@@ -32,6 +32,7 @@ from common.geometry import rpy_to_quat, wrap_angle
 from common.node import Node
 from common.world import load_world
 from services.mapper.main import lidar_height, slam_covariance
+from services.mapper.mapper import Mapper
 from services.mapper.params import MapperParams
 from services.mapper.persistence import load_map_server, load_state
 from services.sensors.lidar import Lidar
@@ -286,6 +287,17 @@ def test_pure_helpers() -> None:
     assert lidar_height(1.0, 0.3, 0.0, -0.1) == pytest.approx(1.0 - 0.1 * math.cos(0.3))
     # the mapper's default LIDAR mount must be the sensors' (the floor filter depends on it)
     assert p.sensor_offset_z == pytest.approx(LidarParams().mount[2])
+
+
+def test_no_map_is_started_from_a_scan_without_usable_beams() -> None:
+    """On the ground every beam is a floor hit: the map must wait for the first scan with end points."""
+    m = Mapper(MapperParams(), 1081)
+    a = np.radians(np.linspace(-135.0, 135.0, 1081))
+    r = np.full(1081, 3.0)
+    pose, c = m.process_scan(r, a, (1.0, 2.0, 0.3), roll=0.0, pitch=0.0, height=0.05)  # floor-level LIDAR
+    assert m.grid is None and c[0, 0] >= 1.0 and pose == pytest.approx([1.0, 2.0, 0.3])
+    m.process_scan(r, a, (1.0, 2.0, 0.3), roll=0.0, pitch=0.0, height=0.9)
+    assert m.grid is not None and m.n_updates == 1
 
 
 def test_service_tracks_the_path_and_serves_the_map(stack) -> None:
