@@ -79,13 +79,16 @@ class MapperService:
         self.pending: Mapper | None = None  # a snapshot loaded at start, adopted or dropped at the first scan
         self.pose_stamps: deque[float] = deque()
         self.poses: deque[tuple[float, float, float, float, float, float]] = deque()
+        self.first_pose_stamp: float | None = None
+        self.pose_sigma = math.nan  # x/y std of the newest state/pose (NaN: it carries no covariance)
         self.times: deque[float] = deque(maxlen=TIMING_WINDOW)
         self.last_scan_stamp = -math.inf
         self.saved_scans = -1  # mapper.n_scans at the last snapshot
         c = node.counters
         for name in ("scans", "matched", "map_updates", "dropped_no_pose", "dropped_bad", "bad_length",
                      "bad_angles", "bad_values", "stale_prior", "maps_published", "snapshots",
-                     "snapshot_errors", "resumed", "time_backwards", "bad_pose"):
+                     "snapshot_errors", "resumed", "time_backwards", "bad_pose",
+                     "waiting_for_estimator"):
             c[name] = 0
         for name in ("scan_ms", "scan_ms_median", "scan_ms_max", "snapshot_ms"):
             c[name] = 0.0
@@ -166,6 +169,12 @@ class MapperService:
         if not all(math.isfinite(v) for v in vals):
             self.node.counters["bad_pose"] += 1
             return
+        if self.first_pose_stamp is None:
+            self.first_pose_stamp = t
+        names = msg.state_names
+        if "x" in names and "y" in names and msg.covariance.shape == (len(names), len(names)):
+            ix, iy = names.index("x"), names.index("y")
+            self.pose_sigma = math.sqrt(max(float(msg.covariance[ix, ix]), float(msg.covariance[iy, iy]), 0.0))
         if self.pose_stamps and t < self.pose_stamps[-1]:  # out of order (free-running) or a new run
             i = bisect.bisect_right(self.pose_stamps, t)
             self.pose_stamps.insert(i, t)
@@ -183,6 +192,14 @@ class MapperService:
         if i == 0:
             return None
         return self.pose_stamps[i - 1], self.poses[i - 1]
+
+    def _estimator_ready(self, stamp: float) -> bool:
+        """The map's frame is the prior at its first scan: wait until the estimator has converged (its x/y std
+        below map_start_sigma; a state/pose without covariance counts as converged) or map_start_timeout."""
+        p = self.params
+        if not self.pose_sigma > p.map_start_sigma:  # also True for NaN
+            return True
+        return self.first_pose_stamp is not None and stamp - self.first_pose_stamp >= p.map_start_timeout
 
     def _reject(self, kind: str, why: str, stamp: float) -> None:
         c = self.node.counters
@@ -226,6 +243,9 @@ class MapperService:
             self.saved_scans = -1
         if self.pending is not None:
             self._decide_resume(stamp)
+        if self.mapper.grid is None and not self._estimator_ready(stamp):
+            c["waiting_for_estimator"] += 1
+            return
         pose_stamp, (x, y, z, roll, pitch, yaw) = prior
         if stamp - pose_stamp > self.params.max_prior_age:
             c["stale_prior"] += 1

@@ -217,3 +217,13 @@ class MapperParams:
         metadata={"doc": "a state/pose older than this at a scan's stamp is used but counted (stale_prior)",
                   "unit": "s", "min": 0.0, "max": 100.0},
     )
+    map_start_sigma: float = field(
+        default=0.05,
+        metadata={"doc": "the map starts once state/pose's x/y std is below this (its first frame is the map's)",
+                  "unit": "m", "min": 0.0, "max": 100.0},
+    )
+    map_start_timeout: float = field(
+        default=5.0,
+        metadata={"doc": "... or this long after the first state/pose, whatever its std", "unit": "s",
+                  "min": 0.0, "max": 600.0},
+    )

@@ -244,6 +244,7 @@ class MetricsService:
             "coverage.png": lambda p: figures.coverage_png(
                 p, curve["time_s"], curve["coverage"], curve["distance_m"], self.params.coverage_thresholds),
         }
+        jobs["trajectory.csv"] = lambda p: write_trajectory_csv(p, t, xy)
         for name, job in jobs.items():
             try:
                 job(out / name)
@@ -252,6 +253,14 @@ class MetricsService:
                 errors[name] = f"{type(e).__name__}: {e}"
                 log.exception("metrics: %s failed", name)
         return files, errors
+
+
+def write_trajectory_csv(path: Path, stamps: np.ndarray, xy: np.ndarray) -> None:
+    """The true trajectory over the mission window (sim s, world m), atomically (tmp + rename)."""
+    tmp = path.with_suffix(".csv.tmp")
+    data = np.column_stack([np.asarray(stamps, float), np.asarray(xy, float).reshape(-1, 2)])
+    np.savetxt(tmp, data, delimiter=",", header="t,x,y", comments="", fmt="%.4f")
+    os.replace(tmp, path)
 
 
 def _json_safe_scalars(values: dict) -> dict:

@@ -187,8 +187,10 @@ def test_metrics_writes_a_complete_run_folder_when_the_mission_ends(stack) -> No
     assert spec.origin_x == pytest.approx(final_map.origin_x) and spec.resolution == pytest.approx(0.05)
     free, occ, _ = occupancy_to_classes(final_map.data, 65, 20)
     assert np.array_equal(grid == 100, occ) and np.array_equal(grid == 0, free)
-    assert set(run["files"]) == {"trajectory.png", "heatmap.png", "coverage.png", "map.pgm", "map.yaml",
-                                 "report.json"}
+    assert set(run["files"]) == {"trajectory.png", "heatmap.png", "coverage.png", "trajectory.csv", "map.pgm",
+                                 "map.yaml", "report.json"}
+    traj = np.loadtxt(run_dir / "trajectory.csv", delimiter=",", skiprows=1, ndmin=2)
+    assert traj.shape[1] == 3 and np.all(np.diff(traj[:, 0]) > 0)
     assert not [p for p in run_dir.iterdir() if ".tmp" in p.name]
 
     # live values every second of sim time, the last ones saying the report is out
