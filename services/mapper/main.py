@@ -172,8 +172,9 @@ class MapperService:
         if self.first_pose_stamp is None:
             self.first_pose_stamp = t
         names = msg.state_names
-        if "x" in names and "y" in names and msg.covariance.shape == (len(names), len(names)):
-            ix, iy = names.index("x"), names.index("y")
+        nx, ny = ("px", "py") if "px" in names else ("x", "y")
+        if nx in names and ny in names and msg.covariance.shape == (len(names), len(names)):
+            ix, iy = names.index(nx), names.index(ny)
             self.pose_sigma = math.sqrt(max(float(msg.covariance[ix, ix]), float(msg.covariance[iy, iy]), 0.0))
         if self.pose_stamps and t < self.pose_stamps[-1]:  # out of order (free-running) or a new run
             i = bisect.bisect_right(self.pose_stamps, t)
