@@ -1,6 +1,13 @@
-"""Estimator benchmark: cost of each filter step, and accuracy of both UWB modes on synthetic flights.
+"""Estimator benchmark: cost of each filter step, and accuracy of both UWB modes on synthetic flights and on
+the real stack.
 
-    python benchmarks/estimator.py [--seeds 4 5 6] [--duration 60]
+    python benchmarks/estimator.py [--seeds 4 5 6] [--duration 60]        # timings + synthetic flights
+    python benchmarks/estimator.py --stack [--stack-seeds 0 1]            # + the real sim/sensors/estimator
+
+`--stack` flies tests/estimator/estimator_flight.py's scripted path through map2_obstacles with the real sim,
+sensors and estimator processes (lockstep, rtf max), both UWB modes, with and without the sensors' NLOS model
+(without: nlos_bias = 0 and sigma_nlos = sigma_los, the blocked ranges are as good as the clear ones), and
+with the synthetic slam/pose (truth + 3 cm / 0.5 deg at 40 Hz). It takes ~1.5 min of wall time per flight.
 
 Timings are medians of many calls (the machine is shared; medians are what is stable). The accuracy table
 runs the synthetic flights of tests/estimator/estimator_synthetic.py (60 s, 6 anchors, sigma_uwb = 0.1 m)
@@ -19,6 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "estimator"))
 
+from estimator_flight import horizontal_rmse, nees, run_flight, yaw_rmse  # noqa: E402
 from estimator_synthetic import ANCHOR_IDS, ANCHORS, ScenarioConfig, make_scenario, run  # noqa: E402
 
 from services.estimator.ekf import Estimator  # noqa: E402
@@ -112,12 +120,44 @@ def accuracy(seeds, duration):
     return rows
 
 
+def stack_accuracy(seeds: list[int]):
+    """Rows of the real-stack table: one flight per (mode, NLOS, slam/pose, seed)."""
+    rows = []
+    for slam in (False, True):
+        for nlos in (False, True):
+            for mode in ("ranges", "trilateration"):
+                h, y, zr, n7, rej, wall, done = [], [], [], [], [], [], []
+                for seed in seeds:
+                    lg = run_flight(mode, nlos=nlos, slam=slam, seed=seed, wall_timeout=400.0, sim_limit=120.0)
+                    ti, pi = lg.matched(1.0)
+                    h.append(horizontal_rmse(lg))
+                    y.append(math.degrees(yaw_rmse(lg)))
+                    zr.append(float(np.sqrt(np.mean((lg.pose_p[pi, 2] - lg.truth_p[ti, 2]) ** 2))))
+                    n7.extend(nees(lg, every=4.0))
+                    c = lg.heartbeat
+                    rej.append(c.get("uwb_range_nlos", 0) + c.get("uwb_range_gated", 0) + c.get("uwb_fix_gated", 0)
+                               + c.get("uwb_fix_failed", 0))
+                    wall.append(lg.wall_s)
+                    done.append(lg.finished)
+                rows.append((mode, nlos, slam, np.mean(h), np.max(h), np.mean(y), np.mean(zr), np.mean(n7),
+                             len(n7), np.mean(rej), np.mean(wall), all(done)))
+                r = rows[-1]
+                print(f"  ({mode}, nlos={nlos}, slam={slam}: {r[3]:.3f} m, {r[10]:.0f} s wall)", file=sys.stderr)
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, nargs="+", default=[4, 5, 6])
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--n", type=int, default=3000)
+    ap.add_argument("--stack", action="store_true", help="also fly the real sim + sensors + estimator")
+    ap.add_argument("--stack-only", action="store_true", help="only the real-stack table")
+    ap.add_argument("--stack-seeds", type=int, nargs="+", default=[0, 1])
     a = ap.parse_args()
+    if a.stack_only:
+        _print_stack(a.stack_seeds)
+        return
     print("| step | median (us) |\n|---|---:|")
     for name, us in timings(a.n):
         print(f"| {name} | {us:.1f} |")
@@ -131,6 +171,24 @@ def main() -> None:
         yn = {False: "no", True: "yes"}
         print(f"| {mode} | {yn[nlos]} | {yn[slam]} | {h:.3f} | {hm:.3f} | {y:.2f} "
               f"| {zr:.3f} | {n7:.2f} | {g:.0f} | {wall:.2f} |")
+    if a.stack:
+        print()
+        _print_stack(a.stack_seeds)
+
+
+def _print_stack(seeds: list[int]) -> None:
+    from scipy.stats import chi2
+
+    print(f"real sim + sensors + estimator, map2_obstacles, scripted path, stack seeds {seeds}; NEES: 7 dof, "
+          "every 4 s, bounds for the pooled samples")
+    print("| mode | NLOS | slam/pose | horiz. RMSE mean (m) | worst seed (m) | yaw RMSE (deg) | z RMSE (m) "
+          "| mean NEES (7) [95 % bounds] | UWB rejected per run | wall per flight (s) |")
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    for mode, nlos, slam, h, hm, y, zr, n7, n, rej, wall, done in stack_accuracy(seeds):
+        yn = {False: "no", True: "yes"}
+        lo, hi = chi2.ppf(0.025, 7 * n) / n, chi2.ppf(0.975, 7 * n) / n
+        print(f"| {mode} | {yn[nlos]} | {yn[slam]} | {h:.3f} | {hm:.3f} | {y:.2f} | {zr:.3f} "
+              f"| {n7:.2f} [{lo:.2f}, {hi:.2f}] | {rej:.0f} | {wall:.0f}{'' if done else ' (not finished)'} |")
 
 
 if __name__ == "__main__":

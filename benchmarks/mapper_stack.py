@@ -306,8 +306,17 @@ def report(args, truths: Truths, grid, wall: float, tmp: Path, ok: bool, real_es
                                    mp.free_majority)
     iou = cov.map_iou(truth.occupied, truth.reachable, mfree, mocc, mp.iou_tolerance_cells)
     coverage = float((truth.reachable & mfree).sum() / truth.reachable.sum())
+    # metrics' IoU drops mapped cells on "hidden" truth cells before crediting the hits; with the truth raster
+    # one cell fat where a wall face lies on a cell boundary (map1, map2: every face), that discards the
+    # mapper's correct face cells. The same formula crediting every mapped occupied cell, for comparison:
+    t_occ = cov.visible_obstacles(truth.occupied, truth.reachable)
+    hidden = truth.occupied & ~t_occ
+    p_fp = mocc & ~hidden
+    r = mp.iou_tolerance_cells
+    alt = float((t_occ & cov._dilate(mocc, r)).sum() / (t_occ.sum() + (p_fp & ~cov._dilate(t_occ, r)).sum()))
     print(f"map IoU occupied (±{iou['tolerance_cells']} cell) {iou['occupied']:.3f}, strict "
-          f"{iou['occupied_strict']:.3f}, free {iou['free']:.3f}; coverage {coverage:.3f}")
+          f"{iou['occupied_strict']:.3f}, free {iou['free']:.3f}; coverage {coverage:.3f}; occupied IoU crediting "
+          f"every mapped occupied cell {alt:.3f}", flush=True)
     from services.mapper.persistence import save_map_server
 
     save_map_server(str(tmp / "final_map.pgm"), spec, grid.data)

@@ -113,6 +113,7 @@ class Estimator:
         self._step_candidates: list[float] = []
         self._uwb_bad_epochs = 0
         self._epoch_nlos = 0  # ranges of the current epoch set aside as NLOS
+        self._epoch_short = 0  # ranges of the current epoch far shorter than predicted
         self._epoch_ids: list[int] = []  # anchor ids of the current epoch's ranges (after validation)
         self._innov: dict[int, deque] = {}  # per anchor: its latest normalised range innovations (NLOS test)
         self._last_fix: UwbFix | None = None
@@ -222,7 +223,7 @@ class Estimator:
         if not self.initialized:
             self.counters["uwb_before_init"] += 1
             return self._try_init(stamp, A, rr)
-        self._epoch_nlos = 0
+        self._epoch_nlos = self._epoch_short = 0
         P = self._ekf.P
         if max(P[IP, IP], P[IP + 1, IP + 1]) > self.params.init_max_pos_sigma ** 2 and len(rr) >= 3:
             # re-acquisition after a long outage: from metres off, a linearised range update can settle in
@@ -240,9 +241,11 @@ class Estimator:
             return False
         # an epoch in which most of what UWB said was gated is a sign that the estimate walked off (a few
         # ranges can still pass the gate then, along directions where the error happens to be small)
-        # (ranges set aside as NLOS count neither way: long ranges are normal in a building)
-        # but an epoch of >= 3 ranges of which nothing could be used is bad too: never lock UWB out)
-        if used >= 0.5 * (len(rr) - self._epoch_nlos) and (used > 0 or len(rr) < 3):
+        # (ranges set aside as NLOS count neither way: long ranges are normal in a building. But an epoch of
+        # >= 3 ranges of which nothing could be used is bad: never lock UWB out; and so is one with as many
+        # ranges far too short as used ones: NLOS only lengthens ranges, a state that walked off does not)
+        if (used >= 0.5 * (len(rr) - self._epoch_nlos) and (used > 0 or len(rr) < 3)
+                and self._epoch_short < max(1, used)):
             self._uwb_bad_epochs = 0
         else:
             self._uwb_bad_epochs += 1
@@ -481,6 +484,8 @@ class Estimator:
                          for k in range(len(r))], dtype=bool)
         n = int(len(r) - np.count_nonzero(keep))
         self._epoch_nlos = n
+        # ranges much shorter than predicted: NLOS cannot do that, a state that walked off can
+        self._epoch_short = int(np.count_nonzero(r - dist < -math.sqrt(self._gate[1]) * np.sqrt(s)))
         self.counters["uwb_range_nlos"] += n
         return keep
 

@@ -28,7 +28,7 @@ class EstimatorParams:
     uwb_tag_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.1], metadata={
         "doc": "UWB tag position in the body frame (lever arm; services/sensors/params.py UwbParams)",
         "unit": "m"})
-    uwb_nlos_gate: float = field(default=2.0, metadata={"doc": "NLOS test: a range longer than predicted by "
+    uwb_nlos_gate: float = field(default=2.5, metadata={"doc": "NLOS test: a range longer than predicted by "
                                  "more than this many innovation stds is not used (NLOS only lengthens "
                                  "ranges); in trilateration mode the fix drops the most positive residual "
                                  "first. 0 = symmetric Mahalanobis gate only", "unit": "sigma",
@@ -52,13 +52,13 @@ class EstimatorParams:
                                       "filter when its horizontal std is below this", "unit": "m",
                                       "min": 0.01, "max": 10.0})
     # --- IMU ----------------------------------------------------------------------------------------------
-    accel_noise_density: float = field(default=0.02, metadata={"doc": "accelerometer white noise density",
+    accel_noise_density: float = field(default=0.004, metadata={"doc": "accelerometer white noise density",
                                        "unit": "m/s^2/sqrt(Hz)", "min": 1e-5, "max": 10.0})
     accel_unmodelled_density: float = field(default=0.055, metadata={
                                             "doc": "extra horizontal acceleration noise density for the AHRS "
                                             "roll/pitch error (g * tilt error) and vibration",
                                             "unit": "m/s^2/sqrt(Hz)", "min": 0.0, "max": 10.0})
-    gyro_noise_density: float = field(default=0.002, metadata={"doc": "gyro white noise density",
+    gyro_noise_density: float = field(default=3.4e-4, metadata={"doc": "gyro white noise density",
                                       "unit": "rad/s/sqrt(Hz)", "min": 1e-6, "max": 1.0})
     accel_bias_rw: float = field(default=0.002, metadata={"doc": "accelerometer bias random walk",
                                  "unit": "m/s^3/sqrt(Hz)", "min": 0.0, "max": 1.0})

@@ -72,6 +72,7 @@ class FlightController:
         self._mission_seq = -1
         self._last_stamp: float | None = None
         self._speed_limit = math.inf
+        self._land_ref: tuple[float, float, float] | None = None  # Landing: (stamp, z) of the last descent, t due
         self.pid_x = PID(self.p.horizontal)
         self.pid_z = PID(self.p.vertical)
         self.pid_yaw = PID(self.p.yaw)
@@ -175,6 +176,8 @@ class FlightController:
                 self.pid_x.reset()
             if state == fi.CORRECTING_HEADING:
                 self.pid_yaw.reset()
+            if state == fi.LANDING:
+                self._land_ref = None
             if state in (fi.HOVERING, fi.LANDING, fi.ASCENDING):
                 self.pid_hx.reset()
                 self.pid_hy.reset()
@@ -274,10 +277,19 @@ class FlightController:
             elif self.state == fi.LANDING:
                 vx, vy = self._hold_xy(x, y, yaw, dt)
                 vz = -p.land_speed
-                if z < p.landed_altitude:
+                # Touch-down: below landed_altitude, or (ours) no descent for land_stall_time once the
+                # expected descent time has passed: on the ground the estimate's z need not read ~0 (the
+                # body origin rests above the floor; the sonar is below its minimum range).
+                if self._land_ref is None:
+                    self._land_ref = (stamp, z, stamp + max(z, 0.0) / p.land_speed)
+                elif z < self._land_ref[1] - p.land_stall_distance:
+                    self._land_ref = (stamp, z, self._land_ref[2])
+                stalled = stamp >= self._land_ref[2] and stamp - self._land_ref[0] > p.land_stall_time
+                if z < p.landed_altitude or stalled:
                     self.armed = False
                     vx = vy = vz = 0.0
-                    self._go(fi.LANDED, "touched down")
+                    self._go(fi.LANDED, "touched down" if not stalled else
+                             f"touched down (no descent for {p.land_stall_time:.1f} s at z = {z:.2f} m)")
             elif self.state == fi.FOLLOWING_VELOCITY:
                 req = self._fresh_velocity(stamp)
                 if req is None:

@@ -89,6 +89,18 @@ class FlightParams:
         default=0.08,
         metadata={"doc": "below this height the vehicle counts as landed", "unit": "m", "min": 0.0},
     )
+    land_stall_time: float = field(
+        default=2.0,
+        metadata={
+            "doc": "Landing: no descent (land_stall_distance) for this long, after the expected descent time, "
+            "counts as touched down (the pose's z on the ground need not read below landed_altitude)",
+            "unit": "s",
+            "min": 0.1,
+        },
+    )
+    land_stall_distance: float = field(
+        default=0.03, metadata={"doc": "see land_stall_time", "unit": "m", "min": 0.0}
+    )
     # Safety: stopping-distance speed limit.
     max_deceleration: float = field(
         default=1.5,

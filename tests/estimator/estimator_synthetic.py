@@ -39,8 +39,8 @@ class ScenarioConfig:
     uwb_rate: float = 10.0
     sonar_rate: float = 20.0
     slam_rate: float = 40.0
-    accel_density: float = 0.02  # m/s^2/sqrt(Hz)
-    gyro_density: float = 0.002  # rad/s/sqrt(Hz)
+    accel_density: float = 0.004  # m/s^2/sqrt(Hz) (services/sensors/params.py ImuParams)
+    gyro_density: float = 3.4e-4  # rad/s/sqrt(Hz) (ImuParams: 3.394e-4)
     accel_bias: tuple = (0.06, -0.08, 0.10)  # m/s^2, body
     gyro_bias_z: float = 0.004  # rad/s
     ahrs_tilt_sigma: float = math.radians(0.3)

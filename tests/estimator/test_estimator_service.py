@@ -9,6 +9,7 @@ Two levels:
 
 from __future__ import annotations
 
+import io
 import math
 import threading
 import time
@@ -181,7 +182,6 @@ def test_service_process_over_the_bus(tmp_path):
         f'router_listen = ["tcp/127.0.0.1:{port}"]', "[supervisor]", "start_timeout = 60.0", "restart_limit = 0",
         "grace_period = 2.0", ""]))
     cfg = load_config(cfg_path)
-    import io
     out = io.StringIO()
     sup = Supervisor(cfg, config_path=str(cfg_path), out=out, color=False)
     sup.children.pop("sensors")  # played by this test
@@ -190,17 +190,10 @@ def test_service_process_over_the_bus(tmp_path):
                             and m.header.stamp > next(m for t, m in msgs if t == K.SENSOR_UWB).header.stamp)
     got: dict[str, list] = defaultdict(list)
     hb: dict = {}
-    sensors = None
+    sup.start()  # the router lives in the supervisor: start it (and the estimator) first, then join
+    sensors = col = None
     try:
         sensors = Node("sensors", cfg)
-        # the router lives in the supervisor: start it (and the estimator) first, then join
-        sup.start()
-    except Exception:
-        sup.stop()
-        raise
-    try:
-        if sensors is None:
-            sensors = Node("sensors", cfg)
         col = Node("collector", cfg)
         for topic in (K.STATE_POSE, K.STATE_UWB_FIX):
             col.subscribe(topic, got[topic].append)
@@ -239,12 +232,9 @@ def test_service_process_over_the_bus(tmp_path):
         hb_sub.undeclare()
         assert sup.is_alive("estimator")
     finally:
-        for n in (sensors,):
+        for n in (sensors, col):
             if n is not None:
                 n.close()
-        with_col = locals().get("col")
-        if with_col is not None:
-            with_col.close()
         sup.stop()
     poses = got[K.STATE_POSE]
     assert len(poses) == n_imu_after_start, out.getvalue()[-2000:]
