@@ -190,10 +190,13 @@ def main() -> int:
                                       cwd=REPO, stdout=subprocess.DEVNULL, stderr=log))
     stop = threading.Event()
     threads = []
+    nodes: list[Node] = []
     if not real_est:
         en = Node(EST_STANDIN, cfg)
+        nodes.append(en)
         threads.append(threading.Thread(target=standin_estimator, args=(en, stop, args.prior_error), daemon=True))
     fn = Node(FLY_STANDIN, cfg)
+    nodes.append(fn)
     flier = Flier(fn, ROUTES[args.map], args.speed)
 
     def fly() -> None:
@@ -231,6 +234,8 @@ def main() -> int:
         stop.set()
         for th in threads:
             th.join(5.0)
+        for n in nodes:
+            n.close()
         for p in reversed(procs):
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
@@ -242,7 +247,8 @@ def main() -> int:
         listen.close()
         router.close()
     report(args, truths, grid, wall, tmp, ok, real_est)
-    return 0 if ok else 1
+    sys.stdout.flush()
+    os._exit(0 if ok else 1)  # zenoh's threads can hold up interpreter exit
 
 
 class socketlib:  # noqa: N801 (a free port, as a context manager)

@@ -44,6 +44,7 @@ from common.config import Config, ConfigError, add_config_args, from_args
 
 log = logging.getLogger("quadscout.node")
 
+RESTART_AFTER = 1.0  # s: a node whose first watermark is later than this joined a running stack
 DATA, TIMER = 0, 1  # at equal stamps a message is handled before a timer, so a tick sees the data of its stamp
 
 
@@ -112,6 +113,7 @@ class Node:
         self._stall_warned = False
         self._hb_thread: threading.Thread | None = None
         self.progress_wait = 1.0  # wall s to wait for the messages a progress report announces
+        self._timers_started = False
         self.bus.subscribe_liveliness(self._on_liveliness)
 
     # --- configuration of the node ------------------------------------------------------------------
@@ -297,10 +299,24 @@ class Node:
                 best, name = up.progress + up.delay, up.name
         return name
 
+    def _start_timers(self, at: float) -> None:
+        """Timers begin at the first tick ≥ `at`: a service restarted mid-run does not replay missed ticks."""
+        self._timers_started = True
+        if at <= RESTART_AFTER:  # a normal start: the sim has not stepped before every service was up
+            return
+        self._events = [e for e in self._events if e.kind != TIMER]
+        for idx, (period, handler, _) in enumerate(self._timers):
+            k = math.ceil(at / period - 1e-9)
+            self._timers[idx] = (period, handler, k)
+            self._events.append(_Event(k * period, TIMER, idx, 0))
+        heapq.heapify(self._events)
+
     def process_until(self, horizon: float) -> int:
         """Handle every queued message and due timer released at or before `horizon`; returns how many."""
-        events = self._events
         timer_horizon = min(horizon, self._latest_stamp)
+        if not self._timers_started and math.isfinite(timer_horizon):
+            self._start_timers(timer_horizon)
+        events = self._events
         n = 0
         while events:
             ev = events[0]

@@ -225,12 +225,13 @@ class Estimator:
             return self._try_init(stamp, A, rr)
         self._epoch_nlos = self._epoch_short = 0
         P = self._ekf.P
-        if max(P[IP, IP], P[IP + 1, IP + 1]) > self.params.init_max_pos_sigma ** 2 and len(rr) >= 3:
-            # re-acquisition after a long outage: from metres off, a linearised range update can settle in
-            # a wrong place; a fresh fix (linear start + Gauss-Newton) cannot
-            if self._reset_from_fix(stamp, A, rr):
-                self.counters["uwb_reacquired"] += 1
-                return True
+        # re-acquisition after a long outage: from metres off, a linearised range update can settle in a wrong
+        # place; a fresh fix (linear start + Gauss-Newton) cannot. The velocity keeps its estimate and its
+        # covariance: after an outage both are still honest.
+        lost = max(P[IP, IP], P[IP + 1, IP + 1]) > self.params.init_max_pos_sigma ** 2
+        if lost and len(rr) >= 3 and self._reset_from_fix(stamp, A, rr, velocity=False):
+            self.counters["uwb_reacquired"] += 1
+            return True
         try:
             if self.params.uwb_mode == "ranges":
                 used = self._uwb_ranges(stamp, A, rr)
@@ -633,7 +634,7 @@ class Estimator:
         self.initialized = True
         return True
 
-    def _reset_from_fix(self, stamp: float, A: np.ndarray, r: np.ndarray) -> bool:
+    def _reset_from_fix(self, stamp: float, A: np.ndarray, r: np.ndarray, velocity: bool = True) -> bool:
         """Most of what UWB said was gated for a while: the estimate walked off. Restart from a fix."""
         p = self.params
         fix = self._fix(stamp, A, r, float(self._ekf.x[IP + 2]))
@@ -642,12 +643,14 @@ class Estimator:
         ekf = self._ekf
         n = fix.dim
         ekf.x[IP:IP + n] = fix.position[:n]
-        for i in list(range(IP, IP + n)) + list(range(IV, IV + 3)):
+        rows = list(range(IP, IP + n)) + (list(range(IV, IV + 3)) if velocity else [])
+        for i in rows:
             ekf.P[i, :] = 0.0
             ekf.P[:, i] = 0.0
         ekf.P[IP:IP + n, IP:IP + n] = fix.cov
-        for k in range(3):
-            ekf.P[IV + k, IV + k] = p.init_vel_sigma**2
+        if velocity:
+            for k in range(3):
+                ekf.P[IV + k, IV + k] = p.init_vel_sigma**2
         self._uwb_bad_epochs = 0
         self.counters["uwb_resets"] += 1
         return True

@@ -60,9 +60,9 @@ class EstimatorParams:
                                             "unit": "m/s^2/sqrt(Hz)", "min": 0.0, "max": 10.0})
     gyro_noise_density: float = field(default=3.4e-4, metadata={"doc": "gyro white noise density",
                                       "unit": "rad/s/sqrt(Hz)", "min": 1e-6, "max": 1.0})
-    accel_bias_rw: float = field(default=0.002, metadata={"doc": "accelerometer bias random walk",
+    accel_bias_rw: float = field(default=0.006, metadata={"doc": "accelerometer bias random walk",
                                  "unit": "m/s^3/sqrt(Hz)", "min": 0.0, "max": 1.0})
-    gyro_bias_rw: float = field(default=2e-4, metadata={"doc": "gyro-z bias random walk",
+    gyro_bias_rw: float = field(default=3.9e-5, metadata={"doc": "gyro-z bias random walk",
                                 "unit": "rad/s^2/sqrt(Hz)", "min": 0.0, "max": 1.0})
     imu_max_dt: float = field(default=0.1, metadata={"doc": "longest IMU interval integrated in one step; "
                               "a longer gap is integrated as this long (and counted)", "unit": "s",

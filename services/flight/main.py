@@ -30,6 +30,7 @@ from common.node import Node, run_service
 from services.flight.controller import FlightController
 from services.flight.interface import Goal, MissionCommand, VelocityRequest
 from services.flight.params import FlightParams
+from services.flight.safety import limit_drift
 
 log = logging.getLogger("quadscout.flight")
 
@@ -44,26 +45,30 @@ class FlightService:
         self.params: FlightParams = node.cfg.service("flight")
         self.core = FlightController(self.params)
         self.z = 0.0
+        self.velocity = (0.0, 0.0, 0.0)  # state/pose: world velocity (m/s) and yaw (rad)
+        self.scan: tuple[np.ndarray, np.ndarray, float, float, float] | None = None
         self.armed: bool | None = None
         self.last_seq = -1
         self.arm_t = -math.inf
         self.status_key: tuple | None = None
         self.status_t = -math.inf
         self.state = ""
-        for name in ("poses", "scans", "goals", "velocities", "commands", "ticks"):
+        for name in ("poses", "scans", "goals", "velocities", "commands", "ticks", "drift_brakes"):
             node.counters[name] = 0
 
     def on_pose(self, msg: M.PoseEstimate) -> None:
         x, y, z = (float(v) for v in msg.position)
         self.z = z
+        self.velocity = (float(msg.velocity[0]), float(msg.velocity[1]), float(msg.yaw))
         self.core.on_pose(msg.header.stamp, x, y, z, float(msg.yaw))
         self.node.counters["poses"] += 1
 
     def on_scan(self, msg: M.LaserScan) -> None:
         n = len(msg.ranges)
         angles = msg.angle_min + msg.angle_increment * np.arange(n)
-        self.core.on_scan(np.asarray(msg.ranges, float), angles, msg.header.stamp, float(msg.range_min),
-                          float(msg.range_max))
+        r = np.asarray(msg.ranges, float)
+        self.scan = (r, angles, msg.header.stamp, float(msg.range_min), float(msg.range_max))
+        self.core.on_scan(r, angles, msg.header.stamp, float(msg.range_min), float(msg.range_max))
         self.node.counters["scans"] += 1
 
     def on_goal(self, msg: M.NavGoal) -> None:
@@ -100,7 +105,8 @@ class FlightService:
         cmd, armed, st = self.core.step(stamp)
         node = self.node
         node.counters["ticks"] += 1
-        node.publish(K.CMD_VEL, M.VelocityCommand(header=node.header("body"), vx=cmd.vx, vy=cmd.vy, vz=cmd.vz,
+        vx, vy = self.drift_limited(cmd.vx, cmd.vy, stamp)
+        node.publish(K.CMD_VEL, M.VelocityCommand(header=node.header("body"), vx=vx, vy=vy, vz=cmd.vz,
                                                    yaw_rate=cmd.yaw_rate))
         if armed != self.armed or stamp - self.arm_t >= ARM_PERIOD:
             node.publish(K.CMD_ARM, M.ArmCommand(header=node.header(), arm=bool(armed)))
@@ -119,6 +125,22 @@ class FlightService:
                 pose_stale=bool(st.pose_stale)))
             self.status_key, self.status_t = key, stamp
             node.counters["speed_limit"] = round(st.speed_limit, 3) if math.isfinite(st.speed_limit) else -1
+
+
+    def drift_limited(self, vx: float, vy: float, stamp: float) -> tuple[float, float]:
+        """The stopping limit on the actual direction of travel too (safety.limit_drift), with a fresh scan."""
+        sc = self.scan
+        p = self.params
+        if sc is None or stamp - sc[2] > p.scan_timeout:
+            return vx, vy
+        wvx, wvy, yaw = self.velocity
+        c, s = math.cos(yaw), math.sin(yaw)
+        bvx, bvy = c * wvx + s * wvy, -s * wvx + c * wvy
+        vx, vy, braking = limit_drift(vx, vy, bvx, bvy, sc[0], sc[1], p.max_deceleration, p.reaction_time,
+                                      p.vehicle_radius, p.safety_margin, sc[3], sc[4])
+        if braking:
+            self.node.counters["drift_brakes"] += 1
+        return vx, vy
 
 
 def setup(node: Node) -> FlightService:

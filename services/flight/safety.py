@@ -26,6 +26,9 @@ import math
 
 import numpy as np
 
+CONTACT_SLACK = 0.02  # m: see limit_velocity
+CONTACT_STEP = 0.1  # s: the look-ahead of the near-contact check in limit_velocity
+
 
 def free_distance(
     ranges: np.ndarray,
@@ -131,7 +134,27 @@ def limit_velocity(
 
     Returns (vx, vy, limit) where limit is the speed limit in the velocity's direction (inf if none).
     """
-    vx, vy = slide_off_contacts(vx, vy, ranges, angles, vehicle_radius + margin, range_min, range_max)
+    # Already closer than radius + margin to something (drifted, or a goal next to an obstacle): the vehicle
+    # may move along or away from it but not towards it. The component towards the nearest point is removed,
+    # and the step must not bring any point closer than the nearest is now (less CONTACT_SLACK); the swept
+    # disc of the stopping limit shrinks to that distance. With the full disc every direction with a forward
+    # component "hits" the near points and the vehicle is held at zero speed for ever (seen end to end:
+    # pinned against a pillar on the way home).
+    r = np.asarray(ranges, dtype=float)
+    a = np.asarray(angles, dtype=float)
+    valid = np.isfinite(r) & (r >= range_min) & (r <= range_max)
+    nearest = float(np.min(r[valid])) if np.any(valid) else math.inf
+    if nearest < vehicle_radius + margin:
+        px, py = r[valid] * np.cos(a[valid]), r[valid] * np.sin(a[valid])
+        k = int(np.argmin(r[valid]))
+        nx, ny = px[k] / nearest, py[k] / nearest
+        dot = vx * nx + vy * ny
+        if dot > 0.0:
+            vx, vy = vx - dot * nx, vy - dot * ny
+        after = float(np.min(np.hypot(px - vx * CONTACT_STEP, py - vy * CONTACT_STEP)))
+        if after < nearest - CONTACT_SLACK / 4:
+            return 0.0, 0.0, 0.0
+        margin = max(nearest - CONTACT_SLACK - vehicle_radius, CONTACT_SLACK - vehicle_radius)
     speed = math.hypot(vx, vy)
     if speed < 1e-9:
         return 0.0, 0.0, math.inf
@@ -150,3 +173,41 @@ def limit_velocity(
         return vx, vy, vmax
     s = vmax / speed
     return vx * s, vy * s, vmax
+
+
+def limit_drift(
+    vx: float,
+    vy: float,
+    actual_vx: float,
+    actual_vy: float,
+    ranges: np.ndarray,
+    angles: np.ndarray,
+    max_deceleration: float,
+    reaction_time: float,
+    vehicle_radius: float,
+    margin: float,
+    range_min: float = 0.0,
+    range_max: float = math.inf,
+) -> tuple[float, float, bool]:
+    """The stopping limit on the vehicle's actual direction of travel (body frame, m/s), not only on the
+    commanded one: after a turn the vehicle keeps moving the old way for a while (inertia), and the command's
+    direction may be clear while the actual one is not. If the actual speed exceeds the stopping limit in its
+    direction, the command loses its component along that direction (so the vehicle's velocity loop brakes
+    it). Returns (vx, vy, braking)."""
+    speed = math.hypot(actual_vx, actual_vy)
+    if speed < 0.05:
+        return vx, vy, False
+    r = np.asarray(ranges, dtype=float)
+    valid = np.isfinite(r) & (r >= range_min) & (r <= range_max)
+    if np.any(valid):  # as limit_velocity: a disc no larger than the present clearance
+        nearest = float(np.min(r[valid]))
+        margin = max(min(margin, nearest - CONTACT_SLACK - vehicle_radius), CONTACT_SLACK - vehicle_radius)
+    ux, uy = actual_vx / speed, actual_vy / speed
+    vmax = stopping_speed_limit(ranges, angles, math.atan2(uy, ux), max_deceleration, reaction_time,
+                                vehicle_radius, margin, range_min, range_max)
+    if speed <= vmax:
+        return vx, vy, False
+    along = vx * ux + vy * uy
+    if along > 0.0:
+        vx, vy = vx - along * ux, vy - along * uy
+    return vx, vy, True

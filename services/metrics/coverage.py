@@ -89,16 +89,20 @@ def visible_obstacles(occupied: np.ndarray, reachable: np.ndarray) -> np.ndarray
 def iou_tolerant(
     truth: np.ndarray, predicted: np.ndarray, tolerance_cells: int = 0, ignore: np.ndarray | None = None
 ) -> float:
-    """IoU_r = |T ∩ D_r(P)| / (|T| + |P \\ D_r(T)|); NaN when both are empty. Predicted cells in `ignore` are
-    dropped from P first (neither hits nor false positives)."""
+    """IoU_r = |T ∩ D_r(P)| / (|T| + |P' \\ D_r(T)|); NaN when both are empty.
+
+    Every predicted cell can make a hit; predicted cells in `ignore` (P' = P minus them) are just never false
+    positives. Why: the truth raster marks a cell occupied when a solid merely touches it, so a wall face that
+    lies on a cell boundary puts the truth's surface row one cell outside the face, and the mapper's correct
+    face cells land on "hidden" truth cells; dropping them before counting hits scored a perfect map 0.58.
+    """
     t = np.asarray(truth, dtype=bool)
-    p = np.asarray(predicted, dtype=bool)
-    if ignore is not None:
-        p = p & ~np.asarray(ignore, dtype=bool)
+    p_all = np.asarray(predicted, dtype=bool)
+    p = p_all & ~np.asarray(ignore, dtype=bool) if ignore is not None else p_all
     denom = int(t.sum()) + int(np.count_nonzero(p & ~_dilate(t, tolerance_cells)))
     if denom == 0:
         return float("nan")
-    return float(np.count_nonzero(t & _dilate(p, tolerance_cells))) / denom
+    return float(np.count_nonzero(t & _dilate(p_all, tolerance_cells))) / denom
 
 
 def map_iou(

@@ -7,7 +7,9 @@ import pytest
 
 from .e2e_run import explore
 
-pytestmark = pytest.mark.integration
+# ~100 s of wall time (stack start-up ~35 s, then ~35 s of sim time at 0.3-1.5x real time): slow, but it is the
+# one end-to-end check of the whole chain short enough for every run of the suite.
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
 @pytest.mark.timeout(420)

@@ -88,3 +88,48 @@ def test_flight_lands_when_z_stops_falling_above_landed_altitude():
     # not before z stopped falling ((0.5 - 0.12) m at 0.3 m/s) plus the stall time, nor much after; disarmed
     assert (0.5 - 0.12) / 0.3 + fc.p.land_stall_time - 0.1 <= t_landed <= (0.5 / 0.3) + fc.p.land_stall_time + 0.5
     assert not states[-1][2]
+
+
+def _wall_scan(distance: float) -> tuple[np.ndarray, np.ndarray]:
+    """A 270° scan (body frame) of an infinite wall parallel to the x axis, `distance` m to the left."""
+    a = np.linspace(-0.75 * math.pi, 0.75 * math.pi, 1081)
+    with np.errstate(divide="ignore"):
+        r = np.where(np.sin(a) > 1e-6, distance / np.sin(a), np.inf)
+    return np.minimum(r, 30.0), a
+
+
+def test_safety_lets_a_vehicle_near_a_wall_move_along_and_away_not_towards():
+    """Seen end to end: a vehicle closer than radius + margin to a pillar was held at zero speed for ever."""
+    from services.flight.safety import limit_velocity
+
+    r, a = _wall_scan(0.4)  # inside radius 0.3 + margin 0.2
+    args = (r, a, 1.5, 0.25, 0.3, 0.2, 0.0, 30.0)
+    vx, vy, _ = limit_velocity(0.5, 0.0, *args)  # along the wall
+    assert vx > 0.3 and abs(vy) < 1e-6
+    vx, vy, _ = limit_velocity(0.0, -0.5, *args)  # away from it
+    assert vy < -0.3
+    vx, vy, _ = limit_velocity(0.0, 0.5, *args)  # towards it
+    assert vy <= 1e-9
+    vx, vy, _ = limit_velocity(0.4, 0.3, *args)  # diagonally towards: only the along part is left
+    assert vy <= 1e-9 and vx > 0.2
+    # far from the wall nothing changes, and a wall ahead still stops it
+    r2, a2 = _wall_scan(3.0)
+    assert limit_velocity(0.5, 0.0, r2, a2, 1.5, 0.25, 0.3, 0.2, 0.0, 30.0)[:2] == (0.5, 0.0)
+    front = np.where(np.abs(a) < math.pi / 2, 0.45 / np.maximum(np.cos(a), 1e-6), 30.0)
+    assert limit_velocity(0.5, 0.0, np.minimum(front, 30.0), a, 1.5, 0.25, 0.3, 0.2, 0.0, 30.0)[0] < 0.05
+
+
+def test_drift_towards_a_wall_is_braked_even_when_the_command_points_elsewhere():
+    """Seen end to end: after a turn near a door edge the vehicle kept moving the old way and touched it."""
+    from services.flight.safety import limit_drift
+
+    r, a = _wall_scan(0.6)  # wall 0.6 m to the left
+    args = (r, a, 1.5, 0.25, 0.3, 0.2, 0.0, 30.0)
+    # drifting left at 0.5 m/s, command forward and a little left: the left part goes
+    vx, vy, braking = limit_drift(0.5, 0.2, 0.0, 0.5, *args)
+    assert braking and vy <= 1e-9 and abs(vx - 0.5) < 1e-9
+    # the same drift far from the wall changes nothing
+    r3, a3 = _wall_scan(5.0)
+    assert limit_drift(0.5, 0.2, 0.0, 0.5, r3, a3, 1.5, 0.25, 0.3, 0.2, 0.0, 30.0) == (0.5, 0.2, False)
+    # drifting away from the wall near it: no braking
+    assert limit_drift(0.5, 0.0, 0.0, -0.5, *args)[2] is False

@@ -68,17 +68,20 @@ class FlightLog:
     anchors: M.UwbAnchors | None = None
     heartbeat: dict = field(default_factory=dict)  # the estimator's last heartbeat counters
     finished: bool = False  # the path was flown to its end
+    t_end: float = math.inf  # sim time the path's end was reached (then it lands)
     wall_s: float = 0.0
     sim_s: float = 0.0
     output: str = ""  # the stack's console output
 
     def matched(self, t0: float = 1.0):
-        """(truth index, pose index) pairs of equal stamps, poses from t0 s after the first one."""
+        """(truth index, pose index) pairs of equal stamps, poses from t0 s after the first one to the end of
+        the path (the landing after it is not part of the flight: on the floor the sonar reads its minimum)."""
         if len(self.pose_t) == 0:
             return np.zeros(0, int), np.zeros(0, int)
         start = self.pose_t[0] + t0
         ti = {round(t, 6): i for i, t in enumerate(self.truth_t)}
-        pairs = [(ti[round(t, 6)], j) for j, t in enumerate(self.pose_t) if t >= start and round(t, 6) in ti]
+        pairs = [(ti[round(t, 6)], j) for j, t in enumerate(self.pose_t)
+                 if start <= t <= self.t_end and round(t, 6) in ti]
         if not pairs:
             return np.zeros(0, int), np.zeros(0, int)
         a = np.array(pairs)
@@ -318,6 +321,7 @@ def run_flight(mode: str = "ranges", *, nlos: bool = True, slam: bool = False, s
             sup.stop()
     lg = flight.finish() if flight is not None else FlightLog()
     lg.finished = flight is not None and flight.done.is_set()
+    lg.t_end = flight.t_done if flight is not None else math.inf
     lg.wall_s = time.monotonic() - t_wall
     lg.sim_s = float(lg.truth_t[-1]) if len(lg.truth_t) else 0.0
     lg.output = out.getvalue()
@@ -362,8 +366,8 @@ def nees(lg: FlightLog, every: float = 5.0, t0: float = 2.0, idx=(0, 1, 2, 3, 4,
 def replay(lg: FlightLog, params, *, uwb_gap: tuple[float, float] | None = None):
     """Feed the recorded sensor messages of a run (record_sensors=True) to a fresh Estimator, in the order the
     service handles them (stamp, then subscription order imu, uwb, sonar), leaving out UWB epochs stamped
-    inside `uwb_gap` (t0, t1). Returns (stamps, positions (N, 3), yaws, covariances (N, 11, 11)) after each
-    accepted IMU sample, and the estimator."""
+    inside `uwb_gap` (t0, t1). Returns (stamps, positions (N, 3), velocities (N, 3), yaws, covariances
+    (N, 11, 11)) after each accepted IMU sample, and the estimator."""
     from services.estimator.ekf import Estimator
 
     est = Estimator(params)
@@ -372,13 +376,14 @@ def replay(lg: FlightLog, params, *, uwb_gap: tuple[float, float] | None = None)
     events += [(m.header.stamp, 1, k, m) for k, m in enumerate(lg.uwb)]
     events += [(m.header.stamp, 2, k, m) for k, m in enumerate(lg.sonar)]
     events.sort(key=lambda e: (e[0], e[1], e[2]))
-    ts, ps, ys, cs = [], [], [], []
+    ts, ps, vs, ys, cs = [], [], [], [], []
     for stamp, kind, _, m in events:
         if kind == 0:
             if est.on_imu(stamp, m.specific_force, m.angular_rate, m.roll, m.pitch, m.yaw):
                 s = est.state()
                 ts.append(s.stamp)
                 ps.append(s.position)
+                vs.append(s.velocity)
                 ys.append(s.yaw)
                 cs.append(s.covariance)
         elif kind == 1:
@@ -387,11 +392,15 @@ def replay(lg: FlightLog, params, *, uwb_gap: tuple[float, float] | None = None)
             est.on_uwb(stamp, m.anchor_ids.tolist(), m.ranges)
         elif m.min_range < m.range < m.max_range:
             est.on_sonar(stamp, m.range)
-    return np.array(ts), np.array(ps).reshape(-1, 3), np.array(ys), np.array(cs), est
+    return (np.array(ts), np.array(ps).reshape(-1, 3), np.array(vs).reshape(-1, 3), np.array(ys), np.array(cs),
+            est)
 
 
-def truth_at(lg: FlightLog, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Truth position (N, 3) and yaw (N,) at the given stamps (truth and IMU share stamps)."""
+def truth_at(lg: FlightLog, stamps: np.ndarray, velocity: bool = False):
+    """Truth position (N, 3) and yaw (N,) at the given stamps (truth and IMU share stamps); with
+    velocity=True, (position, velocity, yaw)."""
     idx = np.searchsorted(lg.truth_t, stamps - 1e-7)
     idx = np.clip(idx, 0, len(lg.truth_t) - 1)
+    if velocity:
+        return lg.truth_p[idx], lg.truth_v[idx], lg.truth_yaw[idx]
     return lg.truth_p[idx], lg.truth_yaw[idx]
