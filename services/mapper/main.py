@@ -198,9 +198,12 @@ class MapperService:
         """The map's frame is the prior at its first scan: wait until the estimator has converged (its x/y std
         below map_start_sigma; a state/pose without covariance counts as converged) or map_start_timeout."""
         p = self.params
-        if not self.pose_sigma > p.map_start_sigma:  # also True for NaN
-            return True
-        return self.first_pose_stamp is not None and stamp - self.first_pose_stamp >= p.map_start_timeout
+        if self.first_pose_stamp is None:
+            return False
+        waited = stamp - self.first_pose_stamp
+        if waited < p.map_start_wait:
+            return False
+        return not self.pose_sigma > p.map_start_sigma or waited >= p.map_start_timeout  # NaN std: converged
 
     def _reject(self, kind: str, why: str, stamp: float) -> None:
         c = self.node.counters

@@ -222,6 +222,12 @@ class MapperParams:
         metadata={"doc": "the map starts once state/pose's x/y std is below this (its first frame is the map's)",
                   "unit": "m", "min": 0.0, "max": 100.0},
     )
+    map_start_wait: float = field(
+        default=3.0,
+        metadata={"doc": "and never before this long after the first state/pose: UWB fixes average out the "
+                         "start error, which the map would otherwise keep for the whole run", "unit": "s",
+                  "min": 0.0, "max": 600.0},
+    )
     map_start_timeout: float = field(
         default=5.0,
         metadata={"doc": "... or this long after the first state/pose, whatever its std", "unit": "s",

@@ -74,7 +74,7 @@ def stack(tmp_path: Path):
         "[stack]\nservices = ['sensors', 'mapper']\nmap = 'map1'\nseed = 5\nlockstep = true\n"
         "producers = { 'state/pose' = 'sensors' }\n"
         f"[zenoh]\nconnect = ['{ep}']\nrouter_listen = ['{ep}']\n"
-        f"[mapper]\nsnapshot_dir = '{tmp_path / 'snap'}'\nsnapshot_period = 2.0\n")
+        f"[mapper]\nsnapshot_dir = '{tmp_path / 'snap'}'\nsnapshot_period = 2.0\nmap_start_wait = 0.0\n")
     cfg = load_config(cfg_path)
     router = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=[], listen=[ep]))
     procs: list[subprocess.Popen] = []
