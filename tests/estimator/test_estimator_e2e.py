@@ -49,7 +49,8 @@ def _check_service_health(lg) -> None:
     hb = lg.heartbeat
     assert hb, "no heartbeat from the estimator"
     assert hb.get("handler_errors", 0) == 0
-    assert hb["imu"] > 0 and hb["pose_published"] == hb["imu"] - hb["imu_before_init"]
+    # (the heartbeat is a snapshot taken while the stack still runs: the two counters may be one sample apart)
+    assert hb["imu"] > 0 and 0 <= hb["imu"] - hb["imu_before_init"] - hb["pose_published"] <= 1
     assert hb["imu_out_of_order"] == 0 and hb["imu_gap"] == 0  # lockstep: every sample, in order
 
 
