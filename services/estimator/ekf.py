@@ -476,17 +476,23 @@ class Estimator:
         d = tag - A
         dist = np.sqrt(np.sum(d * d, axis=1))
         u = d / np.maximum(dist, 1e-3)[:, None]
-        hp = np.hstack([u, -lag * u])  # H on position and velocity
-        s = np.einsum("ij,jk,ik->i", hp, P[:6, :6], hp) + sig * sig
+        # S_i = h_i P h_i^T + sigma_i^2 with h_i = [u_i, -lag u_i] on position and velocity
+        if lag == 0.0:
+            s = np.sum((u @ P[IP:IP + 3, IP:IP + 3]) * u, axis=1) + sig * sig
+        else:
+            hp = np.hstack([u, -lag * u])
+            s = np.sum((hp @ P[:6, :6]) * hp, axis=1) + sig * sig
+        y = r - dist
+        sd = np.sqrt(s)
         # the one-sided test needs a prediction better than a range; right after an outage a true range can
         # be far longer than predicted
-        one_sided = float(np.max(np.diag(P)[IP:IP + 3])) <= float(np.min(sig)) ** 2
-        keep = np.array([not self._is_nlos(self._epoch_ids[k], float(r[k] - dist[k]), float(s[k]), one_sided)
-                         for k in range(len(r))], dtype=bool)
+        one_sided = max(P[IP, IP], P[IP + 1, IP + 1], P[IP + 2, IP + 2]) <= float(np.min(sig)) ** 2
+        ids, yl, sl = self._epoch_ids, y.tolist(), sd.tolist()
+        keep = np.array([not self._is_nlos(ids[k], yl[k], sl[k], one_sided) for k in range(len(r))], dtype=bool)
         n = int(len(r) - np.count_nonzero(keep))
         self._epoch_nlos = n
         # ranges much shorter than predicted: NLOS cannot do that, a state that walked off can
-        self._epoch_short = int(np.count_nonzero(r - dist < -math.sqrt(self._gate[1]) * np.sqrt(s)))
+        self._epoch_short = int(np.count_nonzero(y < -math.sqrt(self._gate[1]) * sd))
         self.counters["uwb_range_nlos"] += n
         return keep
 
@@ -520,8 +526,8 @@ class Estimator:
             self._pending_fix = (stamp, A, r, float(self._ekf.x[IP + 2]))
         return used
 
-    def _is_nlos(self, anchor: int, y: float, s: float, one_sided: bool = True) -> bool:
-        """The NLOS test of one range with innovation y (m) and innovation variance s (m^2).
+    def _is_nlos(self, anchor: int, y: float, sd: float, one_sided: bool = True) -> bool:
+        """The NLOS test of one range with innovation y (m) and innovation std sd = sqrt(S) (m).
 
         NLOS (the direct path blocked by a wall) makes a range longer and much noisier. Two signs of it:
         - its anchor's latest `uwb_nlos_window` normalised innovations y / sqrt(s) spread (sample std) more
@@ -537,10 +543,13 @@ class Estimator:
         hist = self._innov.get(anchor)
         if hist is None:
             hist = self._innov[anchor] = deque(maxlen=max(2, p.uwb_nlos_window))
-        hist.append(y / math.sqrt(s))
-        if p.uwb_nlos_std > 0.0 and len(hist) >= min(4, hist.maxlen) and float(np.std(hist, ddof=1)) > p.uwb_nlos_std:
-            return True
-        return one_sided and p.uwb_nlos_gate > 0.0 and y > p.uwb_nlos_gate * math.sqrt(s)
+        hist.append(y / sd)
+        n = len(hist)
+        if p.uwb_nlos_std > 0.0 and n >= min(4, hist.maxlen):
+            m = sum(hist) / n  # sample std in plain Python: numpy costs ~20 us per call on 10 numbers
+            if sum((h - m) * (h - m) for h in hist) / (n - 1) > p.uwb_nlos_std * p.uwb_nlos_std:
+                return True
+        return one_sided and p.uwb_nlos_gate > 0.0 and y > p.uwb_nlos_gate * sd
 
     def _uwb_fix(self, stamp: float, A: np.ndarray, r: np.ndarray) -> int:
         """The trilateration fix as one position update; returns the number of ranges it used (0 if gated)."""
