@@ -14,10 +14,10 @@ from ..conftest import REPO, endpoint_overrides, free_port
 pytestmark = pytest.mark.integration
 
 
-def explore(out, seed: int) -> tuple[int, np.ndarray, dict]:
+def explore(out, seed: int, *extra: str) -> tuple[int, np.ndarray, dict]:
     sets = [*endpoint_overrides(free_port()), "mission.time_limit=12", f'stack.vehicle="rep{seed}x{free_port()}"']
     cmd = [sys.executable, "-m", "quadscout.cli", "explore", "--map", "map1", "--seed", str(seed), "--out",
-           str(out), "--quiet", "--timeout", "400"]
+           str(out), "--quiet", "--timeout", "400", *extra]
     for s in sets:
         cmd += ["--set", s]
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=500)
@@ -26,7 +26,7 @@ def explore(out, seed: int) -> tuple[int, np.ndarray, dict]:
 
 
 def test_same_seed_same_flight(tmp_path) -> None:
-    code_a, a, rep_a = explore(tmp_path / "a", seed=3)
+    code_a, a, rep_a = explore(tmp_path / "a", 3, "--record")
     code_b, b, rep_b = explore(tmp_path / "b", seed=3)
     assert rep_a["landed"] and rep_b["landed"], (rep_a["end_reason"], rep_b["end_reason"])
     assert len(a) > 100
@@ -34,3 +34,9 @@ def test_same_seed_same_flight(tmp_path) -> None:
     assert rep_a["d"] == rep_b["d"] and rep_a["t"] == rep_b["t"]
     assert rep_a["coverage"]["final"] == rep_b["coverage"]["final"]
     assert code_a == code_b
+    # --record wrote every message of the run into an MCAP file that mcap's own reader opens
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "a" / "run.mcap", "rb") as fh:
+        topics = {ch.topic for _, ch, _ in make_reader(fh).iter_messages()}
+    assert any(t.endswith("/sensor/scan") for t in topics) and any(t.endswith("/mission/status") for t in topics)
