@@ -82,6 +82,9 @@ sub.undeclare(); s.close()
 """
 
 
+EXPRESS = "--express" in sys.argv
+
+
 def open_pub(mode: str, ep: str):
     import zenoh
 
@@ -114,7 +117,7 @@ def bench_latency_and_throughput(quick: bool) -> list[dict]:
                                stdout=subprocess.PIPE, text=True)
         assert sub.stdout.readline().strip() == "ready"
         session = open_pub(pub_mode, ep)
-        pub = session.declare_publisher("bench/scan", congestion_control=zenoh.CongestionControl.BLOCK)
+        pub = session.declare_publisher("bench/scan", congestion_control=zenoh.CongestionControl.BLOCK, express=EXPRESS)
         time.sleep(0.5)
         payload = bytearray(4300)
         for rate in (40, 200):
@@ -160,6 +163,7 @@ def bench_latency_and_throughput(quick: bool) -> list[dict]:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--express", action="store_true", help="publish with Zenoh express (no batching)")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {platform.python_implementation()} {platform.python_version()}, "
           f"{len(__import__('os').sched_getaffinity(0))} cores")

@@ -14,7 +14,7 @@ import pytest
 
 from .e2e_run import explore
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.matrix]
 
 STARTS = {"map1": 3, "map1_obstacles": 3, "map2": 2, "map2_obstacles": 2}
 WALL_TIMEOUT = 3000.0  # s per run
