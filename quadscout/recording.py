@@ -34,7 +34,7 @@ from common import keys as K
 from common import messages as M
 from common.bus import open_session
 from common.config import ConfigError, load_config
-from quadscout.debug import resolve_key
+from quadscout.debug import add_connection_args, resolve_key
 
 log = logging.getLogger("quadscout.record")
 
@@ -154,10 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="key expressions or topics of the vehicle (default: every key of the vehicle)")
     p.add_argument("-o", "--output", default="run.mcap", help="MCAP file to write (default run.mcap)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: on Ctrl-C)")
-    p.add_argument("--connect", action="append", default=None, metavar="tcp/HOST:PORT",
-                   help="router to connect to (default: the config's zenoh.connect)")
-    p.add_argument("--config", default=None, help="stack config (for the vehicle name and endpoints)")
-    p.add_argument("--vehicle", default=None, help="vehicle name (default: the config's)")
+    add_connection_args(p)
     return p
 
 

@@ -35,6 +35,7 @@ from common import messages as M
 from common.bus import open_session
 from common.config import ConfigError, load_config
 from common.geometry import rpy_to_quat
+from quadscout.debug import add_connection_args
 
 TOPICS = (K.MAP_GRID, K.STATE_POSE, K.SLAM_POSE, K.SENSOR_SCAN, K.SENSOR_UWB_ANCHORS, K.SENSOR_UWB, K.NAV_GOAL,
           K.METRICS_SUMMARY)
@@ -193,10 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--save", default=None, metavar="view.rrd", help="write an .rrd recording (no viewer, no screen)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: on Ctrl-C)")
     p.add_argument("--scan-period", type=float, default=0.1, help="log at most one scan per this many sim s")
-    p.add_argument("--connect", action="append", default=None, metavar="tcp/HOST:PORT",
-                   help="router to connect to (default: the config's zenoh.connect)")
-    p.add_argument("--config", default=None, help="stack config (for the vehicle name and endpoints)")
-    p.add_argument("--vehicle", default=None, help="vehicle name (default: the config's)")
+    add_connection_args(p)
     return p
 
 
