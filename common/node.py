@@ -68,6 +68,7 @@ class _Upstream:
     progress: float
     alive: bool = False
     wait_when_dead: bool = False
+    seen_alive: bool = False  # until it has come up once, it is waited for: it may still be starting
     last_change: float = field(default_factory=time.monotonic)
     baseline: dict[str, int] = field(default_factory=dict)  # its seqs when we joined (restarts)
     reports: deque = field(default_factory=deque)  # progress reports not yet applicable: (stamp, seqs, wall)
@@ -136,7 +137,8 @@ class Node:
         delay = self._delay_for(producer)
         # A producer later in the order has nothing stamped before the start: let the node reach t = 0.
         start = -math.inf if delay == 0.0 else -delay
-        up = _Upstream(producer, delay, start, producer in self._alive, wait_when_dead)
+        alive = producer in self._alive
+        up = _Upstream(producer, delay, start, alive, wait_when_dead, seen_alive=alive)
         key = self.keys.progress(producer)
         # Its latest report, if it is already running (we are a restarted service): what it published
         # before that report we will never see, so it is our baseline.
@@ -273,6 +275,7 @@ class Node:
         up = self._upstreams.get(service)
         if up is not None:
             up.alive = alive
+            up.seen_alive |= alive
             up.last_change = time.monotonic()
             if not alive and not up.wait_when_dead:
                 log.warning("%s: %s is gone; going on without waiting for it", self.service, service)
@@ -287,7 +290,7 @@ class Node:
             return math.inf
         w = math.inf
         for up in self._upstreams.values():
-            if up.alive or up.wait_when_dead:
+            if up.alive or up.wait_when_dead or not up.seen_alive:
                 w = min(w, up.progress + up.delay)
         return w
 
@@ -295,7 +298,7 @@ class Node:
         """The producer that limits the watermark now ('' when none)."""
         best, name = math.inf, ""
         for up in self._upstreams.values():
-            if (up.alive or up.wait_when_dead) and up.progress + up.delay < best:
+            if (up.alive or up.wait_when_dead or not up.seen_alive) and up.progress + up.delay < best:
                 best, name = up.progress + up.delay, up.name
         return name
 
