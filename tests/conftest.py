@@ -34,3 +34,23 @@ def quadscout_cmd(*args: str) -> list[str]:
 
 def run_quadscout(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
     return subprocess.run(quadscout_cmd(*args), cwd=REPO, capture_output=True, text=True, timeout=timeout)
+
+
+def drive_sim(sim, until: float, dt: float, publish, deadline: float) -> None:
+    """Act as the sim in lockstep: call publish(t) at t = 0, dt, 2 dt … until, never beyond `sim`'s watermark.
+
+    `sim` is a common.node.Node named "sim" that tracks the services under test; publish(t) publishes what
+    the sim would at t and reports the progress. Fails if the stack stops moving for `deadline` wall s.
+    """
+    import time
+
+    t, end = 0.0, time.monotonic() + deadline
+    publish(0.0)
+    while t < until - 1e-9:
+        assert time.monotonic() < end, f"sim stuck at t={t} waiting on {sim.waiting_on()}"
+        sim.pump()
+        if t + dt > sim.watermark() + 1e-9:
+            sim.wait(0.05)
+            continue
+        t = round(t + dt, 9)
+        publish(t)

@@ -17,7 +17,7 @@ from common.bus import zenoh_config
 from common.config import load_config
 from common.node import Node
 
-from ..conftest import free_port
+from ..conftest import drive_sim, free_port
 
 
 @pytest.fixture
@@ -39,23 +39,13 @@ def run_sim(node: Node, until: float, applied: list, dt: float = 0.005, deadline
     node.subscribe(K.CMD_VEL, lambda m: applied.append((round(node.now, 6), m.vx)))
     node.start()
     assert node.wait_alive(["flight"], 10.0) == []
-    t, end = 0.0, time.monotonic() + deadline
-
     def publish(t: float) -> None:
+        node.process_until(t)  # the commands released by now act before the step to t
         node.now = t
         node.publish(K.SIM_TRUTH, M.Truth(node.header(), np.array([t, 0.0, 0.0])))
         node.report_progress(t)
 
-    publish(0.0)
-    while t < until - 1e-9:
-        assert time.monotonic() < end, f"sim stuck at t={t} waiting on {node.waiting_on()}"
-        node.pump()
-        if t + dt > node.watermark() + 1e-9:
-            node.wait(0.05)
-            continue
-        t = round(t + dt, 9)
-        node.process_until(t)
-        publish(t)
+    drive_sim(node, until, dt, publish, deadline)
 
 
 def run_flight(node: Node, stop: threading.Event, seen: list) -> None:

@@ -24,7 +24,7 @@ from common.node import Node
 from common.world import load_world
 from services.mapper.persistence import load_map_server
 
-from ..conftest import REPO, free_port
+from ..conftest import REPO, drive_sim, free_port
 
 pytestmark = pytest.mark.integration
 
@@ -103,8 +103,6 @@ def play(cfg, until: float, events: dict, deadline: float = 60.0) -> None:
     try:
         assert sim.wait_alive(["metrics"], 60.0) == []
         time.sleep(0.3)
-        t, end = 0.0, time.monotonic() + deadline
-
         def publish(t: float) -> None:
             sim.now = t
             q = np.asarray(rpy_to_quat(0.0, 0.0, start.yaw), float)
@@ -115,15 +113,7 @@ def play(cfg, until: float, events: dict, deadline: float = 60.0) -> None:
                 (sim if who == "sim" else others[who]).publish(topic, msg)
             sim.report_progress(t)
 
-        publish(0.0)
-        while t < until - 1e-9:
-            assert time.monotonic() < end, f"sim stuck at t={t} waiting on {sim.waiting_on()}"
-            sim.pump()
-            if t + DT > sim.watermark() + 1e-9:
-                sim.wait(0.05)
-                continue
-            t = round(t + DT, 9)
-            publish(t)
+        drive_sim(sim, until, DT, publish, deadline)
     finally:
         for n in others.values():
             n.close()

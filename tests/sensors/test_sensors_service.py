@@ -24,7 +24,7 @@ from common.node import Node
 from common.world import load_world
 from services.sensors.suite import check_truth
 
-from ..conftest import REPO, free_port
+from ..conftest import REPO, drive_sim, free_port
 
 pytestmark = pytest.mark.integration
 
@@ -99,8 +99,6 @@ def truth_at(node: Node, t: float, start) -> M.Truth:
 
 def run_sim(sim: Node, until: float, start, deadline: float = 60.0, bad_at: float | None = None) -> None:
     """Publish truth every DT up to `until`, never further ahead of sensors than the lockstep allows."""
-    t, end = 0.0, time.monotonic() + deadline
-
     def publish(t: float) -> None:
         sim.now = t
         sim.publish(K.SIM_TRUTH, truth_at(sim, t, start))
@@ -110,15 +108,7 @@ def run_sim(sim: Node, until: float, start, deadline: float = 60.0, bad_at: floa
             sim.publish(K.SIM_TRUTH, bad)
         sim.report_progress(t)
 
-    publish(0.0)
-    while t < until - 1e-9:
-        assert time.monotonic() < end, f"sim stuck at t={t} waiting on {sim.waiting_on()}"
-        sim.pump()
-        if t + DT > sim.watermark() + 1e-9:
-            sim.wait(0.05)
-            continue
-        t = round(t + DT, 9)
-        publish(t)
+    drive_sim(sim, until, DT, publish, deadline)
 
 
 def wait_for(pred, timeout: float, what: str) -> None:
