@@ -45,7 +45,19 @@ from common.config import Config, ConfigError, add_config_args, from_args
 log = logging.getLogger("quadscout.node")
 
 RESTART_AFTER = 1.0  # s: a node whose first watermark is later than this joined a running stack
+TIME_RESOLUTION = 9  # decimal places (1 ns): the grid every lockstep time is compared on
 DATA, TIMER = 0, 1  # at equal stamps a message is handled before a timer, so a tick sees the data of its stamp
+
+
+def sim_time(t: float) -> float:
+    """`t` (s) on the 1 ns lockstep grid.
+
+    Progress accumulates float error around the delayed cycles (3.9999999999999996 after many + 0.05), and
+    one ulp below 4.0 plus 0.05 rounds to exactly 4.0 + 0.05: a node would pass the release of a message
+    stamped 4.0 that its producer had not sent yet. Releases, watermarks and progress all live on this grid,
+    so equal means equal.
+    """
+    return round(t, TIME_RESOLUTION)
 
 
 @dataclass
@@ -72,6 +84,10 @@ class _Upstream:
     last_change: float = field(default_factory=time.monotonic)
     baseline: dict[str, int] = field(default_factory=dict)  # its seqs when we joined (restarts)
     reports: deque = field(default_factory=deque)  # progress reports not yet applicable: (stamp, seqs, wall)
+
+    def limit(self) -> float:
+        """The latest release stamp (s) this producer lets the node handle."""
+        return sim_time(self.progress + self.delay)
 
 
 @dataclass(order=True)
@@ -109,6 +125,7 @@ class Node:
         self._latest_stamp = -math.inf
         self._reported = -math.inf
         self._done = -math.inf
+        self._handled = -math.inf  # every message released at or before this has been handled
         self._errors_logged: set[tuple[str, str]] = set()
         self._started = time.monotonic()
         self._stall_warned = False
@@ -146,7 +163,7 @@ class Node:
             if reply.ok is not None:
                 prog = self.bus.decode(key, reply.ok.payload.to_bytes(), str(reply.ok.encoding), M.Progress)
                 if prog is not None:
-                    up.progress = max(up.progress, prog.header.stamp)
+                    up.progress = max(up.progress, sim_time(prog.header.stamp))
                     up.baseline = {t: int(v) for t, v in prog.seqs.items()}
         self._upstreams[producer] = up
         for sub in self._subs.values():
@@ -229,9 +246,12 @@ class Node:
             if stamp > self._latest_stamp:
                 self._latest_stamp = stamp
             up = self._upstreams.get(sub.producer) if sub.producer else None
-            release = stamp + (up.delay if up else 0.0) if self.lockstep else -math.inf
-            if self.lockstep and release <= self._done:
+            release = sim_time(stamp + (up.delay if up else 0.0)) if self.lockstep else -math.inf
+            if self.lockstep and release <= self._handled:
                 self.counters["late_messages"] += 1
+                self._log_once(("late", sub.topic), "%s: %s stamped %.3f arrived after this node passed t=%.3f "
+                               "(%s at %.3f): the run is no longer reproducible", self.service, sub.topic, stamp,
+                               self._handled, sub.producer, up.progress if up else math.nan)
             self._arrivals += 1
             if sub.latest_only:
                 sub.pending = self._arrivals
@@ -253,9 +273,13 @@ class Node:
                         break
                     # a message it announced never decoded (or we joined late): go on, and say so
                     self.counters["progress_forced"] += 1
+                    self._log_once(("forced", up.name), "%s: %s reported t=%.3f but %s never arrived within %.1f s",
+                                   self.service, up.name, stamp,
+                                   ", ".join(f"{s.topic} #{seqs.get(s.topic)} (have #{s.last_seq})" for s in missing),
+                                   self.progress_wait)
                 up.reports.popleft()
-                if stamp > up.progress:
-                    up.progress = stamp
+                if sim_time(stamp) > up.progress:
+                    up.progress = sim_time(stamp)
                     up.last_change = now
 
     def _on_progress_or_clock(self, key: str, payload: bytes, encoding: str) -> None:
@@ -291,15 +315,15 @@ class Node:
         w = math.inf
         for up in self._upstreams.values():
             if up.alive or up.wait_when_dead or not up.seen_alive:
-                w = min(w, up.progress + up.delay)
+                w = min(w, up.limit())
         return w
 
     def waiting_on(self) -> str:
         """The producer that limits the watermark now ('' when none)."""
         best, name = math.inf, ""
         for up in self._upstreams.values():
-            if (up.alive or up.wait_when_dead or not up.seen_alive) and up.progress + up.delay < best:
-                best, name = up.progress + up.delay, up.name
+            if (up.alive or up.wait_when_dead or not up.seen_alive) and up.limit() < best:
+                best, name = up.limit(), up.name
         return name
 
     def _start_timers(self, at: float) -> None:
@@ -311,12 +335,13 @@ class Node:
         for idx, (period, handler, _) in enumerate(self._timers):
             k = math.ceil(at / period - 1e-9)
             self._timers[idx] = (period, handler, k)
-            self._events.append(_Event(k * period, TIMER, idx, 0))
+            self._events.append(_Event(sim_time(k * period), TIMER, idx, 0))
         heapq.heapify(self._events)
 
     def process_until(self, horizon: float) -> int:
         """Handle every queued message and due timer released at or before `horizon`; returns how many."""
         timer_horizon = min(horizon, self._latest_stamp)
+        self._handled = max(self._handled, horizon)
         if not self._timers_started and math.isfinite(timer_horizon):
             self._start_timers(timer_horizon)
         events = self._events
@@ -333,7 +358,7 @@ class Node:
                 period, handler, k = self._timers[ev.index]
                 self.now = ev.release
                 self._timers[ev.index] = (period, handler, k + 1)
-                heapq.heappush(events, _Event((k + 1) * period, TIMER, ev.index, 0))
+                heapq.heappush(events, _Event(sim_time((k + 1) * period), TIMER, ev.index, 0))
                 self._call(handler, ev.release, f"timer {period}s")
             else:
                 sub, msg = ev.payload
@@ -344,6 +369,11 @@ class Node:
                 self._call(sub.handler, msg, sub.topic)
             n += 1
         return n
+
+    def _log_once(self, sig: tuple[str, str], fmt: str, *args: Any) -> None:
+        if sig not in self._errors_logged:
+            self._errors_logged.add(sig)
+            log.warning(fmt, *args)
 
     def _call(self, handler: Callable, arg: Any, what: str) -> None:
         try:
@@ -358,6 +388,7 @@ class Node:
 
     def report_progress(self, done: float) -> None:
         """Tell the stack this node has finished every input stamped ≤ `done` (lockstep)."""
+        done = sim_time(done)
         if not self.lockstep or not math.isfinite(done) or done <= self._done:
             return
         self._done = done
@@ -379,8 +410,9 @@ class Node:
         self.pump()
         w = self.watermark()
         n = self.process_until(w)
-        done = w if math.isfinite(w) else self._latest_stamp
-        # Nothing left below W: every output of stamp ≤ W is out, so W is this node's progress.
+        # Nothing left below W: every output of stamp ≤ W is out, so W is this node's progress. W = -inf (a
+        # producer has not reported yet) claims nothing; W = +inf (nothing limits this node) is the newest stamp.
+        done = self._latest_stamp if w == math.inf else w
         self.report_progress(done)
         if n == 0:
             self._check_stall()
