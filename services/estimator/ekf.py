@@ -32,19 +32,20 @@ in ``counters`` when it was not.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from common.geometry import GRAVITY, rpy_to_matrix, wrap_angle
+from services.estimator.nlos import InnovationRings, nlos_screen
 from services.estimator.params import EstimatorParams
 from services.estimator.trilateration import UwbFix, chi2_threshold, range_sigma, trilaterate
 
 STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "yaw", "bax", "bay", "baz", "bgz")
 NX = len(STATE_NAMES)
 IP, IV, IYAW, IBA, IBG = 0, 3, 6, 7, 10
+assert IV == IP + 3  # position and velocity are one contiguous 6-block (the NLOS screen's P6)
 
 COUNTER_NAMES = (
     "imu", "imu_out_of_order", "imu_jump", "imu_resync", "imu_bad", "imu_gap", "imu_before_init",
@@ -75,6 +76,20 @@ class EstimatorState:
     covariance: np.ndarray
     accel_bias: np.ndarray
     gyro_bias: float
+
+
+def mahalanobis2(y: np.ndarray, S: np.ndarray) -> float:
+    """y^T S^-1 y. Closed form for 1 and 2 dimensions: numpy's solve costs ~15 us of overhead on them."""
+    if len(y) == 1:
+        return float(y[0] * y[0] / S[0, 0])
+    if len(y) == 2:
+        a, b, c = float(S[0, 0]), 0.5 * float(S[0, 1] + S[1, 0]), float(S[1, 1])
+        det = a * c - b * b
+        if not det > 0.0:
+            raise np.linalg.LinAlgError("innovation covariance not positive definite")
+        y0, y1 = float(y[0]), float(y[1])
+        return (c * y0 * y0 - 2.0 * b * y0 * y1 + a * y1 * y1) / det
+    return float(y @ np.linalg.solve(S, y))
 
 
 class _InsEKF(ExtendedKalmanFilter):
@@ -115,7 +130,7 @@ class Estimator:
         self._epoch_nlos = 0  # ranges of the current epoch set aside as NLOS
         self._epoch_short = 0  # ranges of the current epoch far shorter than predicted
         self._epoch_ids: list[int] = []  # anchor ids of the current epoch's ranges (after validation)
-        self._innov: dict[int, deque] = {}  # per anchor: its latest normalised range innovations (NLOS test)
+        self._innov = InnovationRings(self.params.uwb_nlos_window)  # per anchor: normalised innovations (NLOS)
         self._last_fix: UwbFix | None = None
         self._last_fix_stamp: float | None = None
         self._pending_fix: tuple | None = None
@@ -428,8 +443,7 @@ class Estimator:
             y[angle_row] = wrap_angle(float(y[angle_row]))
         S = H @ ekf.P @ H.T + R
         try:
-            # scalar fast path: numpy's solve costs ~20 us of overhead on a 1x1 matrix
-            d2 = float(y[0] * y[0] / S[0, 0]) if len(y) == 1 else float(y @ np.linalg.solve(S, y))
+            d2 = mahalanobis2(y, S)
         except (np.linalg.LinAlgError, ZeroDivisionError):
             self.counters["numerical"] += 1
             return None
@@ -469,30 +483,23 @@ class Estimator:
         return fix
 
     def _nlos_screen(self, lag: float, A: np.ndarray, r: np.ndarray, sig: np.ndarray) -> np.ndarray:
-        """The NLOS test (`_is_nlos`) of every range of the epoch against the prediction at the epoch's start
-        (before any of its updates); returns the mask of the ranges kept."""
+        """The NLOS test (services/estimator/nlos.py) of every range of the epoch against the prediction at
+        the epoch's start (before any of its updates); returns the mask of the ranges kept.
+
+        Against the start, because after an outage the first updates of an epoch shrink P, and the epoch's
+        other ranges, still far off, must not look NLOS."""
+        p = self.params
         x, P = self._ekf.x, self._ekf.P
         tag = x[IP:IP + 3] - lag * x[IV:IV + 3] + self._R @ self._m_tag
-        d = tag - A
-        dist = np.sqrt(np.sum(d * d, axis=1))
-        u = d / np.maximum(dist, 1e-3)[:, None]
-        # S_i = h_i P h_i^T + sigma_i^2 with h_i = [u_i, -lag u_i] on position and velocity
-        if lag == 0.0:
-            s = np.sum((u @ P[IP:IP + 3, IP:IP + 3]) * u, axis=1) + sig * sig
-        else:
-            hp = np.hstack([u, -lag * u])
-            s = np.sum((hp @ P[:6, :6]) * hp, axis=1) + sig * sig
-        y = r - dist
-        sd = np.sqrt(s)
-        # the one-sided test needs a prediction better than a range; right after an outage a true range can
-        # be far longer than predicted
+        # the one-sided test needs a prediction better than a range
         one_sided = max(P[IP, IP], P[IP + 1, IP + 1], P[IP + 2, IP + 2]) <= float(np.min(sig)) ** 2
-        ids, yl, sl = self._epoch_ids, y.tolist(), sd.tolist()
-        keep = np.array([not self._is_nlos(ids[k], yl[k], sl[k], one_sided) for k in range(len(r))], dtype=bool)
+        rings = self._innov
+        keep, self._epoch_short = nlos_screen(
+            tag, A, r, sig, np.ascontiguousarray(P[IP:IP + 6, IP:IP + 6]), lag, rings.slots(self._epoch_ids),
+            rings.hist, rings.count, rings.head, p.uwb_nlos_std, p.uwb_nlos_gate, one_sided,
+            math.sqrt(self._gate[1]))
         n = int(len(r) - np.count_nonzero(keep))
         self._epoch_nlos = n
-        # ranges much shorter than predicted: NLOS cannot do that, a state that walked off can
-        self._epoch_short = int(np.count_nonzero(y < -math.sqrt(self._gate[1]) * sd))
         self.counters["uwb_range_nlos"] += n
         return keep
 
@@ -525,31 +532,6 @@ class Estimator:
         if len(r) >= 3:  # the debug fix (state/uwb_fix) is solved only when last_fix() asks for it
             self._pending_fix = (stamp, A, r, float(self._ekf.x[IP + 2]))
         return used
-
-    def _is_nlos(self, anchor: int, y: float, sd: float, one_sided: bool = True) -> bool:
-        """The NLOS test of one range with innovation y (m) and innovation std sd = sqrt(S) (m).
-
-        NLOS (the direct path blocked by a wall) makes a range longer and much noisier. Two signs of it:
-        - its anchor's latest `uwb_nlos_window` normalised innovations y / sqrt(s) spread (sample std) more
-          than `uwb_nlos_std` (1 for a line-of-sight anchor; a steady state error shifts them alike and does
-          not spread them; normalised, the large innovations of an uncertain state right after an outage
-          do not count as spread either, so the test never locks UWB out);
-        - the range is longer than predicted by more than `uwb_nlos_gate` innovation stds (`one_sided`: only
-          while every position variance is below the range variance, i.e. not right after an outage).
-        Both are evaluated against the prediction at the epoch's start (`_nlos_screen`): after an outage the
-        first updates of an epoch shrink P, and the epoch's other ranges, still far off, must not look NLOS.
-        """
-        p = self.params
-        hist = self._innov.get(anchor)
-        if hist is None:
-            hist = self._innov[anchor] = deque(maxlen=max(2, p.uwb_nlos_window))
-        hist.append(y / sd)
-        n = len(hist)
-        if p.uwb_nlos_std > 0.0 and n >= min(4, hist.maxlen):
-            m = sum(hist) / n  # sample std in plain Python: numpy costs ~20 us per call on 10 numbers
-            if sum((h - m) * (h - m) for h in hist) / (n - 1) > p.uwb_nlos_std * p.uwb_nlos_std:
-                return True
-        return one_sided and p.uwb_nlos_gate > 0.0 and y > p.uwb_nlos_gate * sd
 
     def _uwb_fix(self, stamp: float, A: np.ndarray, r: np.ndarray) -> int:
         """The trilateration fix as one position update; returns the number of ranges it used (0 if gated)."""

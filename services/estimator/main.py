@@ -19,7 +19,7 @@ import numpy as np
 from common import keys as K
 from common import messages as M
 from common.node import Node, run_service
-from services.estimator import trilateration
+from services.estimator import nlos, trilateration
 from services.estimator.ekf import COUNTER_NAMES, STATE_NAMES, Estimator
 from services.estimator.params import EstimatorParams
 
@@ -42,7 +42,8 @@ class EstimatorService:
             node.counters[name] = 0
         t0 = time.perf_counter()
         trilateration.warm_up()  # numba: compile (or load the cache) before the service says it is alive
-        log.info("estimator: mode %s, trilateration kernel ready (%.2f s)", self.params.uwb_mode,
+        nlos.warm_up()
+        log.info("estimator: mode %s, trilateration and NLOS kernels ready (%.2f s)", self.params.uwb_mode,
                  time.perf_counter() - t0)
 
     def _sync_counters(self) -> None:

@@ -91,12 +91,12 @@ def trilaterate(
     """
     anchors = np.asarray(anchors, dtype=float).reshape(-1, 3)
     ranges = np.asarray(ranges, dtype=float).ravel()
-    n = 2 if z_fixed is not None else 3
     keep = np.ones(len(ranges), dtype=bool)
     while True:
         fix = _solve(anchors, ranges, keep, sigma0, sigma_per_m, weight_power, z_fixed, iterations)
         if fix is None:
             return None
+        fix, normalised = fix
         if fix.dof == 0:
             return fix
         thr = chi2_threshold(residual_prob, fix.dof)
@@ -105,15 +105,8 @@ def trilaterate(
         if fix.dof < 2:  # dropping one would leave an exact (untestable, possibly ambiguous) solution
             fix.ok = False
             return fix
-        # drop the worst-fitting range and solve again
-        idx = np.flatnonzero(keep)
-        sig = range_sigma(ranges[idx], sigma0, sigma_per_m)
-        res = ranges[idx] - np.linalg.norm(_full(fix.position, n, z_fixed) - anchors[idx], axis=1)
-        keep[idx[int(np.argmax(np.abs(res) / sig))]] = False
-
-
-def _full(p: np.ndarray, n: int, z_fixed: float | None) -> np.ndarray:
-    return p if n == 3 else np.array([p[0], p[1], z_fixed])
+        # drop the worst-fitting range (largest |e_i| / sigma_i) and solve again
+        keep[np.flatnonzero(keep)[int(np.argmax(np.abs(normalised)))]] = False
 
 
 @njit(cache=True)
@@ -147,13 +140,18 @@ def _inv_nb(N, max_cond):
 
 
 @njit(cache=True)
-def _wls_kernel(ah, dz2, r, w, sig2, iterations):
+def _wls_kernel(ah, dz2, r, sigma0, sigma_per_m, weight_power, iterations):
     """Linear start + Gauss-Newton + sandwich covariance (the algorithm of the module docstring).
 
     ah: (N, n) anchor coordinates that are solved for; dz2: (N,) squared offsets of the fixed coordinate
-    (zeros in 3D); r: (N,) ranges; w: weights; sig2: range variances. Returns (p, cov, chi2, ok).
+    (zeros in 3D); r: (N,) ranges (m). Returns (p, cov, chi2, e_i / sigma_i, RMS of e_i, ok).
     """
     m, n = ah.shape
+    sig2 = np.empty(m)
+    w = np.empty(m)
+    for i in range(m):
+        sig2[i] = sigma0 * sigma0 + (sigma_per_m * r[i]) ** 2
+        w[i] = 1.0 / max(r[i], 0.1) ** weight_power
     p = np.zeros(n)
     cov = np.zeros((n, n))
     # linear start: 2 (a_i - a_0) . p = rho_0^2 - rho_i^2 + |a_i|^2 - |a_0|^2, rho^2 = r^2 - dz2
@@ -174,8 +172,9 @@ def _wls_kernel(ah, dz2, r, w, sig2, iterations):
             for k in range(n):
                 AtA[j, k] += aj * 2.0 * (ah[i, k] - ah[0, k])
     Ni, ok = _inv_nb(AtA, 1e8)
+    normalised = np.zeros(m)
     if not ok:
-        return p, cov, 0.0, False
+        return p, cov, 0.0, normalised, 0.0, False
     p = Ni @ Atb
     J = np.zeros((m, n))
     e = np.zeros(m)
@@ -196,7 +195,7 @@ def _wls_kernel(ah, dz2, r, w, sig2, iterations):
                     N[j, k] += w[i] * J[i, j] * J[i, k]
         Ni, ok = _inv_nb(N, 1e8)
         if not ok:
-            return p, cov, 0.0, False
+            return p, cov, 0.0, normalised, 0.0, False
         if it == iterations:
             break
         step = Ni @ g
@@ -205,16 +204,29 @@ def _wls_kernel(ah, dz2, r, w, sig2, iterations):
             iterations = it + 1
     # sandwich covariance: A = N^-1 J^T W, Cov = A diag(sig2) A^T
     chi = 0.0
+    sq = 0.0
     for i in range(m):
         chi += e[i] * e[i] / sig2[i]
+        sq += e[i] * e[i]
+        normalised[i] = e[i] / np.sqrt(sig2[i])
         Ai = Ni @ (J[i] * w[i])
         for j in range(n):
             for k in range(n):
                 cov[j, k] += Ai[j] * Ai[k] * sig2[i]
-    return p, cov, chi, True
+    for j in range(n):  # symmetric by construction up to rounding
+        for k in range(j):
+            cov[j, k] = cov[k, j] = 0.5 * (cov[j, k] + cov[k, j])
+    ok = np.isfinite(chi)
+    for j in range(n):
+        ok = ok and np.isfinite(p[j])
+        for k in range(n):
+            ok = ok and np.isfinite(cov[j, k])
+    return p, cov, chi, normalised, np.sqrt(sq / m), ok
 
 
-def _solve(anchors, ranges, keep, sigma0, sigma_per_m, weight_power, z_fixed, iterations) -> UwbFix | None:
+def _solve(anchors, ranges, keep, sigma0, sigma_per_m, weight_power, z_fixed,
+           iterations) -> tuple[UwbFix, np.ndarray] | None:
+    """One weighted least-squares solve of the kept ranges: the fix and each range's e_i / sigma_i."""
     a = anchors[keep]
     r = ranges[keep]
     n = 2 if z_fixed is not None else 3
@@ -226,17 +238,12 @@ def _solve(anchors, ranges, keep, sigma0, sigma_per_m, weight_power, z_fixed, it
     else:
         ah = np.ascontiguousarray(a)
         dz2 = np.zeros(len(r))
-    sig = range_sigma(r, sigma0, sigma_per_m)
-    w = 1.0 / np.maximum(r, 0.1) ** weight_power
-    p, cov, chi, ok = _wls_kernel(ah, dz2, r, w, sig * sig, int(iterations))
+    p, cov, chi, normalised, rms, ok = _wls_kernel(ah, dz2, r, sigma0, sigma_per_m, weight_power, int(iterations))
     if not ok:
         return None
-    pos = _full(p, n, z_fixed).astype(float)
-    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(cov))):
-        return None
-    res = r - np.sqrt(np.sum((a - pos) ** 2, axis=1))
-    return UwbFix(position=pos, cov=0.5 * (cov + cov.T), used=keep.copy(), chi2=float(chi), dof=len(r) - n,
-                  ok=True, residual=float(np.sqrt(np.mean(res * res))))
+    pos = p if n == 3 else np.array([p[0], p[1], z_fixed])
+    return UwbFix(position=pos, cov=cov, used=keep.copy(), chi2=float(chi), dof=len(r) - n, ok=True,
+                  residual=float(rms)), normalised
 
 
 def warm_up() -> None:

@@ -34,6 +34,10 @@ def test_same_seed_same_flight(tmp_path) -> None:
     assert rep_a["d"] == rep_b["d"] and rep_a["t"] == rep_b["t"]
     assert rep_a["coverage"]["final"] == rep_b["coverage"]["final"]
     assert code_a == code_b
+    # no node handled a message after passing its release (the runtime logs each such topic once)
+    for run in ("a", "b"):
+        for log in (tmp_path / run / "logs").glob("*.log"):
+            assert "no longer reproducible" not in log.read_text(), log
     # --record wrote every message of the run into an MCAP file that mcap's own reader opens
     from mcap.reader import make_reader
 
