@@ -1,6 +1,8 @@
 """sim + sensors, hovering, at rtf = max: sim seconds per wall second (issue target ≥ 20×).
 
-    python benchmarks/sim_sensors.py [--map map2_obstacles] [--seconds 30]
+    python benchmarks/sim_sensors.py [--map map2_obstacles] [--seconds 30] [KEY=VALUE ...]
+
+KEY=VALUE arguments are config overrides, as `--set` takes them (e.g. 'stack.lag={metrics=1.0,sensors=0.5}').
 
 Starts a stack of just sim and sensors (lockstep: the sim waits for sensors) through the supervisor;
 this script arms the vehicle, climbs to ~1 m and then commands a zero velocity (hover) on cmd/vel, while it
@@ -37,6 +39,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--map", default="map2_obstacles")
     ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, as --set takes them")
     args = ap.parse_args()
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -44,7 +47,7 @@ def main() -> int:
     ep = f'["tcp/127.0.0.1:{port}"]'
     overrides = [f"zenoh.router_listen={ep}", f"zenoh.connect={ep}", f'stack.map="{args.map}"', 'stack.rtf="max"',
                  'stack.services=["sim","sensors"]', 'stack.required=["sim","sensors"]', 'stack.vehicle="simbench"',
-                 'stack.start=1']
+                 'stack.start=1', *args.overrides]
     cfg = load_config(None, overrides)
     sup = Supervisor(cfg, config_path=cfg.source, overrides=overrides, out=io.StringIO(), color=False)
     k = K.Keys(cfg.stack.vehicle)

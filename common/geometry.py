@@ -53,7 +53,7 @@ def matrix_to_rpy(R: np.ndarray) -> tuple[float, float, float]:
 
 def quat_to_matrix(q: np.ndarray | tuple[float, float, float, float]) -> np.ndarray:
     """3x3 body→world rotation from a unit quaternion (x, y, z, w)."""
-    x, y, z, w = (float(v) for v in q)
+    x, y, z, w = q.tolist() if isinstance(q, np.ndarray) else (float(v) for v in q)
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],

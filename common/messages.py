@@ -162,6 +162,19 @@ def parse_encoding(encoding: str | None) -> tuple[str, int] | None:
 
 
 def _decode_array(raw: Any, spec: ArraySpec, err) -> np.ndarray:
+    # fast path, the usual case (~2 us less per array): exactly {dtype, shape, data}, the declared dtype, a
+    # list shape equal to the declared one, uncompressed bytes of the right size. Anything else goes through
+    # the checks below, which say what is wrong.
+    if type(raw) is dict and len(raw) == 3:
+        shape, data = raw.get("shape"), raw.get("data")
+        if (raw.get("dtype") == spec.dtype and type(shape) is list and type(data) is bytes
+                and tuple(shape) == spec.shape):
+            a = np.frombuffer(data, dtype=spec.dtype)
+            if a.size == math.prod(spec.shape):
+                a = a.reshape(spec.shape)
+                if spec.finite and a.dtype.kind == "f" and not np.isfinite(a).all():
+                    raise err("contains NaN or inf")
+                return a
     if not isinstance(raw, dict):
         raise err("expected an array map {dtype, shape, data}")
     extra = raw.keys() - {"dtype", "shape", "data", "zlib"}

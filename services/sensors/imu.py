@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.geometry import GRAVITY, quat_to_matrix, quat_to_rpy, wrap_angle
+from common.geometry import GRAVITY, matrix_to_rpy, quat_to_matrix, wrap_angle
 from services.sensors.params import ImuParams
 
 
@@ -39,12 +39,10 @@ class ImuSample:
     yaw: float
 
 
-def _gauss_markov_step(
-    b: np.ndarray, dt: float, tau: float, walk: float, rng: np.random.Generator
-) -> np.ndarray:
+def gauss_markov_factors(dt: float, tau: float, walk: float) -> tuple[float, float]:
+    """(φ, σ_b,d) of the discrete Gauss–Markov bias step over dt (s) (module docstring)."""
     phi = math.exp(-dt / tau)
-    sd = math.sqrt(max(-walk * walk * tau / 2.0 * (phi * phi - 1.0), 0.0))
-    return phi * b + sd * rng.standard_normal(b.shape)
+    return phi, math.sqrt(max(-walk * walk * tau / 2.0 * (phi * phi - 1.0), 0.0))
 
 
 class Imu:
@@ -60,45 +58,55 @@ class Imu:
         self.att_err = rng.standard_normal(2) * p.attitude_sigma
         self.yaw_drift_rate = float(rng.standard_normal() * p.yaw_drift_rate_sigma)
         self.yaw_err = 0.0
+        self._dt = -1.0
+        self._scale = np.zeros(18)  # per-draw std of the 18 normals of one sample, for self._dt
+        self._phi = (0.0, 0.0, 0.0)  # gyro bias, accel bias, AHRS roll/pitch decay over self._dt
+
+    def _factors(self, dt: float) -> None:
+        """The noise stds and decays for a sample interval dt: computed once, as the rate is fixed."""
+        p = self.params
+        g_phi, g_sd = gauss_markov_factors(dt, p.gyro_bias_tau, p.gyro_bias_random_walk)
+        a_phi, a_sd = gauss_markov_factors(dt, p.accel_bias_tau, p.accel_bias_random_walk)
+        att_phi = math.exp(-dt / p.attitude_tau) if p.attitude_sigma > 0 else 0.0
+        sq = 1.0 / math.sqrt(dt)
+        # draws: gyro bias 3, accel bias 3, gyro noise 3, accel noise 3, AHRS roll/pitch 2, yaw walk 1, white 3
+        self._scale = np.array([g_sd] * 3 + [a_sd] * 3 + [p.gyro_noise_density * sq] * 3
+                               + [p.accel_noise_density * sq] * 3
+                               + [p.attitude_sigma * math.sqrt(1 - att_phi * att_phi)] * 2
+                               + [p.yaw_random_walk * math.sqrt(dt)] + [p.attitude_noise] * 3)
+        self._phi = (g_phi, a_phi, att_phi)
+        self._dt = dt
 
     def sample(
         self, acceleration_world: np.ndarray, angular_rate_body: np.ndarray, quaternion: np.ndarray, dt: float
     ) -> ImuSample:
         """A reading from the true linear acceleration (world, m/s², without gravity), angular rate (body,
         rad/s) and attitude (quaternion x y z w, body→world); dt (s) = time since the previous sample."""
-        p, rng = self.params, self.rng
         if not dt > 0:
             raise ValueError(f"dt must be > 0 s, got {dt}")
+        if dt != self._dt:
+            self._factors(dt)
         R = quat_to_matrix(quaternion)
         a = np.asarray(acceleration_world, dtype=float).reshape(3)
         f_b = R.T @ (a - np.array([0.0, 0.0, -GRAVITY]))
         w_b = np.asarray(angular_rate_body, dtype=float).reshape(3)
 
-        self.gyro_bias = _gauss_markov_step(self.gyro_bias, dt, p.gyro_bias_tau, p.gyro_bias_random_walk, rng)
-        self.accel_bias = _gauss_markov_step(
-            self.accel_bias, dt, p.accel_bias_tau, p.accel_bias_random_walk, rng
-        )
-        sq = 1.0 / math.sqrt(dt)
-        gyro = w_b + self.gyro_bias + rng.standard_normal(3) * p.gyro_noise_density * sq
-        acc = f_b + self.accel_bias + rng.standard_normal(3) * p.accel_noise_density * sq
+        # all the sample's randomness in one draw (numpy's per-call cost dominated the model)
+        n = self.rng.standard_normal(18) * self._scale
+        g_phi, a_phi, att_phi = self._phi
+        self.gyro_bias = g_phi * self.gyro_bias + n[0:3]
+        self.accel_bias = a_phi * self.accel_bias + n[3:6]
+        gyro = w_b + self.gyro_bias + n[6:9]
+        acc = f_b + self.accel_bias + n[9:12]
 
-        # AHRS
-        if p.attitude_sigma > 0:
-            phi = math.exp(-dt / p.attitude_tau)
-            self.att_err = phi * self.att_err + p.attitude_sigma * math.sqrt(
-                1 - phi * phi
-            ) * rng.standard_normal(2)
-        else:
-            self.att_err = np.zeros(2)
-        self.yaw_err += self.yaw_drift_rate * dt + p.yaw_random_walk * math.sqrt(dt) * float(
-            rng.standard_normal()
-        )
-        white = rng.standard_normal(3) * p.attitude_noise
-        roll, pitch, yaw = quat_to_rpy(quaternion)
+        # AHRS: roll and pitch errors bounded (Gauss–Markov), yaw drifting (constant rate + random walk)
+        self.att_err = att_phi * self.att_err + n[12:14]
+        self.yaw_err += self.yaw_drift_rate * dt + float(n[14])
+        roll, pitch, yaw = matrix_to_rpy(R)
         return ImuSample(
             specific_force=acc,
             angular_rate=gyro,
-            roll=float(wrap_angle(roll + self.att_err[0] + white[0])),
-            pitch=float(pitch + self.att_err[1] + white[1]),
-            yaw=float(wrap_angle(yaw + self.yaw_err + white[2])),
+            roll=float(wrap_angle(roll + self.att_err[0] + n[15])),
+            pitch=float(pitch + self.att_err[1] + n[16]),
+            yaw=float(wrap_angle(yaw + self.yaw_err + n[17])),
         )
