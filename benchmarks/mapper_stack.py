@@ -64,7 +64,7 @@ class Truths:
         self.sub = session.declare_subscriber(keys.data(K.SIM_TRUTH), self._on)
         self.slam: list[M.SlamPose] = []
         self.sub2 = session.declare_subscriber(keys.data(K.SLAM_POSE), self._on_slam)
-        self.est: list[tuple[float, float, float, float]] = []
+        self.est: list[tuple[float, float, float, float, float]] = []  # t, x, y, yaw, yaw std
         self.sub4 = session.declare_subscriber(keys.data(K.STATE_POSE), self._on_est)
         self.beat: M.Heartbeat | None = None
         self.sub3 = session.declare_subscriber(keys.heartbeat("mapper"), self._on_beat)
@@ -83,7 +83,8 @@ class Truths:
     def _on_est(self, s) -> None:
         m = M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), M.PoseEstimate)
         with self.lock:
-            self.est.append((m.header.stamp, float(m.position[0]), float(m.position[1]), float(m.yaw)))
+            yaw_sd = math.sqrt(m.covariance[6, 6]) if m.covariance.shape[0] > 6 else math.nan
+            self.est.append((m.header.stamp, float(m.position[0]), float(m.position[1]), float(m.yaw), yaw_sd))
 
     def _on_beat(self, s) -> None:
         self.beat = M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), M.Heartbeat)
@@ -158,6 +159,8 @@ def main() -> int:
     ap.add_argument("--prior-error", type=float, default=0.1, help="stand-in estimator error amplitude, m")
     ap.add_argument("--timeout", type=float, default=900.0, help="wall s")
     ap.add_argument("--keep", default="", help="folder for logs and the final map (default: a temp dir)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="a config override for every service, as quadscout's --set")
     args = ap.parse_args()
     real_est = args.estimator == "real" or (
         args.estimator == "auto" and (REPO / "services/estimator/main.py").exists())
@@ -177,7 +180,7 @@ def main() -> int:
         f"seed = 0\nstart = 0\nrtf = 'max'\nlockstep = true\nproducers = {{ {prod} }}\n"
         f"[zenoh]\nconnect = ['{ep}']\nrouter_listen = ['{ep}']\n"
         f"[mapper]\nsnapshot_dir = '{tmp / 'snap'}'\n")
-    cfg = load_config(cfg_path)
+    cfg = load_config(cfg_path, args.overrides)
     router = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=[], listen=[ep]))
     keys = K.Keys(cfg.stack.vehicle)
     listen = zenoh.open(zenoh_config(cfg.zenoh))
@@ -186,7 +189,8 @@ def main() -> int:
     names = ["sim", "sensors", "mapper"] + (["estimator"] if real_est else [])
     for name in names:
         log = open(tmp / f"{name}.log", "w")  # noqa: SIM115
-        procs.append(subprocess.Popen([sys.executable, "-m", f"services.{name}", "--config", str(cfg_path)],
+        sets = [a for o in args.overrides for a in ("--set", o)]
+        procs.append(subprocess.Popen([sys.executable, "-m", f"services.{name}", "--config", str(cfg_path), *sets],
                                       cwd=REPO, stdout=subprocess.DEVNULL, stderr=log))
     stop = threading.Event()
     threads = []
@@ -278,7 +282,7 @@ def report(args, truths: Truths, grid, wall: float, tmp: Path, ok: bool, real_es
     np.savez(tmp / "series.npz", slam=np.array([[p.header.stamp, p.x, p.y, p.yaw, p.score] for p in truths.slam]),
              est=np.array(truths.est), truth=np.array([[t, *truths.by_stamp[t]] for t in tr_t]))
     pxy, pyaw = [], []
-    for t, x, y, yaw in truths.est:
+    for t, x, y, yaw, _ in truths.est:
         tr = truths.by_stamp.get(round(t, 6))
         if tr is not None:
             pxy.append(math.hypot(x - tr[0], y - tr[1]))

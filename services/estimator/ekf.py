@@ -1,11 +1,15 @@
 """The estimator's EKF: IMU prediction, UWB / sonar / scan-matched-pose corrections (docs/estimator.md).
 
-State (world ENU, 11):
-    x = [px, py, pz, vx, vy, vz, yaw, bax, bay, baz, bgz]
-position (m), velocity (m/s), yaw (rad), accelerometer bias (body FLU, m/s^2), gyro-z bias (rad/s).
-Roll and pitch are not estimated: they come from the vehicle's AHRS with every IMU sample and are passed
-through. Yaw is a state because nothing on board measures it absolutely (the AHRS yaw drifts); the
-scan-matched pose holds it, and with motion the UWB makes it observable through the accelerations.
+State (world ENU, 12):
+    x = [px, py, pz, vx, vy, vz, yaw, bax, bay, baz, bgz, bahrs]
+position (m), velocity (m/s), yaw (rad), accelerometer bias (body FLU, m/s^2), gyro-z bias (rad/s), and
+the offset of the AHRS's yaw from the world yaw (rad). Roll and pitch are not estimated: they come from the
+vehicle's AHRS with every IMU sample and are passed through. The AHRS yaw is referenced to where the
+vehicle was switched on and drifts slowly (indoors, without a magnetometer), so it is a measurement of
+yaw + bahrs, with bahrs a random walk. It holds yaw until the map exists (without it the gyro bias turns
+yaw by ~0.5 deg/s, and the first accelerations let UWB pull a yaw of 11 deg sigma several degrees off,
+which the map then kept: its frame is the estimate at its first scan); then the scan-matched pose holds
+yaw and bahrs follows the AHRS's drift. With motion, UWB makes yaw observable through the accelerations.
 
 Prediction, at every IMU sample (dt to the previous one), with f the specific force (body FLU, m/s^2) and
 omega the angular rate (body, rad/s):
@@ -21,6 +25,7 @@ Measurements, each gated by its Mahalanobis distance d^2 = y^T S^-1 y <= chi2.pp
     UWB fix    (x, y) from trilateration.trilaterate      ('trilateration' mode, the fix's covariance as R)
     sonar      range cos(roll) cos(pitch) + ground_offset = pz
     slam/pose  (x, y, yaw) with the mapper's 3x3 covariance
+    AHRS yaw   yaw + bahrs, every ahrs_yaw_every-th IMU sample
 A measurement stamped dt_m before the last IMU sample is compared with the state carried back by the
 estimated velocity and yaw rate: h(x) uses p - v dt_m and yaw - yaw_rate dt_m (the Jacobian includes the
 velocity and the gyro bias terms), good to a*dt_m^2/2 (~1 mm for 50 ms at 1 m/s^2).
@@ -42,9 +47,9 @@ from services.estimator.nlos import InnovationRings, nlos_screen
 from services.estimator.params import EstimatorParams
 from services.estimator.trilateration import UwbFix, chi2_threshold, range_sigma, trilaterate
 
-STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "yaw", "bax", "bay", "baz", "bgz")
+STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "yaw", "bax", "bay", "baz", "bgz", "bahrs")
 NX = len(STATE_NAMES)
-IP, IV, IYAW, IBA, IBG = 0, 3, 6, 7, 10
+IP, IV, IYAW, IBA, IBG, IAHRS = 0, 3, 6, 7, 10, 11
 assert IV == IP + 3  # position and velocity are one contiguous 6-block (the NLOS screen's P6)
 
 COUNTER_NAMES = (
@@ -55,6 +60,7 @@ COUNTER_NAMES = (
     "sonar_used", "sonar_gated", "sonar_bad", "sonar_steps", "sonar_step_pending", "sonar_tilted",
     "sonar_before_init",
     "slam_used", "slam_gated", "slam_bad", "slam_too_old", "slam_before_init",
+    "ahrs_used", "ahrs_gated", "ahrs_rereferenced",
     "numerical",
 )
 
@@ -127,6 +133,8 @@ class Estimator:
         self._ground_offset_var = 0.0
         self._step_candidates: list[float] = []
         self._uwb_bad_epochs = 0
+        self._ahrs_count = 0  # IMU samples since the last AHRS yaw update
+        self._ahrs_gated_run = 0  # AHRS yaw samples gated in a row
         self._epoch_nlos = 0  # ranges of the current epoch set aside as NLOS
         self._epoch_short = 0  # ranges of the current epoch far shorter than predicted
         self._epoch_ids: list[int] = []  # anchor ids of the current epoch's ranges (after validation)
@@ -197,7 +205,13 @@ class Estimator:
         if dt > p.imu_max_dt:
             self.counters["imu_gap"] += 1
             dt = p.imu_max_dt
-        return self._predict(dt, f, w)
+        if not self._predict(dt, f, w):
+            return False
+        self._ahrs_count += 1
+        if 0 < p.ahrs_yaw_every <= self._ahrs_count:
+            self._ahrs_count = 0
+            self._ahrs_update(ahrs_yaw)
+        return True
 
     def on_uwb(self, stamp: float, anchor_ids, ranges) -> bool:
         """One UWB epoch: ranges (m) to the anchors named by anchor_ids, measured at stamp (s)."""
@@ -383,6 +397,7 @@ class Estimator:
                 Q[IBA + k, IBA + k] = p.accel_bias_rw**2 * dt
             Q[IYAW, IYAW] = p.gyro_noise_density**2 * dt
             Q[IBG, IBG] = p.gyro_bias_rw**2 * dt
+            Q[IAHRS, IAHRS] = p.ahrs_offset_rw**2 * dt
             self._Q, self._q_dt = Q, dt
         return self._Q
 
@@ -560,6 +575,32 @@ class Estimator:
             self.counters["uwb_fix_gated"] += 1
         return len(r) if ok else 0
 
+    def _ahrs_update(self, ahrs_yaw: float) -> None:
+        """The AHRS yaw (rad) at the last IMU sample as a measurement of yaw + bahrs."""
+        p, ekf = self.params, self._ekf
+        x = ekf.x
+        H = np.zeros((1, NX))
+        H[0, IYAW] = H[0, IAHRS] = 1.0
+        ok = self._gated_update(np.array([ahrs_yaw]), np.array([x[IYAW] + x[IAHRS]]), H,
+                                np.array([[p.ahrs_yaw_noise**2]]), angle_row=0)
+        if ok:
+            self.counters["ahrs_used"] += 1
+            self._ahrs_gated_run = 0
+            return
+        if ok is None:
+            return
+        self.counters["ahrs_gated"] += 1
+        self._ahrs_gated_run += 1
+        if self._ahrs_gated_run >= p.ahrs_reference_after:
+            # the AHRS jumped (re-referenced, or a magnetic disturbance): its offset starts again from here,
+            # as uncertain as at switch-on, and no longer correlated with the rest of the state
+            ekf.x[IAHRS] = wrap_angle(ahrs_yaw - float(x[IYAW]))
+            ekf.P[IAHRS, :] = 0.0
+            ekf.P[:, IAHRS] = 0.0
+            ekf.P[IAHRS, IAHRS] = p.init_yaw_sigma**2
+            self._ahrs_gated_run = 0
+            self.counters["ahrs_rereferenced"] += 1
+
     def _sonar_update(self, stamp: float, h: float) -> bool:
         p = self.params
         lag = self._lag(stamp)
@@ -619,7 +660,11 @@ class Estimator:
         for k in range(3):
             P[IV + k, IV + k] = p.init_vel_sigma**2
             P[IBA + k, IBA + k] = p.init_accel_bias_sigma**2
-        P[IYAW, IYAW] = p.init_yaw_sigma**2
+        # yaw starts at the AHRS's, so its error is minus the AHRS offset's: yaw + bahrs is known to the
+        # AHRS's white noise, each alone to init_yaw_sigma
+        P[IYAW, IYAW] = p.init_yaw_sigma**2 + p.ahrs_yaw_noise**2
+        P[IAHRS, IAHRS] = p.init_yaw_sigma**2
+        P[IYAW, IAHRS] = P[IAHRS, IYAW] = -p.init_yaw_sigma**2
         P[IBG, IBG] = p.init_gyro_bias_sigma**2
         self._ekf.x, self._ekf.P = x, P
         self.initialized = True

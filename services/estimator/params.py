@@ -28,7 +28,7 @@ class EstimatorParams:
     uwb_tag_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.1], metadata={
         "doc": "UWB tag position in the body frame (lever arm; services/sensors/params.py UwbParams)",
         "unit": "m"})
-    uwb_nlos_gate: float = field(default=2.5, metadata={"doc": "NLOS test: a range longer than predicted by "
+    uwb_nlos_gate: float = field(default=2.4, metadata={"doc": "NLOS test: a range longer than predicted by "
                                  "more than this many innovation stds is not used (NLOS only lengthens "
                                  "ranges); in trilateration mode the fix drops the most positive residual "
                                  "first. 0 = symmetric Mahalanobis gate only", "unit": "sigma",
@@ -84,12 +84,29 @@ class EstimatorParams:
                                 "nor the fix gives z", "unit": "m", "min": 0.0, "max": 10.0})
     init_altitude: float = field(default=0.0, metadata={"doc": "initial altitude if no sonar yet",
                                                          "unit": "m", "min": -10.0, "max": 100.0})
-    init_yaw_sigma: float = field(default=0.2, metadata={"doc": "initial yaw std (yaw starts at the AHRS's)",
+    # the simulated AHRS (sensors.imu) is referenced to the world at switch-on to its white noise (0.05 deg);
+    # a real autopilot's heading against the anchors' frame needs more (configs/real_mavlink.toml)
+    init_yaw_sigma: float = field(default=0.02, metadata={"doc": "initial yaw std: how far the AHRS yaw may be "
+                                  "from the world's at switch-on (yaw and the AHRS offset start from it)",
                                   "unit": "rad", "min": 0.0, "max": 3.2})
     init_accel_bias_sigma: float = field(default=0.2, metadata={"doc": "initial accelerometer bias std",
                                          "unit": "m/s^2", "min": 0.0, "max": 5.0})
     init_gyro_bias_sigma: float = field(default=0.01, metadata={"doc": "initial gyro-z bias std",
                                         "unit": "rad/s", "min": 0.0, "max": 1.0})
+    # --- AHRS yaw ----------------------------------------------------------------------------------------
+    ahrs_yaw_every: int = field(default=20, metadata={"doc": "fuse the AHRS yaw with every n-th IMU sample "
+                                "(0: never; yaw then comes from the gyro, UWB and slam/pose only)", "unit": "",
+                                "min": 0, "max": 10000})
+    ahrs_yaw_noise: float = field(default=0.0035, metadata={"doc": "white noise of one AHRS yaw sample",
+                                  "unit": "rad", "min": 1e-5, "max": 1.0})
+    # the sensors' AHRS: 0.1 deg/sqrt(s) walk plus a 1 deg/min drift rate, matched over the first minute; once
+    # slam/pose holds yaw the offset is observed all the time and this matters little
+    ahrs_offset_rw: float = field(default=0.002, metadata={"doc": "random walk of the AHRS yaw's offset from "
+                                  "the world yaw (its drift)",
+                                  "unit": "rad/sqrt(s)", "min": 0.0, "max": 1.0})
+    ahrs_reference_after: int = field(default=50, metadata={"doc": "after this many AHRS yaw samples gated in a "
+                                      "row the AHRS was re-referenced: its offset starts again from the estimate",
+                                      "unit": "", "min": 1, "max": 100000})
     # --- sonar -----------------------------------------------------------------------------------------
     sonar_sigma: float = field(default=0.02, metadata={"doc": "sonar range noise std", "unit": "m",
                                                        "min": 0.001, "max": 1.0})

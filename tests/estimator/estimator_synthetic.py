@@ -5,7 +5,8 @@ The IMU signals are derived exactly from it for a thrust-only quadrotor (body z 
 the specific force in the body is [0, 0, |a + g e_z|]); angular rates from R^T dR/dt. Then:
   IMU 200 Hz: white noise of the given densities (per-sample std = density * sqrt(rate)), constant biases;
     AHRS roll/pitch = truth + a first-order Gauss-Markov error (the tilt error of a real AHRS), AHRS yaw =
-    truth + a constant offset (it is only used to start the filter).
+    truth + an offset that starts at ``ahrs_yaw_offset`` and drifts at ``ahrs_yaw_drift`` (as the sensors
+    service's AHRS: referenced where it was switched on, drifting slowly without a magnetometer).
   UWB 10 Hz: ranges from the tag (0.1 m above the body origin) to 6 anchors, sigma 0.1 m; with nlos=True, positive NLOS biases behind an "obstacle"
     for two anchors and random gross outliers.
   sonar 20 Hz (mounted 0.05 m below the origin): range along body -z to the ground, with a 0.2 m high box on the floor under part of the path.
@@ -45,7 +46,8 @@ class ScenarioConfig:
     gyro_bias_z: float = 0.004  # rad/s
     ahrs_tilt_sigma: float = math.radians(0.3)
     ahrs_tilt_tau: float = 10.0  # s
-    ahrs_yaw_offset: float = math.radians(4.0)
+    ahrs_yaw_offset: float = 0.02  # rad: one estimator init_yaw_sigma, so the NEES sees yaw as uncertain as claimed
+    ahrs_yaw_drift: float = math.radians(1.0) / 60.0  # rad/s (sensors' yaw_drift_rate_sigma)
     uwb_sigma: float = 0.1
     nlos: bool = False
     nlos_outlier_prob: float = 0.03
@@ -154,7 +156,7 @@ def make_scenario(cfg: ScenarioConfig | None = None) -> Scenario:
     w_meas = rates + np.array([0.0, 0.0, cfg.gyro_bias_z]) + rng.normal(0, sg, (n, 3))
     events = []
     for k in range(n):
-        ahrs = (roll[k] + tilt[k, 0], pitch[k] + tilt[k, 1], float(wrap_angle(yaw[k] + cfg.ahrs_yaw_offset)))
+        ahrs = (roll[k] + tilt[k, 0], pitch[k] + tilt[k, 1], float(wrap_angle(yaw[k] + cfg.ahrs_yaw_offset + cfg.ahrs_yaw_drift * t[k])))
         events.append((t[k], 0, "imu", (t[k], f_meas[k], w_meas[k], *ahrs)))
     Rk = [rpy_to_matrix(roll[k], pitch[k], yaw[k]) for k in range(n)]
     tag = pos + np.array([R @ TAG_OFFSET for R in Rk])

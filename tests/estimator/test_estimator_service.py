@@ -25,7 +25,7 @@ from common import messages as M  # noqa: N812
 from common.config import load_config
 from common.node import Node
 from quadscout.supervisor import Supervisor
-from services.estimator.ekf import COUNTER_NAMES, STATE_NAMES
+from services.estimator.ekf import COUNTER_NAMES, NX, STATE_NAMES
 from services.estimator.main import SERVICE_COUNTERS, EstimatorService, setup
 
 
@@ -240,7 +240,7 @@ def test_service_process_over_the_bus(tmp_path):
     assert len(poses) == n_imu_after_start, out.getvalue()[-2000:]
     stamps = [p.header.stamp for p in poses]
     assert stamps == sorted(stamps)
-    assert poses[-1].state_names == list(STATE_NAMES) and poses[-1].covariance.shape == (11, 11)
+    assert poses[-1].state_names == list(STATE_NAMES) and poses[-1].covariance.shape == (NX, NX)
     assert len(got[K.STATE_UWB_FIX]) > 0.9 * sum(t == K.SENSOR_UWB for t, _ in msgs)
     assert hb["uwb_unknown_anchor"] == 3 and hb.get("handler_errors", 0) == 0
     assert hb["pose_published"] == len(poses)
