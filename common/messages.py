@@ -162,19 +162,25 @@ def parse_encoding(encoding: str | None) -> tuple[str, int] | None:
 
 
 def _decode_array(raw: Any, spec: ArraySpec, err) -> np.ndarray:
-    # fast path, the usual case (~2 us less per array): exactly {dtype, shape, data}, the declared dtype, a
-    # list shape equal to the declared one, uncompressed bytes of the right size. Anything else goes through
-    # the checks below, which say what is wrong.
-    if type(raw) is dict and len(raw) == 3:
-        shape, data = raw.get("shape"), raw.get("data")
-        if (raw.get("dtype") == spec.dtype and type(shape) is list and type(data) is bytes
-                and tuple(shape) == spec.shape):
-            a = np.frombuffer(data, dtype=spec.dtype)
-            if a.size == math.prod(spec.shape):
-                a = a.reshape(spec.shape)
-                if spec.finite and a.dtype.kind == "f" and not np.isfinite(a).all():
-                    raise err("contains NaN or inf")
-                return a
+    # the usual case skips the map checks (~2 us less per array): exactly {dtype, shape, data} with the
+    # declared dtype and shape and uncompressed bytes. Anything else is checked field by field, which says
+    # what is wrong. Both end in the same size and finiteness checks.
+    usual = (type(raw) is dict and len(raw) == 3 and raw.get("dtype") == spec.dtype
+             and type(shape := raw.get("shape")) is list and type(data := raw.get("data")) is bytes
+             and tuple(shape) == spec.shape)
+    if not usual:
+        data, shape = _checked_array_map(raw, spec, err)
+    a = np.frombuffer(data, dtype=spec.dtype)
+    if a.size != math.prod(shape):
+        raise err(f"{a.size} elements for shape {tuple(shape)} (truncated?)")
+    a = a.reshape(shape)
+    if spec.finite and a.dtype.kind == "f" and not np.isfinite(a).all():
+        raise err("contains NaN or inf")
+    return a
+
+
+def _checked_array_map(raw: Any, spec: ArraySpec, err) -> tuple[bytes, list[int]]:
+    """(data, shape) of an array map after every check of its form (zlib data decompressed)."""
     if not isinstance(raw, dict):
         raise err("expected an array map {dtype, shape, data}")
     extra = raw.keys() - {"dtype", "shape", "data", "zlib"}
@@ -194,13 +200,7 @@ def _decode_array(raw: Any, spec: ArraySpec, err) -> np.ndarray:
             data = zlib.decompress(data)
         except zlib.error as e:
             raise err(f"zlib data is corrupt ({e})") from None
-    a = np.frombuffer(data, dtype=spec.dtype)
-    if a.size != math.prod(shape):
-        raise err(f"{a.size} elements for shape {tuple(shape)} (truncated?)")
-    a = a.reshape(shape)
-    if spec.finite and a.dtype.kind == "f" and not np.isfinite(a).all():
-        raise err("contains NaN or inf")
-    return a
+    return data, shape
 
 
 def _scalar_ok(v: Any) -> bool:

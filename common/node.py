@@ -278,8 +278,9 @@ class Node:
                                    ", ".join(f"{s.topic} #{seqs.get(s.topic)} (have #{s.last_seq})" for s in missing),
                                    self.progress_wait)
                 up.reports.popleft()
-                if sim_time(stamp) > up.progress:
-                    up.progress = sim_time(stamp)
+                stamp = sim_time(stamp)
+                if stamp > up.progress:
+                    up.progress = stamp
                     up.last_change = now
 
     def _on_progress_or_clock(self, key: str, payload: bytes, encoding: str) -> None:

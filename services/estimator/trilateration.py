@@ -149,7 +149,7 @@ def _wls_kernel(ah, dz2, r, sigma0, sigma_per_m, weight_power, iterations):
     m, n = ah.shape
     sig2 = np.empty(m)
     w = np.empty(m)
-    for i in range(m):
+    for i in range(m):  # range_sigma(r)^2 and the weights, here to spare two numpy calls per solve
         sig2[i] = sigma0 * sigma0 + (sigma_per_m * r[i]) ** 2
         w[i] = 1.0 / max(r[i], 0.1) ** weight_power
     p = np.zeros(n)

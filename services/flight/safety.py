@@ -118,6 +118,12 @@ def slide_off_contacts(
     return float(vx), float(vy)
 
 
+def _nearest_return(r: np.ndarray, range_min: float, range_max: float) -> tuple[np.ndarray, float]:
+    """(mask of the valid returns, the nearest valid range in m, inf if none) of a scan's ranges."""
+    valid = np.isfinite(r) & (r >= range_min) & (r <= range_max)
+    return valid, float(np.min(r[valid])) if np.any(valid) else math.inf
+
+
 def limit_velocity(
     vx: float,
     vy: float,
@@ -142,8 +148,7 @@ def limit_velocity(
     # pinned against a pillar on the way home).
     r = np.asarray(ranges, dtype=float)
     a = np.asarray(angles, dtype=float)
-    valid = np.isfinite(r) & (r >= range_min) & (r <= range_max)
-    nearest = float(np.min(r[valid])) if np.any(valid) else math.inf
+    valid, nearest = _nearest_return(r, range_min, range_max)
     if nearest < vehicle_radius + margin:
         px, py = r[valid] * np.cos(a[valid]), r[valid] * np.sin(a[valid])
         k = int(np.argmin(r[valid]))
@@ -197,10 +202,8 @@ def limit_drift(
     speed = math.hypot(actual_vx, actual_vy)
     if speed < 0.05:
         return vx, vy, False
-    r = np.asarray(ranges, dtype=float)
-    valid = np.isfinite(r) & (r >= range_min) & (r <= range_max)
-    if np.any(valid):  # as limit_velocity: a disc no larger than the present clearance
-        nearest = float(np.min(r[valid]))
+    _, nearest = _nearest_return(np.asarray(ranges, dtype=float), range_min, range_max)
+    if math.isfinite(nearest):  # as limit_velocity: a disc no larger than the present clearance
         margin = max(min(margin, nearest - CONTACT_SLACK - vehicle_radius), CONTACT_SLACK - vehicle_radius)
     ux, uy = actual_vx / speed, actual_vy / speed
     vmax = stopping_speed_limit(ranges, angles, math.atan2(uy, ux), max_deceleration, reaction_time,
