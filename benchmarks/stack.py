@@ -1,9 +1,9 @@
 """Stack speed: the real-time factor of the full multi-process stack at rtf = max, and where the CPU goes.
 
-    python benchmarks/stack.py [--map map1] [--seconds 60] [--warmup 10] [--set k=v ...]
+    python benchmarks/stack.py [--map map1] [--sim-seconds 60] [--warmup 10] [--set k=v ...]
 
 Starts the default stack (every service its own process, every 40 Hz scan matched) through the supervisor
-on a free port, lets the mission fly, and over a window of wall time measures sim seconds per wall second
+on a free port, lets the mission fly, and over a fixed stretch of sim time measures sim seconds per wall second
 and each process's CPU time (utime + stime from /proc), per wall second and per sim second.
 """
 
@@ -45,7 +45,8 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--map", default="map1")
     ap.add_argument("--algorithm", default="target")
-    ap.add_argument("--seconds", type=float, default=60.0, help="wall seconds measured")
+    ap.add_argument("--sim-seconds", type=float, default=60.0,
+                    help="sim seconds measured (a fixed stretch of the mission, so runs compare)")
     ap.add_argument("--warmup", type=float, default=10.0, help="sim seconds before measuring")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     args = ap.parse_args()
@@ -72,11 +73,29 @@ def main() -> int:
         with lock:
             return clock["t"]
 
+    beats: dict[str, M.Heartbeat] = {}
+
+    def on_heartbeat(sample: zenoh.Sample) -> None:
+        try:
+            hb = M.decode(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), M.Heartbeat)
+        except M.DecodeError:
+            return
+        with lock:
+            beats[hb.service] = hb
+
+    def snapshot() -> dict[str, tuple[float, int, int]]:
+        """service → (last stamp, samples taken in, messages published) from its latest heartbeat."""
+        with lock:
+            return {n: (hb.last_stamp, int(hb.counters.get("samples_in", 0)), sum(hb.msgs_out.values()))
+                    for n, hb in beats.items()}
+
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
           f"map {args.map}, {args.algorithm}", flush=True)
     sup.start()
     session = open_session(cfg.zenoh)
-    sub = session.declare_subscriber(K.Keys(cfg.stack.vehicle).data(K.SIM_CLOCK), on_clock)
+    keys = K.Keys(cfg.stack.vehicle)
+    sub = session.declare_subscriber(keys.data(K.SIM_CLOCK), on_clock)
+    hb_sub = session.declare_subscriber(keys.data(K.STATUS_GROUP + "/*"), on_heartbeat)
     try:
         end = time.monotonic() + 300
         while sim_time() < args.warmup and time.monotonic() < end:
@@ -86,27 +105,36 @@ def main() -> int:
         cpu0 = {n: cpu_seconds(p) for n, p in pids.items()}
         me0 = time.process_time()
         w0, s0 = time.monotonic(), sim_time()
-        while time.monotonic() - w0 < args.seconds:
-            time.sleep(0.5)
+        time.sleep(1.1)  # a fresh heartbeat from everyone
+        hb0 = snapshot()
+        while sim_time() - s0 < args.sim_seconds and time.monotonic() - w0 < 600:
+            time.sleep(0.1)
             if not sup.poll():
                 print(f"stack stopped: {sup.failure}")
                 break
         w1, s1 = time.monotonic(), sim_time()
         cpu1 = {n: cpu_seconds(p) for n, p in pids.items()}
         me1 = time.process_time()
+        time.sleep(1.1)
+        hb1 = snapshot()
     finally:
+        hb_sub.undeclare()
         sub.undeclare()
         session.close()
         sup.stop()
     wall, simt = w1 - w0, s1 - s0
     rtf = simt / wall if wall > 0 else float("nan")
     print(f"real-time factor: {rtf:.2f}×  ({simt:.1f} sim s in {wall:.1f} wall s, from t={s0:.1f})")
-    print(f"{'process':<12} {'CPU cores':>9} {'CPU s per sim s':>16}")
+    print(f"{'process':<12} {'CPU cores':>9} {'CPU s per sim s':>16} {'in per sim s':>13} {'out per sim s':>14}")
     rows = {}
     for n in pids:
         d = cpu1[n] - cpu0[n]
         rows[n] = d
-        print(f"{n:<12} {d / wall:9.2f} {d / max(simt, 1e-9):16.3f}")
+        rate_in = rate_out = float("nan")
+        if n in hb0 and n in hb1 and hb1[n][0] > hb0[n][0]:
+            span = hb1[n][0] - hb0[n][0]
+            rate_in, rate_out = (hb1[n][1] - hb0[n][1]) / span, (hb1[n][2] - hb0[n][2]) / span
+        print(f"{n:<12} {d / wall:9.2f} {d / max(simt, 1e-9):16.3f} {rate_in:13.0f} {rate_out:14.0f}")
     router = me1 - me0
     print(f"{'router+tool':<12} {router / wall:9.2f} {router / max(simt, 1e-9):16.3f}")
     total = sum(rows.values()) + router

@@ -118,6 +118,8 @@ class Node:
         self._stop = threading.Event()
         self._subs: dict[str, _Subscription] = {}
         self._upstreams: dict[str, _Upstream] = {}
+        self._watched: set[str] = set()  # services waited for only while they are gone (see watch)
+        self._seen_alive: set[str] = set()
         self._events: list[_Event] = []
         self._arrivals = 0
         self._timers: list[tuple[float, Callable[[float], None], int]] = []
@@ -174,6 +176,17 @@ class Node:
     def untrack(self, producer: str) -> None:
         """Stop waiting for `producer` (the sim's on_stall = "go_on")."""
         self._upstreams.pop(producer, None)
+        self._watched.discard(producer)
+
+    def watch(self, service: str) -> None:
+        """Hold this node's watermark while `service`, once it has come up, is gone (lockstep only).
+
+        Liveliness only: no progress reports are taken, so it costs no messages. For a service whose progress
+        already bounds this node's through others (the sim and the mapper: the mapper's progress bounds
+        navigation's, navigation's bounds flight's, flight's the sim's).
+        """
+        if self.lockstep and service != self.service and service not in self._upstreams:
+            self._watched.add(service)
 
     def subscribe(self, topic: str, handler: Callable[[Any], None], *, queue: str = "fifo",
                   latched: bool = False) -> None:
@@ -257,6 +270,7 @@ class Node:
                 sub.pending = self._arrivals
             order = sub.index if self.lockstep else 0  # free-running: arrival order across topics
             heapq.heappush(self._events, _Event(release, DATA, order, self._arrivals, (sub, msg)))
+        self.counters["samples_in"] += n
         self._apply_reports()
         return n
 
@@ -297,6 +311,8 @@ class Node:
 
     def _set_alive(self, service: str, alive: bool) -> None:
         (self._alive.add if alive else self._alive.discard)(service)
+        if alive:
+            self._seen_alive.add(service)
         up = self._upstreams.get(service)
         if up is not None:
             up.alive = alive
@@ -309,10 +325,19 @@ class Node:
         return set(self._alive)
 
     # --- the watermark and processing ---------------------------------------------------------------
+    def _gone(self) -> str:
+        """A watched service that came up and is now gone ('' when none)."""
+        for name in sorted(self._watched):
+            if name in self._seen_alive and name not in self._alive:
+                return name
+        return ""
+
     def watermark(self) -> float:
         """Every input with release stamp ≤ this can be handled now (inf when nothing limits it)."""
         if not self.lockstep:
             return math.inf
+        if self._watched and self._gone():
+            return sim_time(self._handled) if math.isfinite(self._handled) else -math.inf
         w = math.inf
         for up in self._upstreams.values():
             if up.alive or up.wait_when_dead or not up.seen_alive:
@@ -321,6 +346,9 @@ class Node:
 
     def waiting_on(self) -> str:
         """The producer that limits the watermark now ('' when none)."""
+        gone = self._gone() if self._watched else ""
+        if gone:
+            return gone
         best, name = math.inf, ""
         for up in self._upstreams.values():
             if (up.alive or up.wait_when_dead or not up.seen_alive) and up.limit() < best:

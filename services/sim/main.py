@@ -3,9 +3,14 @@
 Reads cmd/vel and cmd/arm (from flight; a feedback edge, so a command stamped t acts at t + lockstep_delay).
 Writes sim/truth at truth_hz, sim/clock at every truth step, sim/collision per contact, and its progress.
 
-Lockstep: the sim tracks every other service of the stack and never runs further ahead of one than its
-allowed lag (`stack.lag`, default `stack.lockstep_delay`). A service that makes no progress for
-`stack.stall_timeout` wall seconds is named; with `stack.on_stall = "go_on"` the sim then goes on without it.
+Lockstep: the sim takes the progress reports of the producers of its inputs (flight) and of every service
+with an allowed lag in `stack.lag` (metrics), and never runs further ahead of one than that lag (default
+`stack.lockstep_delay`). Every other service is held to the sim through those: its outputs reach flight
+(sensors, estimator directly; mapper through navigation; navigation and mission through their feedback edges),
+so its progress already bounds flight's. Those it only watches: it waits while one that was up is gone
+(a restart). Taking all seven services' reports cost the sim 280 messages per sim second, and the stack
+2.7x -> 3.3x real time (docs/benchmarks.md). A service that makes no progress for `stack.stall_timeout`
+wall seconds is named; with `stack.on_stall = "go_on"` the sim then goes on without it.
 `stack.rtf` paces sim time against wall time (`max`: as fast as the stack allows).
 """
 
@@ -36,6 +41,7 @@ class SimService:
         self.collisions = 0
         node.subscribe(K.CMD_VEL, self.on_cmd_vel)
         node.subscribe(K.CMD_ARM, self.on_cmd_arm)
+        self.inputs_from = {node.producer_of(t) for t in (K.CMD_VEL, K.CMD_ARM)}
 
     def on_cmd_vel(self, msg: M.VelocityCommand) -> None:
         # a world-frame command is re-rotated into the heading frame at every physics step
@@ -66,7 +72,10 @@ def loop(node: Node, svc: SimService) -> None:
     st = node.cfg.stack
     others = [s for s in st.services if s != "sim"]
     for name in others:
-        node.track(name, wait_when_dead=True)
+        if name in svc.inputs_from or name in st.lag:
+            node.track(name, wait_when_dead=True)
+        else:
+            node.watch(name)
     missing = node.wait_alive(others, node.cfg.supervisor.start_timeout)
     if missing:
         log.warning("starting without %s (not alive)", ", ".join(missing))

@@ -126,3 +126,36 @@ def test_bad_payloads_and_failing_handlers_are_counted_not_fatal(stack) -> None:
     assert got == [1.0]
     assert hb.decode_errors[key] == 3
     assert hb.counters["handler_errors"] == 1
+
+
+def test_a_watched_service_holds_the_watermark_only_while_it_is_gone(stack) -> None:
+    """watch(): no progress reports taken, but a service that came up and died stops the node (a restart)."""
+    sim = Node("sim", stack)
+    flight = Node("flight", stack)
+    try:
+        sim.watch("flight")
+        assert "flight" not in sim._upstreams  # costs no progress messages
+
+        def settle(pred, timeout: float = 5.0) -> bool:
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                sim.pump()
+                if pred():
+                    return True
+                time.sleep(0.02)
+            return False
+
+        assert sim.watermark() == float("inf")  # nothing tracked, nobody gone
+        flight.start()
+        assert settle(lambda: "flight" in sim.alive())
+        sim.process_until(1.5)
+        assert sim.watermark() == float("inf") and sim.waiting_on() == ""
+        flight.close()
+        assert settle(lambda: "flight" not in sim.alive())
+        assert sim.watermark() == 1.5  # held at what it has already handled
+        assert sim.waiting_on() == "flight"
+        sim.untrack("flight")  # on_stall = "go_on"
+        assert sim.watermark() == float("inf")
+    finally:
+        sim.close()
+        flight.close()
