@@ -2,7 +2,7 @@
 
     python benchmarks/sim_sensors.py [--map map2_obstacles] [--seconds 30] [KEY=VALUE ...]
 
-KEY=VALUE arguments are config overrides, as `--set` takes them (e.g. 'stack.lag={metrics=1.0,sensors=0.5}').
+KEY=VALUE arguments are config overrides, as `--set` takes them (e.g. 'stack.lag={sensors=0.5}'; the default here is 0.25).
 
 Starts a stack of just sim and sensors (lockstep: the sim waits for sensors) through the supervisor;
 this script arms the vehicle, climbs to ~1 m and then commands a zero velocity (hover) on cmd/vel, while it
@@ -47,7 +47,9 @@ def main() -> int:
     ep = f'["tcp/127.0.0.1:{port}"]'
     overrides = [f"zenoh.router_listen={ep}", f"zenoh.connect={ep}", f'stack.map="{args.map}"', 'stack.rtf="max"',
                  'stack.services=["sim","sensors"]', 'stack.required=["sim","sensors"]', 'stack.vehicle="simbench"',
-                 'stack.start=1', *args.overrides]
+                 # in this two-service stack nothing else holds the sim to sensors: give it the lag that
+                 # lets the two pipeline (docs/benchmarks/sensors.md)
+                 'stack.start=1', 'stack.lag={sensors=0.25}', *args.overrides]
     cfg = load_config(None, overrides)
     sup = Supervisor(cfg, config_path=cfg.source, overrides=overrides, out=io.StringIO(), color=False)
     k = K.Keys(cfg.stack.vehicle)

@@ -1,11 +1,12 @@
 """`quadscout experiment`: the thesis's matrix — maps × algorithms × start poses × seeds — and its tables.
 
-    quadscout experiment [--out DIR] [--jobs N] [--seeds 0 1] [--maps ...] [--algorithms ...] [--quick]
+    quadscout experiment [--out DIR] [--jobs N] [--seeds 0 1] [--maps ...] [--algorithms ...] [--quick] [--resume]
 
 Each run is a `quadscout explore` of its own (its own router port and vehicle name, so runs in parallel
 never see each other). Writes DIR/results.csv (one row per run), DIR/results.md (Tables 5.1–5.4 with our
 numbers beside the thesis's, repeatability per algorithm) and DIR/repeatability-<map>-<algorithm>.png
-(Figs. 5.5–5.24 as small multiples).
+(Figs. 5.5–5.24 as small multiples). The tables are rewritten after every run, so an interrupted experiment
+keeps what it has; `--resume` then flies only the runs that have not completed.
 """
 
 from __future__ import annotations
@@ -77,7 +78,35 @@ def plan(maps: list[str], algorithms: list[str] | None, seeds: list[int], quick:
     return runs
 
 
+def _read_report(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text()) if path.exists() else {}
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
+def flown_before(run: Run, out: Path) -> dict[str, Any] | None:
+    """The result of `run` from an earlier experiment into `out` (for --resume), or None.
+
+    Only a run that completed its mission, with the same map, start and seed, counts: the rest fly again.
+    Runs are reproducible (the same seed flies the same way), so a stored one is the one we would fly.
+    """
+    folder = out / "runs" / run.name
+    report = _read_report(folder / "report.json")
+    info, cfg = report.get("run") or {}, (report.get("config") or {})
+    nav = cfg.get("navigation") or {}
+    if not (report.get("mission_success") and info.get("map") == run.map and info.get("start") == run.start
+            and info.get("seed") == run.seed and nav.get("algorithm", run.algorithm) == run.algorithm):
+        return None
+    return {"run": run, "folder": folder, "exit": 0, "wall_s": float(info.get("wall_time_s") or 0.0),
+            "report": report, "stderr": [], "resumed": True}
+
+
 def fly(run: Run, out: Path, args: argparse.Namespace) -> dict[str, Any]:
+    if args.resume:
+        earlier = flown_before(run, out)
+        if earlier is not None:
+            return earlier
     port = free_port()
     ep = f'["tcp/127.0.0.1:{port}"]'
     folder = out / "runs" / run.name
@@ -92,13 +121,7 @@ def fly(run: Run, out: Path, args: argparse.Namespace) -> dict[str, Any]:
     t0 = time.monotonic()
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout + 120)
     wall = time.monotonic() - t0
-    report: dict[str, Any] = {}
-    path = folder / "report.json"
-    if path.exists():
-        try:
-            report = json.loads(path.read_text())
-        except json.JSONDecodeError:
-            report = {}
+    report = _read_report(folder / "report.json")
     return {"run": run, "folder": folder, "exit": proc.returncode, "wall_s": wall, "report": report,
             "stderr": proc.stderr.strip().splitlines()[-1:] if proc.stderr else []}
 
@@ -195,6 +218,19 @@ def repeatability_figures(rows: list[dict[str, Any]], out: Path) -> list[Path]:
     return made
 
 
+def write_results(results: list[dict[str, Any]], out: Path) -> list[dict[str, Any]]:
+    """results.csv and results.md of the runs so far; returns their rows, sorted."""
+    rows = sorted((row_of(r) for r in results), key=lambda r: (r["map"], r["algorithm"], r["start"], r["seed"]))
+    if not rows:
+        return rows
+    with open(out / "results.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    (out / "results.md").write_text(results_markdown(rows))
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="quadscout experiment", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="runs/experiment")
@@ -205,6 +241,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0])
     ap.add_argument("--timeout", type=float, default=3600.0, help="wall-clock limit per run, s")
     ap.add_argument("--quick", action="store_true", help="one short run (map1, target, start 0), for CI")
+    ap.add_argument("--resume", action="store_true",
+                    help="reuse the runs in --out that completed before (same map, algorithm, start, seed)")
     ap.add_argument("--config", default=None)
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     args = ap.parse_args(argv)
@@ -220,16 +258,13 @@ def main(argv: list[str] | None = None) -> int:
             results.append(res)
             row = row_of(res)
             cov = row["coverage"]
+            write_results(results, out)  # after every run: an interrupted experiment keeps its tables
             print(f"[{k}/{len(runs)}] {res['run'].name}: {'ok' if row['completed'] else 'NOT completed'}"
-                  f"  coverage {_fmt(100 * cov if cov is not None else None)}%  d {_fmt(row['d'])} m"
+                  + (" (from an earlier experiment)" if res.get("resumed") else "")
+                  + f"  coverage {_fmt(100 * cov if cov is not None else None)}%  d {_fmt(row['d'])} m"
                   f"  t {_fmt(row['t'])} s  collisions {row['collisions']}  ({row['wall_s']:.0f} s wall)"
                   + ("" if row["completed"] else f"  {row['end_reason'] or ' '.join(res['stderr'])}"), flush=True)
-    rows = sorted((row_of(r) for r in results), key=lambda r: (r["map"], r["algorithm"], r["start"], r["seed"]))
-    with open(out / "results.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    (out / "results.md").write_text(results_markdown(rows))
+    rows = write_results(results, out)
     figs = repeatability_figures(rows, out)
     print(f"wrote {out / 'results.csv'}, {out / 'results.md'} and {len(figs)} figures", flush=True)
     return 0 if all(r["completed"] for r in rows) else 1

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
-from quadscout.experiment import THESIS, Run, plan, results_markdown
+from quadscout.experiment import THESIS, Run, flown_before, plan, results_markdown, write_results
 from quadscout.explore import build_parser, run_overrides
 
 
@@ -42,3 +43,42 @@ def test_explore_turns_its_options_into_config_overrides(tmp_path: Path) -> None
     assert 'stack.rtf="4"' in o and 'navigation.algorithm="wall"' in o
     assert any(x.startswith("metrics.out_dir=") and str(tmp_path.resolve()) in x for x in o)
     assert isinstance(args, argparse.Namespace)
+
+
+def _stored(out: Path, cell: Run, **changes) -> None:
+    report = {"mission_success": True, "d": 80.0, "P_d": 0.28, "t": 130.0, "H": 0.5,
+              "coverage": {"final": 0.99}, "collisions": {"count": 0},
+              "run": {"map": cell.map, "start": cell.start, "seed": cell.seed, "wall_time_s": 50.0},
+              "config": {"navigation": {"algorithm": cell.algorithm}}}
+    for k, v in changes.items():
+        report[k] = v
+    folder = out / "runs" / cell.name
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "report.json").write_text(json.dumps(report))
+
+
+def test_resume_reuses_only_completed_runs_of_the_same_cell(tmp_path: Path) -> None:
+    run = Run("map1", "target", 1, 0)
+    assert flown_before(run, tmp_path) is None  # nothing stored
+    _stored(tmp_path, run)
+    got = flown_before(run, tmp_path)
+    assert got is not None and got["exit"] == 0 and got["wall_s"] == 50.0 and got["report"]["d"] == 80.0
+    _stored(tmp_path, run, mission_success=False)  # a run that did not complete flies again
+    assert flown_before(run, tmp_path) is None
+    _stored(tmp_path, run, run={"map": "map1", "start": 2, "seed": 0})  # another cell's report in the folder
+    assert flown_before(run, tmp_path) is None
+    _stored(tmp_path, run, config={"navigation": {"algorithm": "wall"}})
+    assert flown_before(run, tmp_path) is None
+    (tmp_path / "runs" / run.name / "report.json").write_text("{not json")
+    assert flown_before(run, tmp_path) is None
+
+
+def test_results_are_written_from_the_runs_so_far(tmp_path: Path) -> None:
+    runs = [Run("map1", "target", s, 0) for s in range(2)]
+    for r in runs:
+        _stored(tmp_path, r)
+    rows = write_results([flown_before(r, tmp_path) for r in runs], tmp_path)
+    assert [r["start"] for r in rows] == [0, 1] and all(r["completed"] for r in rows)
+    assert (tmp_path / "results.csv").read_text().count("\n") == 3
+    assert "Table 5.1" in (tmp_path / "results.md").read_text()
+    assert write_results([], tmp_path) == []
