@@ -18,7 +18,9 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -58,44 +60,36 @@ def main() -> int:
                  f'navigation.algorithm="{args.algorithm}"', 'stack.rtf="max"', *args.overrides]
     cfg = load_config(None, overrides)
     sup = Supervisor(cfg, config_path=cfg.source, overrides=overrides, out=io.StringIO(), color=False)
-    clock = {"t": 0.0}
+    latest: dict[str, Any] = {}  # "clock" → the newest Clock; a service's name → its newest Heartbeat
     lock = threading.Lock()
 
-    def on_clock(sample: zenoh.Sample) -> None:
-        try:
-            msg = M.decode(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), M.Clock)
-        except M.DecodeError:
-            return
-        with lock:
-            clock["t"] = msg.header.stamp
+    def keep_latest(cls: type, name_of: Callable[[Any], str]) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                msg = M.decode(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), cls)
+            except M.DecodeError:
+                return
+            with lock:
+                latest[name_of(msg)] = msg
+        return on_sample
 
     def sim_time() -> float:
         with lock:
-            return clock["t"]
-
-    beats: dict[str, M.Heartbeat] = {}
-
-    def on_heartbeat(sample: zenoh.Sample) -> None:
-        try:
-            hb = M.decode(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), M.Heartbeat)
-        except M.DecodeError:
-            return
-        with lock:
-            beats[hb.service] = hb
+            return latest["clock"].header.stamp if "clock" in latest else 0.0
 
     def snapshot() -> dict[str, tuple[float, int, int]]:
         """service → (last stamp, samples taken in, messages published) from its latest heartbeat."""
         with lock:
             return {n: (hb.last_stamp, int(hb.counters.get("samples_in", 0)), sum(hb.msgs_out.values()))
-                    for n, hb in beats.items()}
+                    for n, hb in latest.items() if n != "clock"}
 
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
           f"map {args.map}, {args.algorithm}", flush=True)
     sup.start()
     session = open_session(cfg.zenoh)
     keys = K.Keys(cfg.stack.vehicle)
-    sub = session.declare_subscriber(keys.data(K.SIM_CLOCK), on_clock)
-    hb_sub = session.declare_subscriber(keys.data(K.STATUS_GROUP + "/*"), on_heartbeat)
+    sub = session.declare_subscriber(keys.data(K.SIM_CLOCK), keep_latest(M.Clock, lambda m: "clock"))
+    hb_sub = session.declare_subscriber(keys.data(K.STATUS_GROUP + "/*"), keep_latest(M.Heartbeat, lambda m: m.service))
     try:
         end = time.monotonic() + 300
         while sim_time() < args.warmup and time.monotonic() < end:

@@ -113,8 +113,10 @@ class MetricsParams:
             "max": 60.0,
         },
     )
+    # The target-based vehicle slows to a hover at each point it visits for well under 2 s: at 0.1 m/s / 2 s
+    # only the take-off hover counted, and the trajectory figure showed 1 stop for 30 visited points.
     stop_speed: float = field(
-        default=0.1,
+        default=0.15,
         metadata={
             "doc": "the vehicle is stopped while its horizontal speed is below this",
             "unit": "m/s",
@@ -123,7 +125,7 @@ class MetricsParams:
         },
     )
     stop_min_duration: float = field(
-        default=2.0,
+        default=0.5,
         metadata={"doc": "a stop lasts at least this long", "unit": "s", "min": 0.0, "max": 600.0},
     )
 
