@@ -80,7 +80,6 @@ class _Upstream:
     progress: float
     alive: bool = False
     wait_when_dead: bool = False
-    seen_alive: bool = False  # until it has come up once, it is waited for: it may still be starting
     last_change: float = field(default_factory=time.monotonic)
     baseline: dict[str, int] = field(default_factory=dict)  # its seqs when we joined (restarts)
     reports: deque = field(default_factory=deque)  # progress reports not yet applicable: (stamp, seqs, wall)
@@ -119,7 +118,7 @@ class Node:
         self._subs: dict[str, _Subscription] = {}
         self._upstreams: dict[str, _Upstream] = {}
         self._watched: set[str] = set()  # services waited for only while they are gone (see watch)
-        self._seen_alive: set[str] = set()
+        self._seen_alive: set[str] = set()  # every service that has come up once (until then it may be starting)
         self._events: list[_Event] = []
         self._arrivals = 0
         self._timers: list[tuple[float, Callable[[float], None], int]] = []
@@ -157,7 +156,7 @@ class Node:
         # A producer later in the order has nothing stamped before the start: let the node reach t = 0.
         start = -math.inf if delay == 0.0 else -delay
         alive = producer in self._alive
-        up = _Upstream(producer, delay, start, alive, wait_when_dead, seen_alive=alive)
+        up = _Upstream(producer, delay, start, alive, wait_when_dead)
         key = self.keys.progress(producer)
         # Its latest report, if it is already running (we are a restarted service): what it published
         # before that report we will never see, so it is our baseline.
@@ -316,7 +315,6 @@ class Node:
         up = self._upstreams.get(service)
         if up is not None:
             up.alive = alive
-            up.seen_alive |= alive
             up.last_change = time.monotonic()
             if not alive and not up.wait_when_dead:
                 log.warning("%s: %s is gone; going on without waiting for it", self.service, service)
@@ -325,9 +323,13 @@ class Node:
         return set(self._alive)
 
     # --- the watermark and processing ---------------------------------------------------------------
+    def _holds(self, up: _Upstream) -> bool:
+        """Whether `up` limits the watermark: alive, waited for when dead, or not yet come up (still starting)."""
+        return up.alive or up.wait_when_dead or up.name not in self._seen_alive
+
     def _gone(self) -> str:
         """A watched service that came up and is now gone ('' when none)."""
-        for name in sorted(self._watched):
+        for name in self._watched:
             if name in self._seen_alive and name not in self._alive:
                 return name
         return ""
@@ -340,7 +342,7 @@ class Node:
             return sim_time(self._handled) if math.isfinite(self._handled) else -math.inf
         w = math.inf
         for up in self._upstreams.values():
-            if up.alive or up.wait_when_dead or not up.seen_alive:
+            if self._holds(up):
                 w = min(w, up.limit())
         return w
 
@@ -351,7 +353,7 @@ class Node:
             return gone
         best, name = math.inf, ""
         for up in self._upstreams.values():
-            if (up.alive or up.wait_when_dead or not up.seen_alive) and up.limit() < best:
+            if self._holds(up) and up.limit() < best:
                 best, name = up.limit(), up.name
         return name
 
