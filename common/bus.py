@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import threading
 from collections import defaultdict
 from collections.abc import Callable
@@ -27,16 +28,36 @@ log = logging.getLogger("quadscout.bus")
 
 def zenoh_config(params: ZenohParams, *, mode: str | None = None, connect: list[str] | None = None,
                  listen: list[str] | None = None) -> zenoh.Config:
-    """A zenoh.Config for a session of `mode` ('client', 'peer' or 'router')."""
+    """A zenoh.Config for a session of `mode` ('client', 'peer' or 'router').
+
+    A peer listens on `params.listen` so the other peers link to it directly; a client listens on nothing.
+    Also sets this process's Zenoh thread pools from `params.runtime` (see `use_runtime`).
+    """
+    use_runtime(params)
+    mode = mode or params.mode
     c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode or params.mode))
+    c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("connect/endpoints", json.dumps(params.connect if connect is None else connect))
     if listen is not None:
         c.insert_json5("listen/endpoints", json.dumps(listen))
-    elif (mode or params.mode) != "router":
+    elif mode == "peer":
+        c.insert_json5("listen/endpoints", json.dumps(params.listen))
+    elif mode != "router":
         c.insert_json5("listen/endpoints", "[]")
     c.insert_json5("scouting/multicast/enabled", "false")
     return c
+
+
+def use_runtime(params: ZenohParams) -> None:
+    """Size Zenoh's thread pools for this process (the ZENOH_RUNTIME variable, unless the user set it).
+
+    Zenoh reads it when its first session opens; later calls change nothing. By default each process runs
+    five pools of worker threads, and every message crosses several of them (receive, then transmit), each
+    crossing a thread wake-up: on this 2-vCPU VM a wake-up is a VM exit. One worker thread for everything
+    made the whole stack ~20 % faster (docs/benchmarks.md).
+    """
+    if params.runtime:
+        os.environ.setdefault("ZENOH_RUNTIME", params.runtime)
 
 
 def open_session(params: ZenohParams, *, connect: list[str] | None = None) -> zenoh.Session:
@@ -123,6 +144,26 @@ class Bus:
                     on_sample(ok)
 
             self.session.get(key_expr, on_reply, timeout=2.0)
+
+    def subscribe_polled(self, key: str, capacity: int = 65536) -> Callable[[], list[tuple[bytes, str]]]:
+        """Subscribe to one key without a callback; returns `drain()`, which takes what has arrived since.
+
+        Samples wait in Zenoh's own queue: no Python thread runs and nothing is woken per sample, and a reader
+        woken by something else (lockstep progress reports) takes them all in one call. When full, the queue
+        blocks Zenoh's receive thread rather than drop a sample, so `capacity` must exceed what can arrive
+        between two drains (a node drains at least every 50 ms of wall time).
+        """
+        sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._subscribers.append(sub)
+        try_recv = sub.try_recv
+
+        def drain() -> list[tuple[bytes, str]]:
+            out = []
+            while (sample := try_recv()) is not None:
+                out.append((sample.payload.to_bytes(), str(sample.encoding)))
+            return out
+
+        return drain
 
     def decode(self, key: str, payload: bytes, encoding: str, expected: type | None = None) -> Any | None:
         """Decode a sample, or count and log (once per key) a bad one and return None."""

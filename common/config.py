@@ -43,9 +43,9 @@ class StackParams:
     required: list[str] = field(default_factory=list, metadata={"doc": "services whose repeated death stops the stack"})
     lockstep: bool = field(default=True, metadata={"doc": "sim waits for the stack (deterministic runs)"})
     lockstep_delay: float = field(
-        default=0.05, metadata={"doc": "latency of an input that flows against the service order", "unit": "s",
+        default=0.1, metadata={"doc": "latency of an input that flows against the service order", "unit": "s",
                                 "min": 0.001, "max": 1.0})
-    sync_period: float = field(default=0.025, metadata={"doc": "progress report quantum", "unit": "s",
+    sync_period: float = field(default=0.05, metadata={"doc": "progress report quantum", "unit": "s",
                                                           "min": 0.0, "max": 0.5})
     lag: dict[str, float] = field(default_factory=dict,
                                   metadata={"doc": "per-service lag the sim allows (default lockstep_delay)", "unit": "s"})
@@ -63,7 +63,15 @@ class StackParams:
 
 @dataclass
 class ZenohParams:
-    mode: str = field(default="client", metadata={"doc": "session mode of the services", "choices": ("client", "peer")})
+    mode: str = field(default="peer", metadata={
+        "doc": "session mode of the services and tools: peer (data goes straight from process to process; the "
+               "router introduces them) or client (everything through the router)", "choices": ("client", "peer")})
+    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"],
+                              metadata={"doc": "endpoints a peer listens on for the other peers (port 0: any free)"})
+    runtime: str = field(
+        default="(rx: (handover: app), tx: (handover: app), acc: (handover: app), app: (worker_threads: 1))",
+        metadata={"doc": "Zenoh's thread pools in every process (ZENOH_RUNTIME; the environment variable wins; "
+                         "empty: Zenoh's default)"})
     connect: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:7447"],
                                metadata={"doc": "endpoints the services connect to"})
     router_listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:7447"],

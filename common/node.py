@@ -116,6 +116,7 @@ class Node:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._subs: dict[str, _Subscription] = {}
+        self._polled: list[tuple[_Subscription, Callable[[], list[tuple[bytes, str]]]]] = []
         self._upstreams: dict[str, _Upstream] = {}
         self._watched: set[str] = set()  # services waited for only while they are gone (see watch)
         self._seen_alive: set[str] = set()  # every service that has come up once (until then it may be starting)
@@ -206,7 +207,12 @@ class Node:
             up = self._upstreams.get(producer)
             if up is not None:
                 sub.last_seq = up.baseline.get(topic, 0)
-        self.bus.subscribe_raw(key, self._on_raw, latched=latched)
+        if producer in self._upstreams and not latched:
+            # In lockstep a tracked producer's message waits for that producer's progress report, and the
+            # report wakes the loop: the message itself needs no callback and no wake-up (docs/architecture.md).
+            self._polled.append((sub, self.bus.subscribe_polled(key)))
+        else:
+            self.bus.subscribe_raw(key, self._on_raw, latched=latched)
 
     def timer(self, period: float, handler: Callable[[float], None]) -> None:
         """Call `handler(stamp)` at every multiple of `period` seconds of sim time."""
@@ -236,42 +242,51 @@ class Node:
 
     def pump(self) -> int:
         """Decode what arrived and queue it; returns the number of samples taken in."""
-        n = 0
         inbox = self._inbox
-        while inbox:
-            key, payload, encoding = inbox.popleft()
-            n += 1
+        # What the callbacks delivered first, then the polled queues: a progress report taken here was
+        # received after every message it announces, which is by now in its polled queue.
+        delivered = [inbox.popleft() for _ in range(len(inbox))]
+        n = len(delivered)
+        for sub, drain in self._polled:
+            for payload, encoding in drain():
+                n += 1
+                self._take(sub, payload, encoding)
+        for key, payload, encoding in delivered:
             if key == "@live":
                 self._set_alive(payload, encoding)
                 continue
             sub = self._subs.get(key)
             if sub is None:
                 self._on_progress_or_clock(key, payload, encoding)
-                continue
-            msg = self.bus.decode(key, payload, encoding, sub.cls)
-            if msg is None:
-                continue
-            self.bus.msgs_in[sub.topic] += 1
-            if msg.header.seq > sub.last_seq:
-                sub.last_seq = msg.header.seq
-            stamp = msg.header.stamp
-            if stamp > self._latest_stamp:
-                self._latest_stamp = stamp
-            up = self._upstreams.get(sub.producer) if sub.producer else None
-            release = sim_time(stamp + (up.delay if up else 0.0)) if self.lockstep else -math.inf
-            if self.lockstep and release <= self._handled:
-                self.counters["late_messages"] += 1
-                self._log_once(("late", sub.topic), "%s: %s stamped %.3f arrived after this node passed t=%.3f "
-                               "(%s at %.3f): the run is no longer reproducible", self.service, sub.topic, stamp,
-                               self._handled, sub.producer, up.progress if up else math.nan)
-            self._arrivals += 1
-            if sub.latest_only:
-                sub.pending = self._arrivals
-            order = sub.index if self.lockstep else 0  # free-running: arrival order across topics
-            heapq.heappush(self._events, _Event(release, DATA, order, self._arrivals, (sub, msg)))
+            else:
+                self._take(sub, payload, encoding)
         self.counters["samples_in"] += n
         self._apply_reports()
         return n
+
+    def _take(self, sub: _Subscription, payload: bytes, encoding: str) -> None:
+        """Decode one data sample and queue it at its release stamp."""
+        msg = self.bus.decode(sub.key, payload, encoding, sub.cls)
+        if msg is None:
+            return
+        self.bus.msgs_in[sub.topic] += 1
+        if msg.header.seq > sub.last_seq:
+            sub.last_seq = msg.header.seq
+        stamp = msg.header.stamp
+        if stamp > self._latest_stamp:
+            self._latest_stamp = stamp
+        up = self._upstreams.get(sub.producer) if sub.producer else None
+        release = sim_time(stamp + (up.delay if up else 0.0)) if self.lockstep else -math.inf
+        if self.lockstep and release <= self._handled:
+            self.counters["late_messages"] += 1
+            self._log_once(("late", sub.topic), "%s: %s stamped %.3f arrived after this node passed t=%.3f "
+                           "(%s at %.3f): the run is no longer reproducible", self.service, sub.topic, stamp,
+                           self._handled, sub.producer, up.progress if up else math.nan)
+        self._arrivals += 1
+        if sub.latest_only:
+            sub.pending = self._arrivals
+        order = sub.index if self.lockstep else 0  # free-running: arrival order across topics
+        heapq.heappush(self._events, _Event(release, DATA, order, self._arrivals, (sub, msg)))
 
     def _apply_reports(self) -> None:
         """Advance each producer's progress through the reports whose announced messages have all arrived."""
@@ -572,10 +587,18 @@ def run_service(service: str, setup: Callable[[Node], Any], argv: list[str] | No
             log.error("%s: cannot start: %s", service, e)
             return 2
         node.start()
+        prof = None
+        if os.environ.get("QUADSCOUT_PROFILE"):  # a cProfile of the service's loop, for docs/benchmarks.md
+            import cProfile
+            prof = cProfile.Profile()
+            prof.enable()
         if loop is None:
             node.run()
         else:
             loop(node, state)
+        if prof is not None:
+            prof.disable()
+            prof.dump_stats(f"{os.environ['QUADSCOUT_PROFILE']}_{service}.prof")
         finish = getattr(state, "on_shutdown", None)
         if finish is not None:
             finish()
