@@ -1,10 +1,14 @@
 """Stack speed: the real-time factor of the full multi-process stack at rtf = max, and where the CPU goes.
 
-    python benchmarks/stack.py [--map map1] [--sim-seconds 60] [--warmup 10] [--set k=v ...]
+    python benchmarks/stack.py [--map map1] [--sim-seconds 60] [--warmup 10] [--hops] [--set k=v ...]
 
 Starts the default stack (every service its own process, every 40 Hz scan matched) through the supervisor
 on a free port, lets the mission fly, and over a fixed stretch of sim time measures sim seconds per wall second
 and each process's CPU time (utime + stime from /proc), per wall second and per sim second.
+
+--hops also takes every progress report and says how long after the sim's report of a stamp each service
+reported the same stamp (wall ms, as this process receives them): the latency of each stage of the
+lockstep pipeline. Taking ~160 reports per wall second itself slows the stack by ~10 %.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import socket
 import sys
 import threading
 import time
+from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -43,6 +48,22 @@ def cpu_seconds(pid: int) -> float:
         return float("nan")
 
 
+def print_hops(reported: dict[float, dict[str, float]], s0: float, s1: float, services: list[str],
+               delay: float) -> None:
+    """Per service: wall ms from the sim's report of a stamp to the service's report of it (median, p90)."""
+    def pct(v: list[float], q: float) -> float:
+        return sorted(v)[int(q * (len(v) - 1))] if v else float("nan")
+
+    stamps = [t for t in sorted(reported) if s0 <= t <= s1 and "sim" in reported[t]]
+    print(f"{'stage':<12} {'ms after the sim (median)':>26} {'p90':>8}")
+    for name in services:
+        lag = [(reported[t][name] - reported[t]["sim"]) * 1e3 for t in stamps if name in reported[t]]
+        print(f"{name:<12} {pct(lag, 0.5):26.2f} {pct(lag, 0.9):8.2f}")
+    back = [(reported[round(t + delay, 6)]["sim"] - reported[t]["flight"]) * 1e3 for t in stamps
+            if "flight" in reported[t] and "sim" in reported.get(round(t + delay, 6), {})]
+    print(f"{'flight → sim':<12} {pct(back, 0.5):26.2f} {pct(back, 0.9):8.2f}  (flight's t to the sim's t + delay)")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--map", default="map1")
@@ -50,6 +71,7 @@ def main() -> int:
     ap.add_argument("--sim-seconds", type=float, default=60.0,
                     help="sim seconds measured (a fixed stretch of the mission, so runs compare)")
     ap.add_argument("--warmup", type=float, default=10.0, help="sim seconds before measuring")
+    ap.add_argument("--hops", action="store_true", help="latency of each service's progress behind the sim's")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     args = ap.parse_args()
     with socket.socket() as s:
@@ -90,6 +112,18 @@ def main() -> int:
     keys = K.Keys(cfg.stack.vehicle)
     sub = session.declare_subscriber(keys.data(K.SIM_CLOCK), keep_latest(M.Clock, lambda m: "clock"))
     hb_sub = session.declare_subscriber(keys.data(K.STATUS_GROUP + "/*"), keep_latest(M.Heartbeat, lambda m: m.service))
+    reported: dict[float, dict[str, float]] = defaultdict(dict)  # stamp → service → wall time its report came
+
+    def on_progress(sample: zenoh.Sample) -> None:
+        now = time.monotonic()
+        try:
+            msg = M.decode(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), M.Progress)
+        except M.DecodeError:
+            return
+        with lock:
+            reported[round(msg.header.stamp, 6)].setdefault(msg.service, now)
+
+    hops_sub = session.declare_subscriber(keys.prefix + K.SYNC_GROUP + "/*", on_progress) if args.hops else None
     try:
         end = time.monotonic() + 300
         while sim_time() < args.warmup and time.monotonic() < end:
@@ -112,6 +146,8 @@ def main() -> int:
         time.sleep(1.1)
         hb1 = snapshot()
     finally:
+        if hops_sub is not None:
+            hops_sub.undeclare()
         hb_sub.undeclare()
         sub.undeclare()
         session.close()
@@ -133,6 +169,8 @@ def main() -> int:
     print(f"{'router+tool':<12} {router / wall:9.2f} {router / max(simt, 1e-9):16.3f}")
     total = sum(rows.values()) + router
     print(f"{'total':<12} {total / wall:9.2f} {total / max(simt, 1e-9):16.3f}")
+    if args.hops:
+        print_hops(reported, s0, s1, [n for n in cfg.stack.services if n != "sim"], cfg.stack.lockstep_delay)
     print(json.dumps({"map": args.map, "rtf": rtf, "cpu_per_sim_s": {n: v / max(simt, 1e-9) for n, v in rows.items()}}))
     return 0
 

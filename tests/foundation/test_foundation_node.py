@@ -159,3 +159,33 @@ def test_a_watched_service_holds_the_watermark_only_while_it_is_gone(stack) -> N
     finally:
         sim.close()
         flight.close()
+
+
+def test_data_that_comes_after_its_progress_report_is_taken_at_once(stack) -> None:
+    """A tracked producer's data is polled, not called back: when its report came first, the node looks again
+    within milliseconds instead of sleeping until the next report (which, at the end of a run, never comes)."""
+    node = Node("flight", stack)
+    handled: list[float] = []
+    node.subscribe(K.SIM_TRUTH, lambda m: handled.append(time.monotonic()))
+    node.start()
+    pub = zenoh.open(zenoh_config(stack.zenoh))
+    try:
+        time.sleep(0.3)
+        report, enc = M.encode(M.Progress(M.Header(0.1), "sim", {K.SIM_TRUTH: 1}))
+        pub.put(node.keys.progress("sim"), report, encoding=zenoh.Encoding(enc))
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            node.spin_once(1.0)
+        assert handled == []  # announced, not yet arrived
+        truth, enc = M.encode(M.Truth(M.Header(0.1, 1), np.array([1.0, 0.0, 0.0])))
+        sent = time.monotonic()
+        pub.put(node.keys.data(K.SIM_TRUTH), truth, encoding=zenoh.Encoding(enc))
+        end = time.monotonic() + 3.0
+        while not handled and time.monotonic() < end:
+            node.spin_once(1.0)
+        assert handled, "the truth message was never handled"
+        assert handled[0] - sent < 0.25  # not the 1 s the loop would sleep without a wake-up
+        assert node.watermark() == 0.1
+    finally:
+        pub.close()
+        node.close()
