@@ -1,6 +1,7 @@
 # One container per service plus the router, all from the one image of the Dockerfile.
 # The services reach the router by name; the order and commands match configs/default.toml
-# (tests/foundation/test_foundation_compose.py checks that).
+# (tests/foundation/test_foundation_compose.py checks that). Each container is its own host, so the services
+# are clients of the router here, not the peers of the one-machine default (docs/architecture.md).
 x-service: &service
   image: quadscout:latest
   build: .
@@ -13,33 +14,33 @@ services:
     ports: ["7447:7447"]
   sim:
     <<: *service
-    command: ["python", "-m", "services.sim", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']"]
+    command: ["python", "-m", "services.sim", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   sensors:
     <<: *service
-    command: ["python", "-m", "services.sensors", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']"]
+    command: ["python", "-m", "services.sensors", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   estimator:
     <<: *service
-    command: ["python", "-m", "services.estimator", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']"]
+    command: ["python", "-m", "services.estimator", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   flight:
     <<: *service
-    command: ["python", "-m", "services.flight", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']"]
+    command: ["python", "-m", "services.flight", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   mapper:
     <<: *service
-    command: ["python", "-m", "services.mapper", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']"]
+    command: ["python", "-m", "services.mapper", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   metrics:
     <<: *service
-    command: ["python", "-m", "services.metrics", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']"]
+    command: ["python", "-m", "services.metrics", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   navigation:
     <<: *service
-    command: ["python", "-m", "services.navigation", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']"]
+    command: ["python", "-m", "services.navigation", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   mission:
     <<: *service
-    command: ["python", "-m", "services.mission", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']"]
+    command: ["python", "-m", "services.mission", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]

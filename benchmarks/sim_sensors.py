@@ -66,7 +66,7 @@ def main() -> int:
             return state["t"]
 
     sup.start()
-    session = open_session(cfg.zenoh)
+    session = open_session(cfg.zenoh, tool=True)
     sub = session.declare_subscriber(k.data(K.SIM_CLOCK), on_clock)
 
     def put(topic: str, msg) -> None:

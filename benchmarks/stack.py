@@ -108,7 +108,7 @@ def main() -> int:
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
           f"map {args.map}, {args.algorithm}", flush=True)
     sup.start()
-    session = open_session(cfg.zenoh)
+    session = open_session(cfg.zenoh, tool=True)
     keys = K.Keys(cfg.stack.vehicle)
     sub = session.declare_subscriber(keys.data(K.SIM_CLOCK), keep_latest(M.Clock, lambda m: "clock"))
     hb_sub = session.declare_subscriber(keys.data(K.STATUS_GROUP + "/*"), keep_latest(M.Heartbeat, lambda m: m.service))

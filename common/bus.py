@@ -60,10 +60,14 @@ def use_runtime(params: ZenohParams) -> None:
         os.environ.setdefault("ZENOH_RUNTIME", params.runtime)
 
 
-def open_session(params: ZenohParams, *, connect: list[str] | None = None) -> zenoh.Session:
-    """Open a service or tool session (client of the router unless the config says otherwise)."""
+def open_session(params: ZenohParams, *, connect: list[str] | None = None, tool: bool = False) -> zenoh.Session:
+    """Open a service session (`params.mode`), or with `tool` a tool's: always a client of the router.
+
+    A tool (echo, view, record, a benchmark's observer) may connect from another machine, where the peers
+    could not reach a peer listening on 127.0.0.1; through the router it sees the same keys.
+    """
     try:
-        return zenoh.open(zenoh_config(params, connect=connect))
+        return zenoh.open(zenoh_config(params, mode="client" if tool else None, connect=connect))
     except zenoh.ZError as e:
         endpoints = ", ".join(connect or params.connect)
         raise ConnectionError(f"cannot open a Zenoh session to {endpoints}: {e}") from None

@@ -35,7 +35,7 @@ def add_connection_args(p: argparse.ArgumentParser) -> None:
 def _session(args: argparse.Namespace) -> tuple[zenoh.Session, Config, K.Keys]:
     cfg = load_config(args.config, check_services=False)
     vehicle = args.vehicle or cfg.stack.vehicle
-    return open_session(cfg.zenoh, connect=args.connect), cfg, K.Keys(vehicle)
+    return open_session(cfg.zenoh, connect=args.connect, tool=True), cfg, K.Keys(vehicle)
 
 
 def resolve_key(k: K.Keys, expr: str) -> str:

@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"quadscout explore: {cfg.stack.map}, {algorithm}, start {cfg.stack.start}, seed {cfg.stack.seed}, "
               f"rtf {cfg.stack.rtf} → {out}", flush=True)
         sup.start()
-        session = open_session(cfg.zenoh)
+        session = open_session(cfg.zenoh, tool=True)
         k = K.Keys(cfg.stack.vehicle)
         subs = [session.declare_subscriber(k.data(t), progress.on_sample)
                 for t in (K.SIM_CLOCK, K.MISSION_STATUS, K.METRICS_SUMMARY)]

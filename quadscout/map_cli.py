@@ -66,7 +66,7 @@ def cmd_save(args: argparse.Namespace) -> int:
     keys = K.Keys(args.vehicle or cfg.stack.vehicle)
     key = keys.data(K.MAP_GRID)
     try:
-        session = open_session(cfg.zenoh, connect=args.connect)
+        session = open_session(cfg.zenoh, connect=args.connect, tool=True)
     except ConnectionError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = load_config(args.config, check_services=False)
         keys = K.Keys(args.vehicle or cfg.stack.vehicle)
         exprs = [resolve_key(keys, e) for e in args.keys] or [keys.all_data()]
-        session = open_session(cfg.zenoh, connect=args.connect)
+        session = open_session(cfg.zenoh, connect=args.connect, tool=True)
     except (ConfigError, ConnectionError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

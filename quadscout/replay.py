@@ -125,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = load_config(args.config, check_services=False)
         keys = K.Keys(args.vehicle or cfg.stack.vehicle)
         only = [resolve_key(keys, e) for e in args.only] if args.only else None
-        session = open_session(cfg.zenoh, connect=args.connect)
+        session = open_session(cfg.zenoh, connect=args.connect, tool=True)
     except (ConfigError, ConnectionError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

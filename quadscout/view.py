@@ -205,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = load_config(args.config, check_services=False)
         keys = K.Keys(args.vehicle or cfg.stack.vehicle)
-        session = open_session(cfg.zenoh, connect=args.connect)
+        session = open_session(cfg.zenoh, connect=args.connect, tool=True)
     except (ConfigError, ConnectionError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -55,7 +55,7 @@ class Bus:
     def __init__(self, port: int) -> None:
         cfg = load_config(CONFIG, endpoint_overrides(port), check_services=False)
         self.keys = K.Keys(cfg.stack.vehicle)
-        self.session = zenoh.open(zenoh_config(cfg.zenoh))
+        self.session = zenoh.open(zenoh_config(cfg.zenoh, mode="client"))
         self.got: dict[str, list] = defaultdict(list)
         self.lock = threading.Lock()
         self.seq = 0

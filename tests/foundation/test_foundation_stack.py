@@ -123,7 +123,9 @@ def test_killing_the_supervisor_kills_the_children(port) -> None:
 
 def test_garbage_on_a_services_key_is_counted_and_survived(demo) -> None:
     cfg = load_config("configs/demo.toml", endpoint_overrides(demo.port))
-    session = zenoh.open(zenoh_config(cfg.zenoh))
+    # a client, as the tools are: its puts go through the router, which knows the subscriber at once (a new
+    # peer would first have to learn of it)
+    session = zenoh.open(zenoh_config(cfg.zenoh, mode="client"))
     key = "quadscout/uav1/sensor/sonar"
     for payload, enc in [(b"\x00\xffnot msgpack", M.Range.ENCODING),
                          (msgpack.packb({"range": "far"}), M.Range.ENCODING),

@@ -103,7 +103,7 @@ class Listener:
 
     def __init__(self, cfg) -> None:
         self.keys = K.Keys(cfg.stack.vehicle)
-        self.session = zenoh.open(zenoh_config(cfg.zenoh))
+        self.session = zenoh.open(zenoh_config(cfg.zenoh, mode="client"))
         self.poses: list[M.SlamPose] = []
         self.grids: list[M.OccupancyGrid] = []
         self.beats: list[M.Heartbeat] = []
@@ -269,7 +269,7 @@ def known_fraction(ref: M.OccupancyGrid, other: M.OccupancyGrid) -> float:
 def get_latched_grid(cfg, timeout: float = 5.0) -> M.OccupancyGrid | None:
     """A late joiner: a fresh session asks for map/grid once."""
     keys = K.Keys(cfg.stack.vehicle)
-    with zenoh.open(zenoh_config(cfg.zenoh)) as s:
+    with zenoh.open(zenoh_config(cfg.zenoh, mode="client")) as s:
         for reply in s.get(keys.data(K.MAP_GRID), timeout=timeout):
             if reply.ok is not None:
                 return M.decode(str(reply.ok.key_expr), reply.ok.payload.to_bytes(), str(reply.ok.encoding),

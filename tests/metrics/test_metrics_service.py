@@ -74,7 +74,7 @@ def truth_map(world, unknown_from_x: float | None = None) -> M.OccupancyGrid:
 
 class Summaries:
     def __init__(self, cfg) -> None:
-        self.session = zenoh.open(zenoh_config(cfg.zenoh))
+        self.session = zenoh.open(zenoh_config(cfg.zenoh, mode="client"))
         self.got: list[M.MetricsReport] = []
         self.lock = threading.Lock()
         key = K.Keys(cfg.stack.vehicle).data(K.METRICS_SUMMARY)

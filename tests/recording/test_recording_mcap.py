@@ -45,7 +45,7 @@ def open_router(port: int) -> zenoh.Session:
 
 def client(port: int) -> zenoh.Session:
     cfg = load_config("configs/demo.toml", endpoint_overrides(port), check_services=False)
-    return zenoh.open(zenoh_config(cfg.zenoh))
+    return zenoh.open(zenoh_config(cfg.zenoh, mode="client"))
 
 
 class Collector:

@@ -61,7 +61,7 @@ class Listener:
 
     def __init__(self, cfg) -> None:
         self.keys = K.Keys(cfg.stack.vehicle)
-        self.session = zenoh.open(zenoh_config(cfg.zenoh))
+        self.session = zenoh.open(zenoh_config(cfg.zenoh, mode="client"))
         self.msgs: dict[str, list] = defaultdict(list)
         self.beats: list[M.Heartbeat] = []
         self.lock = threading.Lock()

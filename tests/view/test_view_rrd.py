@@ -83,7 +83,7 @@ def test_view_saves_an_rrd_headless(tmp_path):
     router = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=[], listen=cfg.zenoh.router_listen))
     out = tmp_path / "view.rrd"
     try:
-        sess = zenoh.open(zenoh_config(cfg.zenoh))
+        sess = zenoh.open(zenoh_config(cfg.zenoh, mode="client"))
         k = K.Keys(cfg.stack.vehicle)
         proc = subprocess.Popen(quadscout_cmd("view", "--save", str(out), "--duration", "6", "--connect",
                                               f"tcp/127.0.0.1:{port}"), cwd=REPO, stdout=subprocess.DEVNULL,
