@@ -85,11 +85,16 @@ def main() -> int:
     latest: dict[str, Any] = {}  # "clock" → the newest Clock; a service's name → its newest Heartbeat
     lock = threading.Lock()
 
+    def decoded(sample: zenoh.Sample, cls: type) -> Any | None:
+        try:
+            return M.decode(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), cls)
+        except M.DecodeError:
+            return None
+
     def keep_latest(cls: type, name_of: Callable[[Any], str]) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
-            try:
-                msg = M.decode(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), cls)
-            except M.DecodeError:
+            msg = decoded(sample, cls)
+            if msg is None:
                 return
             with lock:
                 latest[name_of(msg)] = msg
@@ -116,9 +121,8 @@ def main() -> int:
 
     def on_progress(sample: zenoh.Sample) -> None:
         now = time.monotonic()
-        try:
-            msg = M.decode(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), M.Progress)
-        except M.DecodeError:
+        msg = decoded(sample, M.Progress)
+        if msg is None:
             return
         with lock:
             reported[round(msg.header.stamp, 6)].setdefault(msg.service, now)

@@ -64,7 +64,7 @@ class StackParams:
 @dataclass
 class ZenohParams:
     mode: str = field(default="peer", metadata={
-        "doc": "session mode of the services and tools: peer (data goes straight from process to process; the "
+        "doc": "session mode of the services (tools are always clients): peer (data goes straight from process to process; the "
                "router introduces them) or client (everything through the router)", "choices": ("client", "peer")})
     listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"],
                               metadata={"doc": "endpoints a peer listens on for the other peers (port 0: any free)"})

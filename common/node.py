@@ -117,7 +117,6 @@ class Node:
         self._stop = threading.Event()
         self._subs: dict[str, _Subscription] = {}
         self._polled: list[tuple[_Subscription, Callable[[], list[tuple[bytes, str]]]]] = []  # see subscribe
-        self._awaiting_data = False  # a progress report waits for a message it announced
         self._upstreams: dict[str, _Upstream] = {}
         self._watched: set[str] = set()  # services waited for only while they are gone (see watch)
         self._seen_alive: set[str] = set()  # every service that has come up once (until then it may be starting)
@@ -292,7 +291,6 @@ class Node:
     def _apply_reports(self) -> None:
         """Advance each producer's progress through the reports whose announced messages have all arrived."""
         now = time.monotonic()
-        self._awaiting_data = False
         for up in self._upstreams.values():
             while up.reports:
                 stamp, seqs, arrived = up.reports[0]
@@ -300,7 +298,6 @@ class Node:
                            if s.producer == up.name and s.last_seq < int(seqs.get(s.topic, 0))]
                 if missing:
                     if now - arrived < self.progress_wait:
-                        self._awaiting_data = True
                         break
                     # a message it announced never decoded (or we joined late): go on, and say so
                     self.counters["progress_forced"] += 1
@@ -450,7 +447,8 @@ class Node:
 
     def wait(self, timeout: float) -> None:
         """Sleep until something arrives or `timeout` wall seconds pass."""
-        if self._awaiting_data:  # a report came before its data, and polled data wakes nobody: look again soon
+        # a report left waiting (see _apply_reports) came before its data, and polled data wakes nobody: look again soon
+        if any(up.reports for up in self._upstreams.values()):
             timeout = min(timeout, 0.002)
         if not self._inbox:
             self._wake.wait(timeout)
