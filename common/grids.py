@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 UNKNOWN = -1
@@ -68,3 +69,35 @@ def occupancy_to_classes(data: np.ndarray, occupied_threshold: int = 65, free_th
     occupied = (data >= occupied_threshold) & ~unknown
     free = (data <= free_threshold) & ~unknown
     return free, occupied, unknown
+
+
+@numba.njit(cache=True, nogil=True)
+def count_classes(occupancy, tix, tiy, target_w, target_h, occupied_threshold, free_threshold):
+    """(total, free, occupied) counts of int8 occupancy cells per cell of a target grid, each flat (row-major,
+    target_h x target_w), classes as in occupancy_to_classes. tix[j] / tiy[i]: the target column / row of
+    column j / row i of `occupancy` (out of range: not counted). One pass in numba, where bincounts or
+    block sums over the map took a third of the metrics service's CPU on map2 (the map comes at 2 Hz)."""
+    n_total = np.zeros(target_w * target_h, np.int32)
+    n_free = np.zeros(target_w * target_h, np.int32)
+    n_occ = np.zeros(target_w * target_h, np.int32)
+    for i in range(occupancy.shape[0]):
+        ty = tiy[i]
+        if ty < 0 or ty >= target_h:
+            continue
+        row = ty * target_w
+        for j in range(occupancy.shape[1]):
+            tx = tix[j]
+            if tx < 0 or tx >= target_w:
+                continue
+            k = row + tx
+            v = occupancy[i, j]
+            n_total[k] += 1
+            n_occ[k] += v >= occupied_threshold
+            n_free[k] += (v >= 0) & (v <= free_threshold)  # −1 is unknown
+    return n_total, n_free, n_occ
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) count_classes before a service says it is alive."""
+    one = np.zeros(1, np.int64)
+    count_classes(np.zeros((1, 1), np.int8), one, one, 1, 1, 65, 25)

@@ -42,6 +42,14 @@ class ArraySpec:
     finite: bool = True
     compress: bool = False
 
+    def __post_init__(self) -> None:
+        # what the decoder's usual case needs, worked out once: the numpy dtype (a string is parsed on every
+        # np.frombuffer), the element count of a fixed shape (None if an axis is free), whether to check finiteness
+        object.__setattr__(self, "np_dtype", np.dtype(self.dtype))
+        fixed = None not in self.shape
+        object.__setattr__(self, "size", math.prod(self.shape) if fixed else None)
+        object.__setattr__(self, "check_finite", self.finite and np.dtype(self.dtype).kind == "f")
+
 
 def array(dtype: str, shape: tuple[int | None, ...], *, finite: bool = True, compress: bool = False) -> Any:
     """A numpy-array field of fixed dtype and shape (None = any size on that axis)."""
@@ -161,22 +169,25 @@ def parse_encoding(encoding: str | None) -> tuple[str, int] | None:
         return None
 
 
+SMALL_ARRAY = 16  # elements: up to here a Python loop checks finiteness faster than a numpy reduction (~2 µs)
+
+
 def _decode_array(raw: Any, spec: ArraySpec, err) -> np.ndarray:
-    # the usual case skips the map checks (~2 us less per array): exactly {dtype, shape, data} with the
-    # declared dtype and shape and uncompressed bytes. Anything else is checked field by field, which says
-    # what is wrong. Both end in the same size and finiteness checks.
+    # the usual case skips the map checks: exactly {dtype, shape, data} with the declared dtype and shape and
+    # uncompressed bytes. Anything else is checked field by field, which says what is wrong. Both end in the
+    # same size and finiteness checks. `err(reason)` makes the DecodeError (only called on failure).
     usual = (type(raw) is dict and len(raw) == 3 and raw.get("dtype") == spec.dtype
              and type(shape := raw.get("shape")) is list and type(data := raw.get("data")) is bytes
              and tuple(shape) == spec.shape)
     if not usual:
         data, shape = _checked_array_map(raw, spec, err)
-    a = np.frombuffer(data, dtype=spec.dtype)
-    if a.size != math.prod(shape):
+    a = np.frombuffer(data, dtype=spec.np_dtype)  # flat
+    if a.size != (spec.size if usual else math.prod(shape)):
         raise err(f"{a.size} elements for shape {tuple(shape)} (truncated?)")
-    a = a.reshape(shape)
-    if spec.finite and a.dtype.kind == "f" and not np.isfinite(a).all():
+    if spec.check_finite and not (all(map(math.isfinite, a.tolist())) if a.size <= SMALL_ARRAY
+                                  else np.isfinite(a).all()):
         raise err("contains NaN or inf")
-    return a
+    return a.reshape(shape) if len(shape) != 1 else a
 
 
 def _checked_array_map(raw: Any, spec: ArraySpec, err) -> tuple[bytes, list[int]]:

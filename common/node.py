@@ -35,7 +35,7 @@ import time
 from collections import defaultdict, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from common import keys as K
 from common import messages as M
@@ -89,13 +89,16 @@ class _Upstream:
         return sim_time(self.progress + self.delay)
 
 
-@dataclass(order=True)
-class _Event:
+class _Event(NamedTuple):
+    """A queued message or timer tick. Ordered as a tuple, by (release, kind, index, arrival): no two events
+    tie on those (arrival counts messages; a timer has one tick queued), so the payload is never compared.
+    A tuple, not an order=True dataclass: the heap compares events ~10 times each, 3x faster as tuples."""
+
     release: float
     kind: int
     index: int
     arrival: int
-    payload: Any = field(compare=False, default=None)
+    payload: Any = None
 
 
 class Node:

@@ -1,10 +1,10 @@
 """The estimator service: sensor/imu, sensor/uwb, sensor/sonar, sensor/uwb_anchors and slam/pose in;
-state/pose (at IMU rate) and state/uwb_fix out (docs/estimator.md, "Service").
+state/pose (at `pose_rate`, 50 Hz) and state/uwb_fix out (docs/estimator.md, "Service").
 
 A thin wrapper of `services.estimator.ekf.Estimator`: every message goes to the matching `on_*` method in
 stamp order (the runtime's lockstep guarantees it; slam/pose is a feedback edge, handled at its stamp +
-`stack.lockstep_delay`, which the filter's latency compensation absorbs). After each accepted IMU sample the
-state is published; after each UWB epoch a new trilateration fix, if any, is published for debugging.
+`stack.lockstep_delay`, which the filter's latency compensation absorbs). The filter predicts with every
+accepted IMU sample; the state is published with the first one at or after each multiple of 1/pose_rate s; after each UWB epoch a new trilateration fix, if any, is published for debugging.
 The filter's counters (rejections by kind) are copied into the heartbeat's counters.
 """
 
@@ -38,6 +38,7 @@ class EstimatorService:
         self._fix_stamp: float | None = None
         self._initialized_logged = False
         self._state_names = list(STATE_NAMES)
+        self._pose_slot = -math.inf  # the last 1/pose_rate slot a state/pose was published in
         for name in (*COUNTER_NAMES, *SERVICE_COUNTERS):
             node.counters[name] = 0
         t0 = time.perf_counter()
@@ -67,13 +68,25 @@ class EstimatorService:
         if not ok:
             return
         s = core.state()
-        if s is None:
+        if s is None or not self._pose_due(s.stamp):
             return
         node = self.node
         node.publish(K.STATE_POSE, M.PoseEstimate(
             node.header("world", stamp=s.stamp), s.position, s.velocity, float(s.roll), float(s.pitch),
             float(s.yaw), s.covariance, self._state_names))
         node.counters["pose_published"] += 1
+
+    def _pose_due(self, stamp: float) -> bool:
+        """Whether a state/pose stamped `stamp` (s) starts a new 1/pose_rate slot (then it is taken)."""
+        rate = self.params.pose_rate
+        if rate <= 0:
+            return True
+        # 1e-6 of a slot absorbs the float error of stamps like 0.04 = 0.039999999999999994
+        slot = math.floor(stamp * rate + 1e-6)
+        if slot <= self._pose_slot:
+            return False
+        self._pose_slot = slot
+        return True
 
     def on_uwb(self, msg: M.UwbRanges) -> None:
         core = self.core

@@ -134,3 +134,10 @@ class EstimatorParams:
     uwb_reset_after: int = field(default=20, metadata={"doc": "after this many consecutive UWB epochs with "
                                  "everything gated, the position is re-initialised from a good fix",
                                  "unit": "", "min": 1, "max": 1000})
+    # --- output ----------------------------------------------------------------------------------------
+    pose_rate: float = field(default=50.0, metadata={"doc": "state/pose rate: the first accepted IMU sample at "
+                             "or after each multiple of 1/pose_rate s is published (the filter still predicts "
+                             "with every sample). 50 Hz is flight's control rate, so flight sees the same pose "
+                             "at each tick as at 200 Hz; every state/pose costs each of its four readers a "
+                             "receive and a decode (docs/benchmarks.md). 0 = every IMU sample",
+                             "unit": "Hz", "min": 0.0, "max": 10000.0})

@@ -28,8 +28,9 @@ import numpy as np
 
 from common import keys as K
 from common import messages as M
+from common.geometry import wrap_angle
 from common.node import Node, run_service
-from services.mapper.mapper import Mapper
+from services.mapper.mapper import Mapper, extrapolate_pose
 from services.mapper.params import MapperParams
 from services.mapper.persistence import load_state, read_meta, save_map_server, save_state
 
@@ -79,6 +80,7 @@ class MapperService:
         self.pending: Mapper | None = None  # a snapshot loaded at start, adopted or dropped at the first scan
         self.pose_stamps: deque[float] = deque()
         self.poses: deque[tuple[float, float, float, float, float, float]] = deque()
+        self.velocities: deque[tuple[float, float, float]] = deque()  # of each pose, m/s world
         self.first_pose_stamp: float | None = None
         self.pose_sigma = math.nan  # x/y std of the newest state/pose (NaN: it carries no covariance)
         self.times: deque[float] = deque(maxlen=TIMING_WINDOW)
@@ -176,23 +178,37 @@ class MapperService:
         if nx in names and ny in names and msg.covariance.shape == (len(names), len(names)):
             ix, iy = names.index(nx), names.index(ny)
             self.pose_sigma = math.sqrt(max(float(msg.covariance[ix, ix]), float(msg.covariance[iy, iy]), 0.0))
+        v = msg.velocity
+        vel = (float(v[0]), float(v[1]), float(v[2]))
         if self.pose_stamps and t < self.pose_stamps[-1]:  # out of order (free-running) or a new run
             i = bisect.bisect_right(self.pose_stamps, t)
             self.pose_stamps.insert(i, t)
             self.poses.insert(i, vals)
+            self.velocities.insert(i, vel)
         else:
             self.pose_stamps.append(t)
             self.poses.append(vals)
+            self.velocities.append(vel)
         while self.pose_stamps and self.pose_stamps[0] < self.pose_stamps[-1] - POSE_HISTORY:
             self.pose_stamps.popleft()
             self.poses.popleft()
+            self.velocities.popleft()
 
     def prior_at(self, stamp: float) -> tuple[float, tuple[float, ...]] | None:
-        """(stamp, (x, y, z, roll, pitch, yaw)) of the newest state/pose at or before `stamp`; None if none."""
+        """(stamp of the pose, (x, y, z, roll, pitch, yaw)) of the newest state/pose at or before `stamp` (s),
+        carried forward to `stamp` with its velocity and the yaw rate since the pose before it (at most
+        max_prior_age); None if there is none."""
         i = bisect.bisect_right(self.pose_stamps, stamp + 1e-9)
         if i == 0:
             return None
-        return self.pose_stamps[i - 1], self.poses[i - 1]
+        t, pose = self.pose_stamps[i - 1], self.poses[i - 1]
+        dt = min(stamp - t, self.params.max_prior_age)
+        if dt <= 1e-9:
+            return t, pose
+        yaw_rate = 0.0
+        if i >= 2 and 0.0 < t - self.pose_stamps[i - 2] <= self.params.max_prior_age:
+            yaw_rate = float(wrap_angle(pose[5] - self.poses[i - 2][5])) / (t - self.pose_stamps[i - 2])
+        return t, extrapolate_pose(pose, self.velocities[i - 1], yaw_rate, dt)
 
     def _estimator_ready(self, stamp: float) -> bool:
         """The map's frame is the prior at its first scan: wait until the estimator has converged (its x/y std

@@ -22,6 +22,16 @@ from services.mapper.scan import project_scan, validate_scan
 UNMATCHED_COV = np.diag([1e2, 1e2, 1e1])
 
 
+def extrapolate_pose(pose: tuple[float, ...], velocity: tuple[float, float, float], yaw_rate: float,
+                     dt: float) -> tuple[float, ...]:
+    """(x, y, z, roll, pitch, yaw) of a state/pose carried `dt` s forward at constant velocity (m/s, world
+    frame) and yaw rate (rad/s): p + v dt, yaw + w dt. state/pose comes at 50 Hz and scans at 40 Hz, so a scan's
+    newest pose is up to 15 ms older than it (1.5 cm at 1 m/s): the matcher's prior should not lag behind."""
+    x, y, z, roll, pitch, yaw = pose
+    vx, vy, vz = velocity
+    return (x + vx * dt, y + vy * dt, z + vz * dt, roll, pitch, float(wrap_angle(yaw + yaw_rate * dt)))
+
+
 class Mapper:
     """process_scan() per scan; occupancy() for the map; state() / from_state() for snapshots."""
 

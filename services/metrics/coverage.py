@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from common.grids import GridSpec, occupancy_to_classes
+from common.grids import GridSpec, count_classes, occupancy_to_classes
 
 
 def resample_map(
@@ -36,21 +36,13 @@ def resample_map(
     occupancy = np.asarray(occupancy)
     if occupancy.shape != map_spec.shape:
         raise ValueError(f"occupancy shape {occupancy.shape} does not match its GridSpec {map_spec.shape}")
-    free_m, occ_m, _ = occupancy_to_classes(occupancy, occupied_threshold, free_threshold)
-
     # target cell of each map column / row centre (axis-aligned grids: rows and columns map independently)
     cx, _ = map_spec.cell_to_world(np.arange(map_spec.width), 0)
     _, cy = map_spec.cell_to_world(0, np.arange(map_spec.height))
     tix = np.floor((cx - target.origin_x) / target.resolution).astype(np.int64)
     tiy = np.floor((cy - target.origin_y) / target.resolution).astype(np.int64)
-    col_ok = (tix >= 0) & (tix < target.width)
-    row_ok = (tiy >= 0) & (tiy < target.height)
-    n_cells = target.width * target.height
-    flat = (tiy[row_ok][:, None] * target.width + tix[col_ok][None, :]).ravel()
-    sub = np.ix_(row_ok, col_ok)
-    n_total = np.bincount(flat, minlength=n_cells)
-    n_free = np.bincount(flat, weights=free_m[sub].ravel(), minlength=n_cells)
-    n_occ = np.bincount(flat, weights=occ_m[sub].ravel(), minlength=n_cells)
+    n_total, n_free, n_occ = count_classes(np.ascontiguousarray(occupancy), tix, tiy, target.width,
+                                            target.height, occupied_threshold, free_threshold)
     free = n_free > free_majority * n_total
     occupied = n_occ >= 1
 
@@ -61,8 +53,10 @@ def resample_map(
         mx, my = map_spec.world_to_cell(wx, wy)
         inside = map_spec.contains(mx, my)
         idx = np.flatnonzero(empty)[inside]
-        free[idx] = free_m[my[inside], mx[inside]]
-        occupied[idx] = occ_m[my[inside], mx[inside]]
+        free_m, occ_m, _ = occupancy_to_classes(occupancy[my[inside], mx[inside]], occupied_threshold,
+                                                free_threshold)
+        free[idx] = free_m
+        occupied[idx] = occ_m
     return free.reshape(target.shape), occupied.reshape(target.shape)
 
 

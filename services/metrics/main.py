@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from common import grids
 from common import keys as K
 from common import messages as M
 from common.grids import GridSpec
@@ -76,6 +77,7 @@ class MetricsService:
     def __init__(self, node: Node) -> None:
         self.node = node
         self.params: MetricsParams = node.cfg.service("metrics")
+        grids.warm_up()  # numba: the map's class counts, compiled (or loaded) before going alive
         st = node.cfg.stack
         self.world = load_world(st.map)
         if not 0 <= st.start < len(self.world.starts):

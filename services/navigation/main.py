@@ -29,6 +29,7 @@ import math
 
 import numpy as np
 
+from common import grids
 from common import keys as K
 from common import messages as M
 from common.geometry import wrap_angle
@@ -100,6 +101,7 @@ class NavigationService:
     def __init__(self, node: Node) -> None:
         self.node = node
         self.params: NavigationParams = node.cfg.service("navigation")
+        grids.warm_up()  # numba: the map's class counts, compiled (or loaded) before going alive
         self.algorithm = self.params.algorithm
         self.map_based = self.algorithm in ("target", "frontier")
         if self.map_based:

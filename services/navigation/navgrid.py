@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from common.grids import GridSpec, occupancy_to_classes
+from common.grids import GridSpec, count_classes
 
 
 @dataclass(frozen=True)
@@ -93,19 +93,13 @@ def build_navgrid(
     k = coarsen_factor(fine_spec.resolution, map_resolution)
     h, w = fine_spec.shape
     H, W = -(-h // k), -(-w // k)
-    free_f, occ_f, _ = occupancy_to_classes(occ, occupied_threshold, free_threshold)
-    n_occ = _block_sum(occ_f, k, H, W)
-    n_free = _block_sum(free_f, k, H, W)
+    blocks_x, blocks_y = np.arange(w) // k, np.arange(h) // k  # the k x k block of each column / row
+    _, n_free, n_occ = count_classes(np.ascontiguousarray(occ), blocks_x, blocks_y, W, H, occupied_threshold,
+                                     free_threshold)
+    n_free, n_occ = n_free.reshape(H, W), n_occ.reshape(H, W)
     cells = float(k * k)
     occupied = n_occ >= min_occupied_cells
     free = ~occupied & (n_free >= min_free_fraction * cells)
     unknown = ~occupied & ~free
     spec = GridSpec(fine_spec.origin_x, fine_spec.origin_y, fine_spec.resolution * k, W, H)
     return NavGrid(spec, free, occupied, unknown, (n_free + n_occ) / cells)
-
-
-def _block_sum(mask: np.ndarray, k: int, H: int, W: int) -> np.ndarray:
-    """Count of True per k x k block, padding with False."""
-    padded = np.zeros((H * k, W * k), dtype=np.int32)
-    padded[: mask.shape[0], : mask.shape[1]] = mask
-    return padded.reshape(H, k, W, k).sum(axis=(1, 3))

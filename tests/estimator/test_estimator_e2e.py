@@ -49,8 +49,10 @@ def _check_service_health(lg) -> None:
     hb = lg.heartbeat
     assert hb, "no heartbeat from the estimator"
     assert hb.get("handler_errors", 0) == 0
-    # (the heartbeat is a snapshot taken while the stack still runs: the two counters may be one sample apart)
-    assert hb["imu"] > 0 and 0 <= hb["imu"] - hb["imu_before_init"] - hb["pose_published"] <= 1
+    # state/pose at 50 Hz (estimator.pose_rate) from 200 Hz IMU samples: one pose per four samples after the
+    # start (the heartbeat is a snapshot taken while the stack still runs: the counters may be a sample apart)
+    used = hb["imu"] - hb["imu_before_init"]
+    assert hb["imu"] > 0 and abs(used / 4 - hb["pose_published"]) <= 1.5
     assert hb["imu_out_of_order"] == 0 and hb["imu_gap"] == 0  # lockstep: every sample, in order
 
 
@@ -64,8 +66,9 @@ def test_horizontal_rmse_through_nlos(mode):
     rmse = horizontal_rmse(lg)
     print(f"{mode}: horizontal RMSE {rmse:.3f} m over {lg.sim_s:.0f} s ({lg.wall_s:.0f} s wall)")
     assert rmse <= RMSE_LIMIT[mode]
-    # the pose stream is the IMU's: one per truth sample after the start
-    assert len(lg.pose_t) >= 0.95 * len(lg.truth_t)
+    # the pose stream at estimator.pose_rate, 50 Hz: one per four 200 Hz truth samples after the start, 20 ms apart
+    assert len(lg.pose_t) >= 0.95 * len(lg.truth_t) / 4
+    assert np.allclose(np.diff(lg.pose_t[1:]), 0.02)
 
 
 @pytest.mark.parametrize("mode", ["ranges", "trilateration"])

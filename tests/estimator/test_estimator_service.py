@@ -4,7 +4,7 @@ Two levels:
 - the handlers with a stand-in node (no Zenoh): messages of the real types from a synthetic flight in, what is
   published and counted out;
 - the real `python -m services.estimator` process under the supervisor, fed over Zenoh by an in-process
-  "sensors" node in lockstep: state/pose at IMU rate, state/uwb_fix, counters in the heartbeat, bad input.
+  "sensors" node in lockstep: state/pose at IMU rate (pose_rate 0), state/uwb_fix, counters in the heartbeat, bad input.
 """
 
 from __future__ import annotations
@@ -92,9 +92,9 @@ def test_subscriptions():
                     K.SENSOR_SONAR: False, K.SLAM_POSE: False}
 
 
-@pytest.mark.parametrize("mode", ["ranges", "trilateration"])
-def test_pose_at_imu_rate_and_fix_per_epoch(mode):
-    node = FakeNode([f'estimator.uwb_mode="{mode}"'])
+@pytest.mark.parametrize(("mode", "pose_rate"), [("ranges", 0.0), ("trilateration", 0.0), ("ranges", 50.0)])
+def test_pose_rate_and_fix_per_epoch(mode, pose_rate):
+    node = FakeNode([f'estimator.uwb_mode="{mode}"', f"estimator.pose_rate={pose_rate}"])
     svc = EstimatorService(node)
     svc.on_anchors(_anchors())
     msgs = _messages()
@@ -102,9 +102,15 @@ def test_pose_at_imu_rate_and_fix_per_epoch(mode):
     poses = node.of(K.STATE_POSE)
     imu = [m for t, m in msgs if t == K.SENSOR_IMU]
     uwb = [m for t, m in msgs if t == K.SENSOR_UWB]
-    # one pose per IMU sample from the first one after the first UWB epoch (the start)
+    # from the first IMU sample after the first UWB epoch (the start): every sample at pose_rate 0; at 50 Hz
+    # the 200 Hz samples on the 20 ms grid (after the first)
     t0 = uwb[0].header.stamp
-    expected = [m.header.stamp for m in imu if m.header.stamp > t0]
+    after = [m.header.stamp for m in imu if m.header.stamp > t0]
+    if pose_rate == 0:
+        expected = after
+    else:
+        expected = after[:1] + [t for t in after[1:] if abs(t / 0.02 - round(t / 0.02)) < 1e-6]
+        assert len(expected) > 250 and np.allclose(np.diff(expected[1:]), 0.02)
     assert [p.header.stamp for p in poses] == expected
     p = poses[-1]
     assert p.state_names == list(STATE_NAMES)
@@ -178,7 +184,7 @@ def test_service_process_over_the_bus(tmp_path):
     cfg_path = tmp_path / "stack.toml"
     cfg_path.write_text("\n".join([
         "[stack]", f'vehicle = "svc{port}"', 'services = ["sensors", "estimator"]', 'required = ["estimator"]',
-        "lockstep = true", "[zenoh]", f'connect = ["tcp/127.0.0.1:{port}"]',
+        "lockstep = true", "[estimator]", "pose_rate = 0.0", "[zenoh]", f'connect = ["tcp/127.0.0.1:{port}"]',
         f'router_listen = ["tcp/127.0.0.1:{port}"]', "[supervisor]", "start_timeout = 60.0", "restart_limit = 0",
         "grace_period = 2.0", ""]))
     cfg = load_config(cfg_path)

@@ -82,3 +82,22 @@ def test_occupancy_export_int8():
     spec, occ = g.occupancy()
     assert occ.dtype == np.int8 and occ.shape == (spec.height, spec.width)
     assert set(np.unique(occ)) == {-1, 40, 90}
+
+
+def test_occupancy_export_matches_the_log_odds():
+    """The export reads the probability cache; it must give what the log-odds give (common.grids)."""
+    from common.grids import log_odds_to_occupancy
+
+    rng = np.random.default_rng(4)
+    g = MultiResGrid(resolution=0.05, levels=2, size=12.0)
+    for _ in range(60):
+        sensor = rng.uniform(-2.0, 2.0, 2)
+        a = rng.uniform(-np.pi, np.pi, 300)
+        r = rng.uniform(0.5, 5.0, 300)
+        g.update((sensor[0], sensor[1]), sensor[0] + r * np.cos(a), sensor[1] + r * np.sin(a))
+    for k in range(2):
+        _, occ = g.occupancy(k)
+        lv = g.levels[k]
+        ref = log_odds_to_occupancy(lv.log_odds.astype(np.float64), lv.seen)
+        assert len(np.unique(ref)) > 10  # hits, pass-throughs and their sums: many values
+        assert np.array_equal(occ, ref)
