@@ -1,7 +1,7 @@
 # One container per service plus the router, all from the one image of the Dockerfile.
 # The services reach the router by name; the order and commands match configs/default.toml
 # (tests/foundation/test_foundation_compose.py checks that). Each container is its own host, so the services
-# are clients of the router here, not the peers of the one-machine default (docs/architecture.md).
+# must be clients of the router (the default too; said here so a one-machine `zenoh.mode = "peer"` cannot leak in).
 x-service: &service
   image: quadscout:latest
   build: .

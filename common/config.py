@@ -63,9 +63,11 @@ class StackParams:
 
 @dataclass
 class ZenohParams:
-    mode: str = field(default="peer", metadata={
-        "doc": "session mode of the services (tools are always clients): peer (data goes straight from process to process; the "
-               "router introduces them) or client (everything through the router)", "choices": ("client", "peer")})
+    mode: str = field(default="client", metadata={
+        "doc": "session mode of the services (tools are always clients): client (everything through the router, as "
+               "ARCHITECTURE.md has it) or peer (data goes straight from process to process; the router introduces "
+               "them). Peers save the router's hop but each put writes to every reader: on two busy vCPUs the stack "
+               "ran ~9 % slower as peers (docs/benchmarks.md)", "choices": ("client", "peer")})
     listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"],
                               metadata={"doc": "endpoints a peer listens on for the other peers (port 0: any free)"})
     runtime: str = field(

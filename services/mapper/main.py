@@ -295,7 +295,7 @@ class MapperService:
         c["matched"] += 1
         c["map_updates"] = self.mapper.n_updates
         c["scan_ms"] = round(ms, 3)
-        if len(self.times) % 10 == 0 or len(self.times) < 10:
+        if c["matched"] % 10 == 0 or c["matched"] < 10:  # (len(self.times) stops growing at the window)
             c["scan_ms_median"] = round(float(np.median(self.times)), 3)
         c["scan_ms_max"] = round(max(float(c["scan_ms_max"]), ms), 3)
         node.publish(K.SLAM_POSE, M.SlamPose(node.header("world", stamp=stamp), float(pose[0]), float(pose[1]),
