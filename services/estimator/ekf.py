@@ -105,6 +105,9 @@ class _InsEKF(ExtendedKalmanFilter):
         self.x = u
 
 
+_EYE = np.eye(NX)  # the prediction's Jacobian starts from it at every IMU sample
+
+
 def _finite(*values) -> bool:
     return all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in values)
 
@@ -176,10 +179,12 @@ class Estimator:
             self.counters["imu_bad"] += 1
             return False
         p = self.params
-        if not (_finite(f, w) and all(math.isfinite(v) for v in (stamp, roll, pitch, ahrs_yaw))):
+        # 200 times a second: on six numbers plain Python is several µs cheaper than numpy's reductions
+        fl, wl = f.tolist(), w.tolist()
+        if not all(map(math.isfinite, (*fl, *wl, stamp, roll, pitch, ahrs_yaw))):
             self.counters["imu_bad"] += 1
             return False
-        if (np.max(np.abs(f)) > p.imu_max_accel or np.max(np.abs(w)) > p.imu_max_rate
+        if (max(map(abs, fl)) > p.imu_max_accel or max(map(abs, wl)) > p.imu_max_rate
                 or abs(roll) > math.pi or abs(pitch) > 0.5 * math.pi - 1e-3 or abs(ahrs_yaw) > 100.0):
             self.counters["imu_bad"] += 1
             return False
@@ -430,7 +435,7 @@ class Estimator:
         xn[IV:IV + 3] += acc * dt
         xn[IYAW] = wrap_angle(yaw + yaw_rate * dt)
         # Jacobian: dR/dyaw (f - b) = [-aw_y, aw_x, 0]
-        F = np.eye(NX)
+        F = _EYE.copy()
         dt2 = 0.5 * dt * dt
         for k in range(3):
             F[IP + k, IV + k] = dt
