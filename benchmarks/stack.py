@@ -9,6 +9,8 @@ and each process's CPU time (utime + stime from /proc), per wall second and per 
 --hops also takes every progress report and says how long after the sim's report of a stamp each service
 reported the same stamp (wall ms, as this process receives them): the latency of each stage of the
 lockstep pipeline. Taking ~160 reports per wall second itself slows the stack by ~10 %.
+
+Before and after, it times a fixed one-thread workload (`reference_ms`): how fast the machine is right then.
 """
 
 from __future__ import annotations
@@ -46,6 +48,23 @@ def cpu_seconds(pid: int) -> float:
         return (int(fields[11]) + int(fields[12])) / TICK
     except (FileNotFoundError, ProcessLookupError, IndexError):
         return float("nan")
+
+
+def reference_ms() -> float:
+    """Wall ms of a fixed one-thread workload like the services' own (encode and decode a Truth message 2 000
+    times), best of 5. This VM's speed drifts by a third from hour to hour; a run's real-time factor times its
+    reference time compares across hours better than the factor alone."""
+    import numpy as np
+
+    msg = M.Truth(M.Header(1.0, 1, "world"), np.ones(3), np.array([0.0, 0.0, 0.0, 1.0]), np.ones(3), np.ones(3),
+                  np.ones(3), True)
+    best = float("inf")
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(2000):
+            M.decode("quadscout/ref/sim/truth", *M.encode(msg), M.Truth)
+        best = min(best, time.perf_counter() - t0)
+    return best * 1e3
 
 
 def print_hops(reported: dict[float, dict[str, float]], s0: float, s1: float, services: list[str],
@@ -110,8 +129,9 @@ def main() -> int:
             return {n: (hb.last_stamp, int(hb.counters.get("samples_in", 0)), sum(hb.msgs_out.values()))
                     for n, hb in latest.items() if n != "clock"}
 
+    ref0 = reference_ms()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
-          f"map {args.map}, {args.algorithm}", flush=True)
+          f"map {args.map}, {args.algorithm}; reference workload {ref0:.1f} ms", flush=True)
     sup.start()
     session = open_session(cfg.zenoh, tool=True)
     keys = K.Keys(cfg.stack.vehicle)
@@ -158,7 +178,9 @@ def main() -> int:
         sup.stop()
     wall, simt = w1 - w0, s1 - s0
     rtf = simt / wall if wall > 0 else float("nan")
-    print(f"real-time factor: {rtf:.2f}×  ({simt:.1f} sim s in {wall:.1f} wall s, from t={s0:.1f})")
+    ref1 = reference_ms()
+    print(f"real-time factor: {rtf:.2f}×  ({simt:.1f} sim s in {wall:.1f} wall s, from t={s0:.1f}); "
+          f"reference workload {ref0:.1f} ms before, {ref1:.1f} ms after")
     print(f"{'process':<12} {'CPU cores':>9} {'CPU s per sim s':>16} {'in per sim s':>13} {'out per sim s':>14}")
     rows = {}
     for n in pids:
@@ -175,7 +197,7 @@ def main() -> int:
     print(f"{'total':<12} {total / wall:9.2f} {total / max(simt, 1e-9):16.3f}")
     if args.hops:
         print_hops(reported, s0, s1, [n for n in cfg.stack.services if n != "sim"], cfg.stack.lockstep_delay)
-    print(json.dumps({"map": args.map, "rtf": rtf, "cpu_per_sim_s": {n: v / max(simt, 1e-9) for n, v in rows.items()}}))
+    print(json.dumps({"map": args.map, "rtf": rtf, "reference_ms": [ref0, ref1], "cpu_per_sim_s": {n: v / max(simt, 1e-9) for n, v in rows.items()}}))
     return 0
 
 
