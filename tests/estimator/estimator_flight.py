@@ -67,6 +67,7 @@ class FlightLog:
     sonar: list = field(default_factory=list)  # M.Range
     anchors: M.UwbAnchors | None = None
     heartbeat: dict = field(default_factory=dict)  # the estimator's last heartbeat counters
+    heartbeat_stamp: float = math.nan  # the sim stamp that heartbeat's counters are up to (its last_stamp)
     finished: bool = False  # the path was flown to its end
     t_end: float = math.inf  # sim time the path's end was reached (then it lands)
     wall_s: float = 0.0
@@ -295,11 +296,13 @@ def run_flight(mode: str = "ranges", *, nlos: bool = True, slam: bool = False, s
             deadline = t_wall + wall_timeout
             hb_key = K.Keys(cfg.stack.vehicle).heartbeat("estimator")
             last_hb: dict = {}
+            last_hb_stamp = [math.nan]
 
             def on_hb(sample) -> None:
                 with contextlib.suppress(Exception):
                     msg = M.decode(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding))
                     last_hb.update(msg.counters)
+                    last_hb_stamp[0] = msg.last_stamp
 
             hb_sub = fnode.bus.session.declare_subscriber(hb_key, on_hb)
             while time.monotonic() < deadline:
@@ -310,6 +313,7 @@ def run_flight(mode: str = "ranges", *, nlos: bool = True, slam: bool = False, s
             time.sleep(1.2)  # one more estimator heartbeat
             hb_sub.undeclare()
             flight.log.heartbeat = dict(last_hb)
+            flight.log.heartbeat_stamp = last_hb_stamp[0]
         finally:
             for n in nodes:
                 n.stop()

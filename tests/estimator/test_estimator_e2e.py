@@ -83,7 +83,11 @@ def test_nees_within_95_percent_bounds(mode):
 def test_yaw_rmse_with_slam_pose():
     lg = _flight("ranges", slam=True)
     _check_service_health(lg)
-    assert lg.heartbeat["slam_used"] > 0.9 * 40 * (lg.sim_s - 2.0)  # 40 Hz, nearly all used
+    # 40 Hz, nearly all used, up to the stamp the heartbeat was taken at (not the end of the log: the sim runs
+    # on, at rtf max, for the second the harness waits for that heartbeat)
+    t_hb = lg.heartbeat_stamp
+    assert math.isfinite(t_hb) and t_hb <= lg.sim_s
+    assert lg.heartbeat["slam_used"] > 0.9 * 40 * (t_hb - 2.0)
     assert lg.heartbeat["slam_too_old"] == 0  # handled at stamp + lockstep_delay: latency well inside
     y = math.degrees(yaw_rmse(lg))
     e = nees(lg, every=NEES_EVERY)
