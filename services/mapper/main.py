@@ -8,8 +8,9 @@ matched (Mapper.process_scan); slam/pose carries the matched pose with the match
 floored (docs/mapper.md, "Service"). map/grid (level 0) goes out every `map_period` of sim time, latched, so a
 late joiner gets the newest map at once.
 
-Snapshots (npz + map_server PGM/YAML) are written every `snapshot_period` of sim time and at shutdown. A
-restarted mapper reloads the snapshot when it belongs to this run (same vehicle, map, seed and grid layout, and
+Snapshots (npz + map_server PGM/YAML) are written every `snapshot_period` of sim time and at shutdown, from
+copies, on a writer thread (compressing a map2-sized grid takes ~30 ms, and in lockstep the whole pipeline would
+wait for it: the estimator waits for slam/pose). A restarted mapper reloads the snapshot when it belongs to this run (same vehicle, map, seed and grid layout, and
 the first scan is not older than the snapshot: sim time going backwards means a new run) and goes on from it.
 """
 
@@ -21,6 +22,7 @@ import logging
 import math
 import os
 import tempfile
+import threading
 import time
 from collections import deque
 
@@ -32,7 +34,7 @@ from common.geometry import wrap_angle
 from common.node import Node, run_service
 from services.mapper.mapper import Mapper, extrapolate_pose
 from services.mapper.params import MapperParams
-from services.mapper.persistence import load_state, read_meta, save_map_server, save_state
+from services.mapper.persistence import load_state, read_meta, save_map_server, state_arrays, write_state
 
 log = logging.getLogger("quadscout.mapper")
 
@@ -79,20 +81,21 @@ class MapperService:
         self.mapper = Mapper(self.params, self.expected_beams)
         self.pending: Mapper | None = None  # a snapshot loaded at start, adopted or dropped at the first scan
         self.pose_stamps: deque[float] = deque()
-        self.poses: deque[tuple[float, float, float, float, float, float]] = deque()
-        self.velocities: deque[tuple[float, float, float]] = deque()  # of each pose, m/s world
+        # per pose_stamps entry: ((x, y, z, roll, pitch, yaw), (vx, vy, vz) m/s world)
+        self.poses: deque[tuple[tuple[float, ...], tuple[float, float, float]]] = deque()
         self.first_pose_stamp: float | None = None
         self.pose_sigma = math.nan  # x/y std of the newest state/pose (NaN: it carries no covariance)
         self.times: deque[float] = deque(maxlen=TIMING_WINDOW)
         self.last_scan_stamp = -math.inf
         self.saved_scans = -1  # mapper.n_scans at the last snapshot
+        self._writer: threading.Thread | None = None  # the snapshot being written, if any
         c = node.counters
         for name in ("scans", "matched", "map_updates", "dropped_no_pose", "dropped_bad", "bad_length",
                      "bad_angles", "bad_values", "stale_prior", "maps_published", "snapshots",
-                     "snapshot_errors", "resumed", "time_backwards", "bad_pose",
+                     "snapshot_errors", "snapshots_deferred", "resumed", "time_backwards", "bad_pose",
                      "waiting_for_estimator"):
             c[name] = 0
-        for name in ("scan_ms", "scan_ms_median", "scan_ms_max", "snapshot_ms"):
+        for name in ("scan_ms", "scan_ms_median", "scan_ms_max", "snapshot_ms", "snapshot_copy_ms"):
             c[name] = 0.0
         self._check_mount()
         self._warm_up()
@@ -183,16 +186,13 @@ class MapperService:
         if self.pose_stamps and t < self.pose_stamps[-1]:  # out of order (free-running) or a new run
             i = bisect.bisect_right(self.pose_stamps, t)
             self.pose_stamps.insert(i, t)
-            self.poses.insert(i, vals)
-            self.velocities.insert(i, vel)
+            self.poses.insert(i, (vals, vel))
         else:
             self.pose_stamps.append(t)
-            self.poses.append(vals)
-            self.velocities.append(vel)
+            self.poses.append((vals, vel))
         while self.pose_stamps and self.pose_stamps[0] < self.pose_stamps[-1] - POSE_HISTORY:
             self.pose_stamps.popleft()
             self.poses.popleft()
-            self.velocities.popleft()
 
     def prior_at(self, stamp: float) -> tuple[float, tuple[float, ...]] | None:
         """(stamp of the pose, (x, y, z, roll, pitch, yaw)) of the newest state/pose at or before `stamp` (s),
@@ -201,14 +201,14 @@ class MapperService:
         i = bisect.bisect_right(self.pose_stamps, stamp + 1e-9)
         if i == 0:
             return None
-        t, pose = self.pose_stamps[i - 1], self.poses[i - 1]
+        t, (pose, velocity) = self.pose_stamps[i - 1], self.poses[i - 1]
         dt = min(stamp - t, self.params.max_prior_age)
         if dt <= 1e-9:
             return t, pose
         yaw_rate = 0.0
         if i >= 2 and 0.0 < t - self.pose_stamps[i - 2] <= self.params.max_prior_age:
-            yaw_rate = float(wrap_angle(pose[5] - self.poses[i - 2][5])) / (t - self.pose_stamps[i - 2])
-        return t, extrapolate_pose(pose, self.velocities[i - 1], yaw_rate, dt)
+            yaw_rate = float(wrap_angle(pose[5] - self.poses[i - 2][0][5])) / (t - self.pose_stamps[i - 2])
+        return t, extrapolate_pose(pose, velocity, yaw_rate, dt)
 
     def _estimator_ready(self, stamp: float) -> bool:
         """The map's frame is the prior at its first scan: wait until the estimator has converged (its x/y std
@@ -314,26 +314,47 @@ class MapperService:
     def on_snapshot_tick(self, stamp: float) -> None:
         self.snapshot()
 
-    def snapshot(self) -> None:
-        """npz (atomic) then the map_server pair; only when scans came in since the last one."""
+    def snapshot(self, *, wait: bool = False) -> None:
+        """Copy the mapper's state and its int8 map here, then write them (npz, atomically, then the map_server
+        pair) on a writer thread; with `wait`, until written. Only when scans came in since the last one. If
+        the last snapshot is still being written, this one waits for the next period (counted as deferred)."""
         m = self.mapper
         if m.grid is None or m.n_scans == self.saved_scans:
             return
+        if self._writer is not None and self._writer.is_alive():
+            if not wait:
+                self.node.counters["snapshots_deferred"] += 1
+                return
+            self._writer.join()
+        t0 = time.perf_counter()
+        arrays = state_arrays(m, self.meta)
+        spec, data = m.occupancy(0)
+        self.saved_scans = m.n_scans
+        self.node.counters["snapshot_copy_ms"] = round((time.perf_counter() - t0) * 1e3, 2)
+        self._writer = threading.Thread(target=self._write_snapshot, args=(arrays, spec, data), daemon=True,
+                                        name="mapper-snapshot")
+        self._writer.start()
+        if wait:
+            self._writer.join()
+
+    def _write_snapshot(self, arrays: dict[str, np.ndarray], spec, data: np.ndarray) -> None:  # writer thread
+        c = self.node.counters
         t0 = time.perf_counter()
         try:
-            save_state(self.snapshot_path, m, self.meta)
-            spec, data = m.occupancy(0)
+            write_state(self.snapshot_path, arrays)
             save_map_server(os.path.join(self.snapshot_dir, MAP_PGM), spec, data)
         except OSError as e:
-            self.node.counters["snapshot_errors"] += 1
+            c["snapshot_errors"] += 1
+            self.saved_scans = -1  # try again at the next period
             log.warning("mapper: snapshot to %s failed: %s", self.snapshot_dir, e)
             return
-        self.saved_scans = m.n_scans
-        self.node.counters["snapshots"] += 1
-        self.node.counters["snapshot_ms"] = round((time.perf_counter() - t0) * 1e3, 2)
+        c["snapshots"] += 1
+        c["snapshot_ms"] = round((time.perf_counter() - t0) * 1e3, 2)
 
     def on_shutdown(self) -> None:
-        self.snapshot()
+        self.snapshot(wait=True)
+        if self._writer is not None:
+            self._writer.join()
         if self.mapper.grid is not None:
             log.info("mapper: %d scans, %d map updates; snapshot in %s", self.mapper.n_scans,
                      self.mapper.n_updates, self.snapshot_dir)

@@ -35,9 +35,10 @@ def _atomic_write(path: str, write) -> None:
     os.replace(tmp, path)
 
 
-def save_state(path: str, mapper: Mapper, meta: dict | None = None) -> None:
-    """Write a snapshot of `mapper` to `path` (npz), atomically. `meta` (JSON-able) is stored with it, for the
-    caller to tell whose snapshot it is (read it back with read_meta)."""
+def state_arrays(mapper: Mapper, meta: dict | None = None) -> dict[str, np.ndarray]:
+    """Everything a snapshot of `mapper` holds, as arrays copied from it: the mapper may go on (on another
+    thread) while they are written. `meta` (JSON-able) is stored with them, for the caller to tell whose
+    snapshot it is (read it back with read_meta)."""
     d: dict[str, np.ndarray] = {
         "meta": np.array(json.dumps(meta or {})),
         "version": np.array(SNAPSHOT_VERSION),
@@ -49,12 +50,22 @@ def save_state(path: str, mapper: Mapper, meta: dict | None = None) -> None:
     if mapper.grid is not None:
         g = mapper.grid
         d["placement"] = np.array([g.origin_x, g.origin_y, g.nx_coarse, g.ny_coarse, g.scan_id], np.float64)
-        d["pose"] = np.asarray(mapper.pose, np.float64)
-        d["last_update_pose"] = np.asarray(mapper.last_update_pose, np.float64)
+        d["pose"] = np.array(mapper.pose, np.float64)
+        d["last_update_pose"] = np.array(mapper.last_update_pose, np.float64)
         for k, lv in enumerate(g.levels):
-            d[f"log_odds_{k}"] = lv.log_odds
-            d[f"seen_{k}"] = lv.seen
-    _atomic_write(path, lambda fh: np.savez_compressed(fh, **d))
+            d[f"log_odds_{k}"] = lv.log_odds.copy()
+            d[f"seen_{k}"] = lv.seen.copy()
+    return d
+
+
+def write_state(path: str, arrays: dict[str, np.ndarray]) -> None:
+    """Write state_arrays' output to `path` (npz), atomically."""
+    _atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
+
+
+def save_state(path: str, mapper: Mapper, meta: dict | None = None) -> None:
+    """Write a snapshot of `mapper` to `path` (npz), atomically (see state_arrays for `meta`)."""
+    write_state(path, state_arrays(mapper, meta))
 
 
 def read_meta(path: str) -> dict:

@@ -2,7 +2,14 @@ import numpy as np
 import pytest
 
 from services.mapper.mapper import Mapper
-from services.mapper.persistence import load_map_server, load_state, save_map_server, save_state
+from services.mapper.persistence import (
+    load_map_server,
+    load_state,
+    save_map_server,
+    save_state,
+    state_arrays,
+    write_state,
+)
 
 
 def drive(mapper, room, angles, poses):
@@ -36,6 +43,25 @@ def test_snapshot_resume_continues_identically(tmp_path, room, hokuyo_angles):
     spec_a, occ_a = resumed.occupancy()
     spec_b, occ_b = ref.occupancy()
     assert spec_a == spec_b and np.array_equal(occ_a, occ_b)
+
+
+def test_a_snapshot_is_of_the_moment_it_was_copied(tmp_path, room, hokuyo_angles):
+    """The service copies the state, then writes it on another thread while the mapper goes on: what is
+    written must be the copy's moment, not the later one."""
+    poses = path(30)
+    m = Mapper()
+    drive(m, room, hokuyo_angles, poses[:15])
+    arrays = state_arrays(m)
+    before = [(lv.log_odds.copy(), lv.seen.copy()) for lv in m.grid.levels]
+    n_updates = m.n_updates
+    drive(m, room, hokuyo_angles, poses[15:])  # the map changes after the copy
+    assert m.n_updates > n_updates
+    assert any(not np.array_equal(lo, lv.log_odds) for (lo, _), lv in zip(before, m.grid.levels, strict=True))
+    write_state(str(tmp_path / "s.npz"), arrays)
+    snap = load_state(str(tmp_path / "s.npz"))
+    assert snap.n_scans == 15 and snap.n_updates == n_updates
+    for (lo, seen), lv in zip(before, snap.grid.levels, strict=True):
+        assert np.array_equal(lo, lv.log_odds) and np.array_equal(seen, lv.seen)
 
 
 def test_empty_snapshot(tmp_path):
