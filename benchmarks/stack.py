@@ -31,6 +31,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import numpy as np  # noqa: E402
 import zenoh  # noqa: E402
 
 from common import keys as K  # noqa: E402
@@ -54,8 +55,6 @@ def reference_ms() -> float:
     """Wall ms of a fixed one-thread workload like the services' own (encode and decode a Truth message 2 000
     times), best of 5. This VM's speed drifts by a third from hour to hour; a run's real-time factor times its
     reference time compares across hours better than the factor alone."""
-    import numpy as np
-
     msg = M.Truth(M.Header(1.0, 1, "world"), np.ones(3), np.array([0.0, 0.0, 0.0, 1.0]), np.ones(3), np.ones(3),
                   np.ones(3), True)
     best = float("inf")

@@ -55,14 +55,6 @@ class GridSpec:
         return GridSpec(x0, y0, resolution, max(w, 1), max(h, 1))
 
 
-def log_odds_to_occupancy(log_odds: np.ndarray, observed: np.ndarray) -> np.ndarray:
-    """int8 OccupancyGrid data from log-odds; cells never observed are −1."""
-    p = 1.0 / (1.0 + np.exp(-log_odds))
-    out = np.rint(p * 100.0).astype(np.int8)
-    out[~observed] = UNKNOWN
-    return out
-
-
 def occupancy_to_classes(data: np.ndarray, occupied_threshold: int = 65, free_threshold: int = 25) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Boolean masks (free, occupied, unknown) of an int8 occupancy array, with ROS map_server's thresholds."""
     unknown = data < 0

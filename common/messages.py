@@ -17,6 +17,7 @@ import dataclasses
 import math
 import zlib
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, ClassVar, get_type_hints
 
 import msgpack
@@ -42,13 +43,20 @@ class ArraySpec:
     finite: bool = True
     compress: bool = False
 
-    def __post_init__(self) -> None:
-        # what the decoder's usual case needs, worked out once: the numpy dtype (a string is parsed on every
-        # np.frombuffer), the element count of a fixed shape (None if an axis is free), whether to check finiteness
-        object.__setattr__(self, "np_dtype", np.dtype(self.dtype))
-        fixed = None not in self.shape
-        object.__setattr__(self, "size", math.prod(self.shape) if fixed else None)
-        object.__setattr__(self, "check_finite", self.finite and np.dtype(self.dtype).kind == "f")
+    # What the decoder's usual case needs, worked out once per field (a dtype string is parsed again on every
+    # np.frombuffer).
+    @cached_property
+    def np_dtype(self) -> np.dtype:
+        return np.dtype(self.dtype)
+
+    @cached_property
+    def size(self) -> int | None:
+        """Element count of a fixed shape; None if an axis is free."""
+        return None if None in self.shape else math.prod(self.shape)
+
+    @cached_property
+    def check_finite(self) -> bool:
+        return self.finite and self.np_dtype.kind == "f"
 
 
 def array(dtype: str, shape: tuple[int | None, ...], *, finite: bool = True, compress: bool = False) -> Any:

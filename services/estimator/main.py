@@ -4,7 +4,8 @@ state/pose (at `pose_rate`, 50 Hz) and state/uwb_fix out (docs/estimator.md, "Se
 A thin wrapper of `services.estimator.ekf.Estimator`: every message goes to the matching `on_*` method in
 stamp order (the runtime's lockstep guarantees it; slam/pose is a feedback edge, handled at its stamp +
 `stack.lockstep_delay`, which the filter's latency compensation absorbs). The filter predicts with every
-accepted IMU sample; the state is published with the first one at or after each multiple of 1/pose_rate s; after each UWB epoch a new trilateration fix, if any, is published for debugging.
+accepted IMU sample; the state is published with the first one at or after each multiple of 1/pose_rate s.
+After each UWB epoch a new trilateration fix, if any, is published for debugging.
 The filter's counters (rejections by kind) are copied into the heartbeat's counters.
 """
 

@@ -75,7 +75,7 @@ def update_level(lo, prob, mark, seen, scan_id, sx, sy, ex, ey, l_occ, l_free, c
 def occupancy_level(prob, seen):
     """int8 OccupancyGrid data of a level from its probability cache: round(100 p), −1 where never observed.
 
-    The same numbers as common.grids.log_odds_to_occupancy from the log-odds (p is their float32 logistic)
+    The same numbers as round(100 / (1 + exp(-l))) of the log-odds l (p is their float32 logistic)
     in one pass, without an exp per cell: on a map2-sized grid (2.6 M cells) 1 ms instead of 180 ms, and the
     map is converted at every map/grid publication (2 Hz) and every snapshot."""
     h, w = prob.shape

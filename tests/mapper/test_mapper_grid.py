@@ -85,9 +85,8 @@ def test_occupancy_export_int8():
 
 
 def test_occupancy_export_matches_the_log_odds():
-    """The export reads the probability cache; it must give what the log-odds give (common.grids)."""
-    from common.grids import log_odds_to_occupancy
-
+    """The export reads the probability cache; it must give what the log-odds give: round(100 p) with
+    p = 1 / (1 + exp(-l)), −1 where never observed."""
     rng = np.random.default_rng(4)
     g = MultiResGrid(resolution=0.05, levels=2, size=12.0)
     for _ in range(60):
@@ -98,6 +97,7 @@ def test_occupancy_export_matches_the_log_odds():
     for k in range(2):
         _, occ = g.occupancy(k)
         lv = g.levels[k]
-        ref = log_odds_to_occupancy(lv.log_odds.astype(np.float64), lv.seen)
+        ref = np.rint(100.0 / (1.0 + np.exp(-lv.log_odds.astype(np.float64)))).astype(np.int8)
+        ref[~lv.seen] = -1
         assert len(np.unique(ref)) > 10  # hits, pass-throughs and their sums: many values
         assert np.array_equal(occ, ref)
