@@ -1,6 +1,6 @@
 """Stack speed: the real-time factor of the full multi-process stack at rtf = max, and where the CPU goes.
 
-    python benchmarks/stack.py [--map map1] [--sim-seconds 60] [--warmup 10] [--hops] [--set k=v ...]
+    python benchmarks/stack.py [--map map1] [--sim-seconds 60] [--warmup 10] [--runs 1] [--hops] [--set k=v ...]
 
 Starts the default stack (every service its own process, every 40 Hz scan matched) through the supervisor
 on a free port, lets the mission fly, and over a fixed stretch of sim time measures sim seconds per wall second
@@ -11,6 +11,8 @@ reported the same stamp (wall ms, as this process receives them): the latency of
 lockstep pipeline. Taking ~160 reports per wall second itself slows the stack by ~10 %.
 
 Before and after, it times a fixed one-thread workload (`reference_ms`): how fast the machine is right then.
+This VM's speed moves by ±20 % from one minute to the next, so one run says little: `--runs N` flies N fresh
+stacks one after the other and ends with the median, minimum and maximum.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import json
 import os
 import platform
 import socket
+import statistics
 import sys
 import threading
 import time
@@ -90,8 +93,21 @@ def main() -> int:
                     help="sim seconds measured (a fixed stretch of the mission, so runs compare)")
     ap.add_argument("--warmup", type=float, default=10.0, help="sim seconds before measuring")
     ap.add_argument("--hops", action="store_true", help="latency of each service's progress behind the sim's")
+    ap.add_argument("--runs", type=int, default=1, help="fresh stacks measured one after the other")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     args = ap.parse_args()
+    runs = [measure(args) for _ in range(max(1, args.runs))]
+    if len(runs) > 1:
+        rtf = sorted(r["rtf"] for r in runs)
+        cpu = sorted(sum(r["cpu_per_sim_s"].values()) for r in runs)
+        print(f"{len(runs)} runs: real-time factor median {statistics.median(rtf):.2f}× (min {rtf[0]:.2f}, max "
+              f"{rtf[-1]:.2f}); services' CPU s per sim s median {statistics.median(cpu):.3f}")
+        print(json.dumps({"map": args.map, "rtf": [r["rtf"] for r in runs], "rtf_median": statistics.median(rtf)}))
+    return 0
+
+
+def measure(args: argparse.Namespace) -> dict[str, Any]:
+    """One fresh stack: prints its table and returns its figures."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -196,8 +212,10 @@ def main() -> int:
     print(f"{'total':<12} {total / wall:9.2f} {total / max(simt, 1e-9):16.3f}")
     if args.hops:
         print_hops(reported, s0, s1, [n for n in cfg.stack.services if n != "sim"], cfg.stack.lockstep_delay)
-    print(json.dumps({"map": args.map, "rtf": rtf, "reference_ms": [ref0, ref1], "cpu_per_sim_s": {n: v / max(simt, 1e-9) for n, v in rows.items()}}))
-    return 0
+    result = {"map": args.map, "rtf": rtf, "reference_ms": [ref0, ref1],
+              "cpu_per_sim_s": {n: v / max(simt, 1e-9) for n, v in rows.items()}}
+    print(json.dumps(result), flush=True)
+    return result
 
 
 if __name__ == "__main__":
