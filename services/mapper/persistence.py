@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import zipfile
 
 import numpy as np
 
@@ -59,8 +60,17 @@ def state_arrays(mapper: Mapper, meta: dict | None = None) -> dict[str, np.ndarr
 
 
 def write_state(path: str, arrays: dict[str, np.ndarray]) -> None:
-    """Write state_arrays' output to `path` (npz), atomically."""
-    _atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
+    """Write state_arrays' output to `path` (npz, deflate level 1), atomically.
+
+    np.savez_compressed has no compression level and deflates at zlib's 6: on a map2-sized snapshot 38 ms of
+    CPU for 193 kB, where level 1 takes 13 ms for 254 kB (every 5 s of sim time, beside the stack). The file is
+    the same npz format (np.load reads it)."""
+    def write(fh) -> None:
+        with zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
+            for name, a in arrays.items():
+                with zf.open(f"{name}.npy", "w", force_zip64=True) as member:
+                    np.lib.format.write_array(member, np.asanyarray(a), allow_pickle=False)
+    _atomic_write(path, write)
 
 
 def save_state(path: str, mapper: Mapper, meta: dict | None = None) -> None:
