@@ -14,6 +14,10 @@ import numba
 import numpy as np
 
 UNKNOWN = -1
+# ROS map_server's classes of an occupancy percent: occupied at or above, free at or below (the services'
+# occupied_threshold / free_threshold default to these)
+OCCUPIED_THRESHOLD = 65
+FREE_THRESHOLD = 25
 
 
 @dataclass(frozen=True)
@@ -55,7 +59,8 @@ class GridSpec:
         return GridSpec(x0, y0, resolution, max(w, 1), max(h, 1))
 
 
-def occupancy_to_classes(data: np.ndarray, occupied_threshold: int = 65, free_threshold: int = 25) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def occupancy_to_classes(data: np.ndarray, occupied_threshold: int = OCCUPIED_THRESHOLD,
+                         free_threshold: int = FREE_THRESHOLD) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Boolean masks (free, occupied, unknown) of an int8 occupancy array, with ROS map_server's thresholds."""
     unknown = data < 0
     occupied = (data >= occupied_threshold) & ~unknown
@@ -92,4 +97,4 @@ def count_classes(occupancy, tix, tiy, target_w, target_h, occupied_threshold, f
 def warm_up() -> None:
     """Compile (or load from numba's cache) count_classes before a service says it is alive."""
     one = np.zeros(1, np.int64)
-    count_classes(np.zeros((1, 1), np.int8), one, one, 1, 1, 65, 25)
+    count_classes(np.zeros((1, 1), np.int8), one, one, 1, 1, OCCUPIED_THRESHOLD, FREE_THRESHOLD)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from common.grids import FREE_THRESHOLD, OCCUPIED_THRESHOLD
+
 
 @dataclass
 class MetricsParams:
@@ -71,7 +73,7 @@ class MetricsParams:
         metadata={"doc": "height of the ground-truth occupancy slice", "unit": "m", "min": 0.0, "max": 10.0},
     )
     occupied_threshold: int = field(
-        default=65,
+        default=OCCUPIED_THRESHOLD,
         metadata={
             "doc": "map cells at or above this percent are occupied (map_server's default)",
             "min": 1,
@@ -79,7 +81,7 @@ class MetricsParams:
         },
     )
     free_threshold: int = field(
-        default=25,
+        default=FREE_THRESHOLD,
         metadata={
             "doc": "map cells at or below this percent are free (map_server's default)",
             "min": 0,

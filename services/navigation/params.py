@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from common.grids import FREE_THRESHOLD, OCCUPIED_THRESHOLD
+
 ALGORITHMS = ("target", "frontier", "wall", "opening")
 
 
@@ -28,7 +30,7 @@ class TargetParams:
         },
     )
     occupied_threshold: int = field(
-        default=65,
+        default=OCCUPIED_THRESHOLD,
         metadata={
             "doc": "a mapper cell at or above this occupancy (percent) is occupied",
             "min": 1,
@@ -36,7 +38,7 @@ class TargetParams:
         },
     )
     free_threshold: int = field(
-        default=25,
+        default=FREE_THRESHOLD,
         metadata={
             "doc": "a mapper cell at or below this occupancy (percent) is known free",
             "min": 0,
