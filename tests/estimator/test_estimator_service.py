@@ -224,8 +224,12 @@ def test_service_process_over_the_bus(tmp_path):
                 sensors.publish(K.SENSOR_UWB, M.UwbRanges(msg.header, np.array([77], np.int32), np.array([1.0])))
                 bad_sent += 1
             sensors.report_progress(msg.header.stamp)
-            if k % 50 == 0:
-                time.sleep(0.01)  # let the estimator keep up (no wall-time pacing otherwise)
+            if k % 20 == 0:
+                # Let the estimator keep up (no wall-time pacing otherwise), and let this process's Zenoh thread
+                # run: the router and the collector live here too, and their callbacks need the GIL this loop
+                # holds. Paced every 50 messages, a fresh-clone CI run on a loaded machine once lost the
+                # collector's link mid-run ("estimator is gone", 832 of 999 poses).
+                time.sleep(0.005)
         sensors.report_progress(msgs[-1][1].header.stamp + 1.0)
         deadline = time.monotonic() + 30.0
         while time.monotonic() < deadline and len(got[K.STATE_POSE]) < n_imu_after_start:
