@@ -9,9 +9,10 @@ floored (docs/mapper.md, "Service"). map/grid (level 0) goes out every `map_peri
 late joiner gets the newest map at once.
 
 Snapshots (npz + map_server PGM/YAML) are written every `snapshot_period` of sim time and at shutdown, from
-copies, on a writer thread (compressing a map2-sized grid takes ~30 ms, and in lockstep the whole pipeline would
-wait for it: the estimator waits for slam/pose). A restarted mapper reloads the snapshot when it belongs to this run (same vehicle, map, seed and grid layout, and
-the first scan is not older than the snapshot: sim time going backwards means a new run) and goes on from it.
+copies, on a writer thread: a map2-sized write takes ~75 ms, and in lockstep the whole pipeline would wait for
+it (the estimator waits for slam/pose). A restarted mapper reloads the snapshot when it belongs to this run
+(same vehicle, map, seed and grid layout, and the first scan is not older than the snapshot: sim time going
+backwards means a new run) and goes on from it.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import numpy as np
 from common import keys as K
 from common import messages as M
 from common.geometry import wrap_angle
+from common.grids import GridSpec
 from common.node import Node, run_service
 from services.mapper.mapper import Mapper, extrapolate_pose
 from services.mapper.params import MapperParams
@@ -316,16 +318,17 @@ class MapperService:
 
     def snapshot(self, *, wait: bool = False) -> None:
         """Copy the mapper's state and its int8 map here, then write them (npz, atomically, then the map_server
-        pair) on a writer thread; with `wait`, until written. Only when scans came in since the last one. If
-        the last snapshot is still being written, this one waits for the next period (counted as deferred)."""
+        pair) on a writer thread; with `wait`, until every write is done. Only when scans came in since the
+        last one. If the last snapshot is still being written, this one waits for the next period (counted as
+        deferred)."""
+        if wait and self._writer is not None:
+            self._writer.join()
         m = self.mapper
         if m.grid is None or m.n_scans == self.saved_scans:
             return
         if self._writer is not None and self._writer.is_alive():
-            if not wait:
-                self.node.counters["snapshots_deferred"] += 1
-                return
-            self._writer.join()
+            self.node.counters["snapshots_deferred"] += 1
+            return
         t0 = time.perf_counter()
         arrays = state_arrays(m, self.meta)
         spec, data = m.occupancy(0)
@@ -337,7 +340,8 @@ class MapperService:
         if wait:
             self._writer.join()
 
-    def _write_snapshot(self, arrays: dict[str, np.ndarray], spec, data: np.ndarray) -> None:  # writer thread
+    def _write_snapshot(self, arrays: dict[str, np.ndarray], spec: GridSpec, data: np.ndarray) -> None:
+        """The writer thread: the npz, then the map_server pair."""
         c = self.node.counters
         t0 = time.perf_counter()
         try:
@@ -353,8 +357,6 @@ class MapperService:
 
     def on_shutdown(self) -> None:
         self.snapshot(wait=True)
-        if self._writer is not None:
-            self._writer.join()
         if self.mapper.grid is not None:
             log.info("mapper: %d scans, %d map updates; snapshot in %s", self.mapper.n_scans,
                      self.mapper.n_updates, self.snapshot_dir)
