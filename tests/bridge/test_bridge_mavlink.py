@@ -153,7 +153,10 @@ def test_connects_detects_px4_and_heartbeats_both_ways(px4):
     time.sleep(2.2)
     walls = [w for w, _, _ in px4.vehicle.snapshot().gcs_heartbeats]
     assert 2 <= len(walls) <= 6
-    assert min(b - a for a, b in zip(walls, walls[1:], strict=False)) > 0.8
+    # the rate from the mean spacing; one spacing alone carries the receiver's scheduling jitter (a fresh-clone
+    # CI run on a loaded machine saw 0.68 s between two heartbeats sent 1 s apart)
+    assert 0.8 < (walls[-1] - walls[0]) / (len(walls) - 1) < 1.25
+    assert min(b - a for a, b in zip(walls, walls[1:], strict=False)) > 0.3  # no bursts
 
 
 def test_requests_telemetry_streams(px4):
