@@ -26,9 +26,16 @@ Measurements, each gated by its Mahalanobis distance d^2 = y^T S^-1 y <= chi2.pp
     sonar      range cos(roll) cos(pitch) + ground_offset = pz
     slam/pose  (x, y, yaw) with the mapper's 3x3 covariance
     AHRS yaw   yaw + bahrs, every ahrs_yaw_every-th IMU sample
-A measurement stamped dt_m before the last IMU sample is compared with the state carried back by the
-estimated velocity and yaw rate: h(x) uses p - v dt_m and yaw - yaw_rate dt_m (the Jacobian includes the
-velocity and the gyro bias terms), good to a*dt_m^2/2 (~1 mm for 50 ms at 1 m/s^2).
+A measurement stamped dt_m before the last IMU sample is compared with the state carried back to its stamp.
+UWB and sonar (dt_m a few ms) are carried back by the estimated velocity and yaw rate: h(x) uses p - v dt_m
+and yaw - yaw_rate dt_m, good to a dt_m^2/2. slam/pose comes a lockstep_delay late (100 ms), when the vehicle
+may be starting or ending a turn at 65 deg/s: a constant rate there is wrong by 0.27 deg RMS, 2.3 deg at worst
+(measured on map1's flight; 0.61 and 4.9 deg at 150 ms), ten times what the scan match is good to. So it is
+carried back by the motion the filter itself integrated since its stamp:
+    h(x) = [p_xy - (D_xy(now) - D_xy(t_m)), yaw - (D_yaw(now) - D_yaw(t_m))]
+with D the running sum of the predicted increments (v dt + a dt^2/2, yaw_rate dt), kept per IMU sample for
+slam_max_latency. An error in v or b_g now was (to first order) the same over those dt_m, so the Jacobian's
+velocity and gyro bias terms stay -dt_m and -dt_m d(yaw rate)/d(b_g).
 
 No method raises on bad input: each on_* returns True when the measurement was used and counts the reason
 in ``counters`` when it was not.
@@ -36,7 +43,9 @@ in ``counters`` when it was not.
 
 from __future__ import annotations
 
+import bisect
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,6 +140,8 @@ class Estimator:
         self._ahrs_yaw: float | None = None
         self._yaw_rate = 0.0  # world yaw rate of the last prediction (bias removed)
         self._dyaw_dbg = -1.0  # d(yaw rate)/d(b_g) = -cos(roll)/cos(pitch)
+        # (stamp, D_x, D_y, D_yaw) after each prediction: the motion integrated so far (m, m, rad unwrapped)
+        self._motion: deque[tuple[float, float, float, float]] = deque()
         self._sonar_alt: float | None = None  # last tilt-compensated sonar altitude (before init)
         self._ground_offset = 0.0
         self._ground_offset_var = 0.0
@@ -201,6 +212,7 @@ class Estimator:
         self._stamp, self._roll, self._pitch, self._ahrs_yaw = stamp, roll, pitch, ahrs_yaw
         self.counters["imu"] += 1
         if not self.initialized or prev is None:
+            self._motion.clear()  # no prediction bridges this sample to the one before
             yaw = float(self._ekf.x[IYAW]) if self.initialized else ahrs_yaw
             self._R = rpy_to_matrix(roll, pitch, yaw)
             if not self.initialized:
@@ -211,6 +223,7 @@ class Estimator:
             self.counters["imu_gap"] += 1
             dt = p.imu_max_dt
         if not self._predict(dt, f, w):
+            self._motion.clear()
             return False
         self._ahrs_count += 1
         if 0 < p.ahrs_yaw_every <= self._ahrs_count:
@@ -343,7 +356,8 @@ class Estimator:
         H[0, IV], H[1, IV + 1] = -lag, -lag
         H[2, IYAW] = 1.0
         H[2, IBG] = -lag * self._dyaw_dbg
-        hx = np.array([x_[IP] - lag * x_[IV], x_[IP + 1] - lag * x_[IV + 1], x_[IYAW] - lag * self._yaw_rate])
+        dx, dy, dyaw = self._motion_since(stamp, lag)
+        hx = np.array([x_[IP] - dx, x_[IP + 1] - dy, x_[IYAW] - dyaw])
         ok = self._gated_update(z, hx, H, R, angle_row=2)
         if ok:
             self.counters["slam_used"] += 1
@@ -389,6 +403,22 @@ class Estimator:
         """How long before the last IMU sample the measurement was taken (s); negative if after."""
         return max(-self.params.imu_max_dt, self._stamp - stamp) if self._stamp is not None else 0.0
 
+    def _motion_since(self, stamp: float, lag: float) -> tuple[float, float, float]:
+        """(dx, dy, dyaw) the filter predicted between `stamp` and the last IMU sample (m, m, rad), linear
+        between the samples around `stamp`; v lag and yaw_rate lag where the history does not reach it."""
+        hist = self._motion
+        if not hist or not hist[0][0] <= stamp <= hist[-1][0]:
+            x = self._ekf.x
+            return lag * x[IV], lag * x[IV + 1], lag * self._yaw_rate
+        now = hist[-1]
+        k = bisect.bisect_left(hist, stamp, key=lambda e: e[0])
+        b = hist[k]
+        if b[0] > stamp:  # between samples k - 1 and k (k >= 1 as hist[0] <= stamp)
+            a = hist[k - 1]
+            u = (stamp - a[0]) / (b[0] - a[0])
+            b = (stamp, *(a[i] + u * (b[i] - a[i]) for i in (1, 2, 3)))
+        return now[1] - b[1], now[2] - b[2], now[3] - b[3]
+
     def _process_noise(self, dt: float) -> np.ndarray:
         if abs(dt - self._q_dt) > 1e-9:
             p = self.params
@@ -431,7 +461,8 @@ class Estimator:
         self._yaw_rate = yaw_rate
         self._dyaw_dbg = -cr / cp
         xn = x.copy()
-        xn[IP:IP + 3] += x[IV:IV + 3] * dt + 0.5 * dt * dt * acc
+        step = x[IV:IV + 3] * dt + 0.5 * dt * dt * acc
+        xn[IP:IP + 3] += step
         xn[IV:IV + 3] += acc * dt
         xn[IYAW] = wrap_angle(yaw + yaw_rate * dt)
         # Jacobian: dR/dyaw (f - b) = [-aw_y, aw_x, 0]
@@ -453,6 +484,12 @@ class Estimator:
             ekf.x, ekf.P = x, P0
             self.counters["numerical"] += 1
             return False
+        hist = self._motion
+        d = hist[-1] if hist else (0.0, 0.0, 0.0, 0.0)
+        hist.append((self._stamp, d[1] + float(step[0]), d[2] + float(step[1]), d[3] + yaw_rate * dt))
+        # keep one sample older than any slam/pose still used, so that its stamp lies inside
+        while len(hist) > 2 and hist[1][0] < self._stamp - self.params.slam_max_latency:
+            hist.popleft()
         return True
 
     def _gated_update(self, z, hx, H, R, angle_row: int | None = None) -> bool | None:

@@ -10,6 +10,7 @@ import pytest
 from estimator_synthetic import ANCHOR_IDS, ANCHORS, TAG_OFFSET, ScenarioConfig, make_scenario, run
 from scipy.stats import chi2
 
+from common.geometry import wrap_angle
 from services.estimator.ekf import NX, STATE_NAMES, Estimator
 from services.estimator.params import EstimatorParams
 
@@ -333,6 +334,54 @@ def test_latency_compensation_of_slam_pose():
     along = np.sum(e[m] * v[m], axis=1) / speed[m]  # error along the direction of motion
     # uncompensated, the error along track would be about -0.05 s * speed (~ -4 cm); compensated ~ 0
     assert abs(float(np.mean(along))) < 0.01, float(np.mean(along))
+
+
+def _turn_yaw_rate(t: float) -> float:
+    """rad/s: hover, then a turn that speeds up to 65 deg/s in 0.2 s (the flight's turns), holds, and stops."""
+    peak, ramp = math.radians(65.0), 0.2
+    if t < 1.0:
+        return 0.0
+    if t < 1.0 + ramp:
+        return peak * (t - 1.0) / ramp
+    if t < 2.0:
+        return peak
+    return peak * max(0.0, 1.0 - (t - 2.0) / ramp)
+
+
+@pytest.mark.parametrize("latency", [0.1, 0.15])
+def test_delayed_slam_pose_in_a_turn_is_compared_at_its_stamp(latency):
+    """A slam/pose arrives a lockstep_delay late. At the start and the end of a turn the yaw rate changes by
+    65 deg/s in 0.2 s, so carrying the state back at the current rate is wrong by up to 1.6 deg at 100 ms
+    (ten times the pose's own 0.05 deg): such poses were gated, or pulled yaw off. Carried back by the motion
+    the filter integrated since the stamp, every pose is used and yaw stays on the truth."""
+    est = Estimator(EstimatorParams())
+    est.set_anchors(ANCHOR_IDS, ANCHORS)
+    p = np.array([6.0, 4.0, 0.5])
+    ranges = np.linalg.norm(ANCHORS - (p + est.params.uwb_tag_offset), axis=1)  # the tag is on the yaw axis
+    dt, yaw, t = 0.005, 0.3, 0.0
+    truth = {}  # stamp (rounded, ms) -> true yaw
+    pending = []  # slam poses in flight: (due, stamp, yaw)
+    cov = np.diag([0.01**2, 0.01**2, math.radians(0.05) ** 2])
+    worst = 0.0
+    for k in range(int(3.0 / dt)):
+        t = k * dt
+        if k:
+            yaw += _turn_yaw_rate(t) * dt  # as the filter integrates a sample: its rate over the step before it
+        truth[round(t * 1e3)] = yaw
+        est.on_imu(t, [0.0, 0.0, 9.80665], [0.0, 0.0, _turn_yaw_rate(t)], 0.0, 0.0, yaw)
+        if k % 20 == 0:
+            est.on_uwb(t, ANCHOR_IDS, ranges)
+        if k % 5 == 0 and t >= 0.5:
+            pending.append((t + latency, t, yaw))
+        while pending and pending[0][0] <= t + 1e-9:
+            _, stamp, z_yaw = pending.pop(0)
+            est.on_slam_pose(stamp, p[0], p[1], z_yaw, cov)
+        if est.initialized and t >= 0.5:
+            worst = max(worst, abs(wrap_angle(est.state().yaw - yaw)))
+    c = est.counters
+    assert c["slam_gated"] == 0, c["slam_gated"]
+    assert c["slam_used"] >= int((3.0 - 0.5 - latency) * 40) - 1
+    assert math.degrees(worst) < 0.1, math.degrees(worst)
 
 
 def test_fuzzed_inputs_never_raise():
