@@ -70,6 +70,7 @@ COUNTER_NAMES = (
     "sonar_before_init",
     "slam_used", "slam_gated", "slam_bad", "slam_too_old", "slam_before_init",
     "ahrs_used", "ahrs_gated", "ahrs_rereferenced",
+    "ground_readings", "zaru_used", "zaru_gated",
     "numerical",
 )
 
@@ -140,6 +141,8 @@ class Estimator:
         self._ahrs_yaw: float | None = None
         self._yaw_rate = 0.0  # world yaw rate of the last prediction (bias removed)
         self._dyaw_dbg = -1.0  # d(yaw rate)/d(b_g) = -cos(roll)/cos(pitch)
+        self._ground_until = -math.inf  # on the ground until this stamp (the sonar read too close)
+        self._left_ground = False  # the sonar has measured a range: the vehicle has taken off once
         # (stamp, D_x, D_y, D_yaw) after each prediction: the motion integrated so far (m, m, rad unwrapped)
         self._motion: deque[tuple[float, float, float, float]] = deque()
         self._sonar_alt: float | None = None  # last tilt-compensated sonar altitude (before init)
@@ -225,6 +228,8 @@ class Estimator:
         if not self._predict(dt, f, w):
             self._motion.clear()
             return False
+        if p.ground_zaru and stamp <= self._ground_until:
+            self._zaru_update(dt)
         self._ahrs_count += 1
         if 0 < p.ahrs_yaw_every <= self._ahrs_count:
             self._ahrs_count = 0
@@ -313,6 +318,8 @@ class Estimator:
         if not (math.isfinite(stamp) and math.isfinite(rng)) or not in_span:
             self.counters["sonar_bad"] += 1
             return False
+        self._left_ground = True
+        self._ground_until = -math.inf
         c = math.cos(self._roll) * math.cos(self._pitch)
         if math.acos(max(-1.0, min(1.0, c))) > p.sonar_max_tilt:
             self.counters["sonar_tilted"] += 1
@@ -324,6 +331,34 @@ class Estimator:
             self.counters["sonar_before_init"] += 1
             return False
         return self._sonar_update(stamp, h)
+
+    def on_sonar_reading(self, stamp: float, range_m: float, min_range: float, max_range: float) -> bool:
+        """A sensor/sonar message, with the sensor's own limits (m), which it reads when it has no echo: a
+        range strictly between them is measured (on_sonar); at or below min_range something is too close to
+        measure (on_ground); at max_range nothing is in range. True if the range was used."""
+        if min_range < range_m < max_range:
+            return self.on_sonar(stamp, range_m)
+        if range_m <= min_range:
+            self.on_ground(stamp)
+        return False
+
+    def on_ground(self, stamp: float) -> None:
+        """The down-looking sonar read closer than its minimum range at stamp (s). Before the first range it
+        measures, that is the vehicle standing where it was switched on (its legs put the sonar ~5 cm over the
+        floor), so it does not turn: until stamp + ground_hold every IMU sample also fuses 'yaw rate = 0',
+        which measures the gyro bias (zero angular rate update). Once it has measured a range, too close can
+        also be a table top passing under it in flight (map2_obstacles), so it is only counted."""
+        try:
+            stamp = float(stamp)
+        except (TypeError, ValueError):
+            self.counters["sonar_bad"] += 1
+            return
+        if not math.isfinite(stamp):
+            self.counters["sonar_bad"] += 1
+            return
+        self.counters["ground_readings"] += 1
+        if not self._left_ground:
+            self._ground_until = max(self._ground_until, stamp + self.params.ground_hold)
 
     def on_slam_pose(self, stamp: float, x: float, y: float, yaw: float, cov) -> bool:
         """Scan-matched pose (world = map frame, m, rad) with its 3x3 covariance, measured at stamp (s)."""
@@ -616,6 +651,19 @@ class Estimator:
         elif ok is False:
             self.counters["uwb_fix_gated"] += 1
         return len(r) if ok else 0
+
+    def _zaru_update(self, dt: float) -> None:
+        """Zero angular rate update: the world yaw rate the last sample gives with the bias removed,
+        yaw_rate = (q sin(roll) + (r - b_g) cos(roll)) / cos(pitch), is measured as 0 with the gyro's white
+        noise over one sample, sigma = density / sqrt(dt). A vehicle turned on the ground is gated."""
+        H = np.zeros((1, NX))
+        H[0, IBG] = self._dyaw_dbg
+        sigma2 = self.params.gyro_noise_density**2 / max(dt, 1e-4)
+        ok = self._gated_update(np.zeros(1), np.array([self._yaw_rate]), H, np.array([[sigma2]]))
+        if ok:
+            self.counters["zaru_used"] += 1
+        elif ok is False:
+            self.counters["zaru_gated"] += 1
 
     def _ahrs_update(self, ahrs_yaw: float) -> None:
         """The AHRS yaw (rad) at the last IMU sample as a measurement of yaw + bahrs."""

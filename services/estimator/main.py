@@ -106,8 +106,7 @@ class EstimatorService:
         # the sensor reads its own limits when it has no valid echo (too close / nothing in range)
         if not (msg.min_range < msg.range < msg.max_range):
             self.node.counters["sonar_out_of_span"] += 1
-            return
-        self.core.on_sonar(msg.header.stamp, msg.range)
+        self.core.on_sonar_reading(msg.header.stamp, msg.range, msg.min_range, msg.max_range)
         self._sync_counters()
 
     def on_slam_pose(self, msg: M.SlamPose) -> None:

@@ -93,6 +93,13 @@ class EstimatorParams:
                                          "unit": "m/s^2", "min": 0.0, "max": 5.0})
     init_gyro_bias_sigma: float = field(default=0.01, metadata={"doc": "initial gyro-z bias std",
                                         "unit": "rad/s", "min": 0.0, "max": 1.0})
+    # --- on the ground ------------------------------------------------------------------------------------
+    ground_zaru: bool = field(default=True, metadata={"doc": "until the sonar first measures a range, while it "
+                              "reads closer than its minimum (standing where it was switched on), fuse 'yaw rate = "
+                              "0' with every IMU sample: the gyro bias is learnt before take-off", "unit": ""})
+    ground_hold: float = field(default=0.15, metadata={"doc": "how long after a too-close sonar reading the "
+                               "vehicle still counts as on the ground (the sonar's period, and a margin)",
+                               "unit": "s", "min": 0.0, "max": 5.0})
     # --- AHRS yaw ----------------------------------------------------------------------------------------
     ahrs_yaw_every: int = field(default=20, metadata={"doc": "fuse the AHRS yaw with every n-th IMU sample "
                                 "(0: never; yaw then comes from the gyro, UWB and slam/pose only)", "unit": "",

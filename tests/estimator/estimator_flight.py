@@ -394,8 +394,8 @@ def replay(lg: FlightLog, params, *, uwb_gap: tuple[float, float] | None = None)
             if uwb_gap is not None and uwb_gap[0] <= stamp < uwb_gap[1]:
                 continue
             est.on_uwb(stamp, m.anchor_ids.tolist(), m.ranges)
-        elif m.min_range < m.range < m.max_range:
-            est.on_sonar(stamp, m.range)
+        else:
+            est.on_sonar_reading(stamp, m.range, m.min_range, m.max_range)
     return (np.array(ts), np.array(ps).reshape(-1, 3), np.array(vs).reshape(-1, 3), np.array(ys), np.array(cs),
             est)
 

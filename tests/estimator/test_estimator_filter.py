@@ -384,6 +384,64 @@ def test_delayed_slam_pose_in_a_turn_is_compared_at_its_stamp(latency):
     assert math.degrees(worst) < 0.1, math.degrees(worst)
 
 
+def _on_the_ground(est: Estimator, seconds: float, yaw_rate: float = 0.0, bias: float = 0.004,
+                   t0: float = 0.0, seed: int = 3) -> float:
+    """Feed `seconds` of a vehicle standing on the floor (turned at yaw_rate, rad/s): IMU at 200 Hz with a gyro
+    bias (rad/s) and white noise, an AHRS yaw that random-walks 0.1 deg/sqrt(s) (the sensors service's), UWB at
+    10 Hz, the sonar reading 'too close' at 20 Hz. Returns the end time."""
+    rng = np.random.default_rng(seed)
+    p = np.array([6.0, 4.0, 0.1])
+    ranges = np.linalg.norm(ANCHORS - (p + est.params.uwb_tag_offset), axis=1)
+    dt, yaw, ahrs_err, t = 0.005, 0.3, 0.0, t0
+    sigma = est.params.gyro_noise_density / math.sqrt(dt)
+    for k in range(int(round(seconds / dt))):
+        t = t0 + k * dt
+        yaw += yaw_rate * dt
+        ahrs_err += math.radians(0.1) * math.sqrt(dt) * rng.standard_normal()
+        est.on_imu(t, [0.0, 0.0, 9.80665], [0.0, 0.0, yaw_rate + bias + sigma * rng.standard_normal()],
+                   0.0, 0.0, yaw + ahrs_err + math.radians(0.05) * rng.standard_normal())
+        if k % 20 == 0:
+            est.on_uwb(t, ANCHOR_IDS, ranges)
+        if k % 10 == 0:
+            est.on_ground(t)
+    return t
+
+
+def test_gyro_bias_is_learnt_on_the_ground_before_take_off():
+    """Standing where it was switched on, the sonar reads closer than its minimum: 'yaw rate = 0' then measures
+    the gyro bias. In 2 s it is known to ~0.3 mrad/s; without it the filter still has its initial 10 mrad/s,
+    the error that turned the map's frame by 0.3 deg before the first scan (docs/estimator.md)."""
+    est = Estimator(EstimatorParams())
+    est.set_anchors(ANCHOR_IDS, ANCHORS)
+    t = _on_the_ground(est, 2.0)
+    ibg = STATE_NAMES.index("bgz")
+    bg, sd = est.state().gyro_bias, math.sqrt(est.state().covariance[ibg, ibg])
+    assert abs(bg - 0.004) < 3 * sd and sd < 5e-4, (bg, sd)
+    assert est.counters["zaru_used"] > 350 and est.counters["zaru_gated"] < 10
+    # from the drifting AHRS alone the bias is known several times worse
+    off = Estimator(EstimatorParams(ground_zaru=False))
+    off.set_anchors(ANCHOR_IDS, ANCHORS)
+    _on_the_ground(off, 2.0)
+    assert off.counters["zaru_used"] == 0
+    assert math.sqrt(off.state().covariance[ibg, ibg]) > 3 * sd
+    # airborne once (the sonar measured a range): 'too close' is now a table top passing under it, not ground
+    est.on_sonar(t + 0.005, 0.5)
+    used = est.counters["zaru_used"]
+    _on_the_ground(est, 0.5, t0=t + 0.01)
+    assert est.counters["zaru_used"] == used and est.counters["ground_readings"] > 40
+
+
+def test_a_vehicle_turned_on_the_ground_is_not_taken_for_a_gyro_bias():
+    """Carried and turned at 0.3 rad/s before take-off: the zero-rate samples are gated, not learnt as bias."""
+    est = Estimator(EstimatorParams())
+    est.set_anchors(ANCHOR_IDS, ANCHORS)
+    _on_the_ground(est, 1.0)
+    gated = est.counters["zaru_gated"]
+    _on_the_ground(est, 1.0, yaw_rate=0.3, t0=1.0)
+    assert est.counters["zaru_gated"] - gated > 150
+    assert abs(est.state().gyro_bias - 0.004) < 0.002
+
+
 def test_fuzzed_inputs_never_raise():
     """Random garbage of every kind into every entry point: no exception, and the state stays finite."""
     rng = np.random.default_rng(7)
