@@ -37,6 +37,10 @@ with D the running sum of the predicted increments (v dt + a dt^2/2, yaw_rate dt
 slam_max_latency. An error in v or b_g now was (to first order) the same over those dt_m, so the Jacobian's
 velocity and gyro bias terms stay -dt_m and -dt_m d(yaw rate)/d(b_g).
 
+Before the first measured sonar range the vehicle stands where it was switched on, and the sonar reads closer
+than its minimum: then every IMU sample also fuses 'yaw rate = 0' (a zero angular rate update), which gives the
+gyro bias before take-off and so the yaw the map's frame starts from (on_ground).
+
 No method raises on bad input: each on_* returns True when the measurement was used and counts the reason
 in ``counters`` when it was not.
 """
