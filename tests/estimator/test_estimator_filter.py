@@ -359,7 +359,6 @@ def test_delayed_slam_pose_in_a_turn_is_compared_at_its_stamp(latency):
     p = np.array([6.0, 4.0, 0.5])
     ranges = np.linalg.norm(ANCHORS - (p + est.params.uwb_tag_offset), axis=1)  # the tag is on the yaw axis
     dt, yaw, t = 0.005, 0.3, 0.0
-    truth = {}  # stamp (rounded, ms) -> true yaw
     pending = []  # slam poses in flight: (due, stamp, yaw)
     cov = np.diag([0.01**2, 0.01**2, math.radians(0.05) ** 2])
     worst = 0.0
@@ -367,7 +366,6 @@ def test_delayed_slam_pose_in_a_turn_is_compared_at_its_stamp(latency):
         t = k * dt
         if k:
             yaw += _turn_yaw_rate(t) * dt  # as the filter integrates a sample: its rate over the step before it
-        truth[round(t * 1e3)] = yaw
         est.on_imu(t, [0.0, 0.0, 9.80665], [0.0, 0.0, _turn_yaw_rate(t)], 0.0, 0.0, yaw)
         if k % 20 == 0:
             est.on_uwb(t, ANCHOR_IDS, ranges)
