@@ -71,7 +71,7 @@ COUNTER_NAMES = (
     "uwb_range_used", "uwb_range_gated", "uwb_range_nlos", "uwb_fix_used", "uwb_fix_gated", "uwb_fix_failed", "uwb_resets",
     "uwb_reacquired",
     "sonar_used", "sonar_gated", "sonar_bad", "sonar_steps", "sonar_step_pending", "sonar_tilted",
-    "sonar_before_init",
+    "sonar_before_init", "sonar_out_of_span",
     "slam_used", "slam_gated", "slam_bad", "slam_too_old", "slam_before_init",
     "ahrs_used", "ahrs_gated", "ahrs_rereferenced",
     "ground_readings", "zaru_used", "zaru_gated",
@@ -342,6 +342,7 @@ class Estimator:
         measure (on_ground); at max_range nothing is in range. True if the range was used."""
         if min_range < range_m < max_range:
             return self.on_sonar(stamp, range_m)
+        self.counters["sonar_out_of_span"] += 1
         if range_m <= min_range:
             self.on_ground(stamp)
         return False

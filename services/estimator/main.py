@@ -27,8 +27,7 @@ from services.estimator.params import EstimatorParams
 log = logging.getLogger("quadscout.estimator")
 
 # counters of the service itself (the filter's are COUNTER_NAMES)
-SERVICE_COUNTERS = ("pose_published", "fix_published", "anchors_received", "anchors_bad", "uwb_no_anchors",
-                    "sonar_out_of_span")
+SERVICE_COUNTERS = ("pose_published", "fix_published", "anchors_received", "anchors_bad", "uwb_no_anchors")
 
 
 class EstimatorService:
@@ -104,8 +103,6 @@ class EstimatorService:
 
     def on_sonar(self, msg: M.Range) -> None:
         # the sensor reads its own limits when it has no valid echo (too close / nothing in range)
-        if not (msg.min_range < msg.range < msg.max_range):
-            self.node.counters["sonar_out_of_span"] += 1
         self.core.on_sonar_reading(msg.header.stamp, msg.range, msg.min_range, msg.max_range)
         self._sync_counters()
 
