@@ -43,7 +43,7 @@ class StackParams:
     required: list[str] = field(default_factory=list, metadata={"doc": "services whose repeated death stops the stack"})
     lockstep: bool = field(default=True, metadata={"doc": "sim waits for the stack (deterministic runs)"})
     lockstep_delay: float = field(
-        default=0.1, metadata={"doc": "latency of an input that flows against the service order", "unit": "s",
+        default=0.15, metadata={"doc": "latency of an input that flows against the service order", "unit": "s",
                                 "min": 0.001, "max": 1.0})
     sync_period: float = field(default=0.05, metadata={"doc": "progress report quantum", "unit": "s",
                                                           "min": 0.0, "max": 0.5})

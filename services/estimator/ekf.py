@@ -28,7 +28,7 @@ Measurements, each gated by its Mahalanobis distance d^2 = y^T S^-1 y <= chi2.pp
     AHRS yaw   yaw + bahrs, every ahrs_yaw_every-th IMU sample
 A measurement stamped dt_m before the last IMU sample is compared with the state carried back to its stamp.
 UWB and sonar (dt_m a few ms) are carried back by the estimated velocity and yaw rate: h(x) uses p - v dt_m
-and yaw - yaw_rate dt_m, good to a dt_m^2/2. slam/pose comes a lockstep_delay late (100 ms), when the vehicle
+and yaw - yaw_rate dt_m, good to a dt_m^2/2. slam/pose comes a lockstep_delay late (150 ms), when the vehicle
 may be starting or ending a turn at 65 deg/s: a constant rate there is wrong by 0.27 deg RMS, 2.3 deg at worst
 (measured on map1's flight; 0.61 and 4.9 deg at 150 ms), ten times what the scan match is good to. So it is
 carried back by the motion the filter itself integrated since its stamp:

@@ -4,8 +4,9 @@ cmd/arm and flight/status out (docs/flight.md, "Service"). It is the only writer
 A control timer (`CONTROL_PERIOD`, 50 Hz of sim time) calls FlightController.step(stamp) and publishes
 cmd/vel every tick (header.frame "body": the yaw-only body frame, vx forward, vy left, vz up, m/s, yaw rate
 rad/s), cmd/arm on change (and once a second, so a restarted sim gets it), flight/status on change and every
-`STATUS_PERIOD`. Flight is last in stack.services, so in lockstep every command is computed from the pose,
-scan and goals of its own stamp. A stale pose makes the core hover (zero velocities).
+`STATUS_PERIOD`. Flight comes after the estimator and navigation in stack.services, so in lockstep every command
+is computed from the pose, scan, goals and velocity requests of its own stamp (mission/command, from the mission
+after it, is a feedback edge). A stale pose makes the core hover (zero velocities).
 
 Message → core mapping:
 - mission/command: command, seq (the core ignores a seq not newer than the last: the mission's periodic

@@ -19,6 +19,10 @@ publishing goals or velocities once the mission has left that phase (time limit,
   isFlyable, else A* with the clearance relaxed step by step to 0 — replanned at most every HOME_PERIOD.
   The mission flies it when exploring ends (done, or its own time limit); done=True has the reason.
 
+In lockstep navigation comes after the estimator and before flight in stack.services: a velocity computed from
+the scan and pose of t is flown by flight at t. map/grid (from the mapper), flight/status and mission/status come
+through feedback edges, handled `stack.lockstep_delay` after their stamp.
+
 The navigator never reads sim/*.
 """
 

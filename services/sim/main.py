@@ -6,7 +6,7 @@ Writes sim/truth at truth_hz, sim/clock at every truth step, sim/collision per c
 Lockstep: the sim takes the progress reports of the producers of its inputs (flight) and of every service
 with an allowed lag in `stack.lag` (metrics), and never runs further ahead of one than that lag (default
 `stack.lockstep_delay`). Every other service is held to the sim through those: its outputs reach flight
-(sensors, estimator directly; mapper through navigation; navigation and mission through their feedback edges),
+(sensors, estimator, navigation directly; mapper and mission through their feedback edges),
 so its progress already bounds flight's. Those it only watches: it waits while one that was up is gone
 (a restart). Taking all seven services' reports cost the sim 280 messages per sim second, and the stack
 2.7x -> 3.3x real time (docs/benchmarks.md). A service that makes no progress for `stack.stall_timeout`
