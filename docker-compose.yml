@@ -24,6 +24,10 @@ services:
     <<: *service
     command: ["python", "-m", "services.estimator", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
+  navigation:
+    <<: *service
+    command: ["python", "-m", "services.navigation", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
+    depends_on: [router]
   flight:
     <<: *service
     command: ["python", "-m", "services.flight", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
@@ -35,10 +39,6 @@ services:
   metrics:
     <<: *service
     command: ["python", "-m", "services.metrics", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
-    depends_on: [router]
-  navigation:
-    <<: *service
-    command: ["python", "-m", "services.navigation", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   mission:
     <<: *service
