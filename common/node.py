@@ -60,6 +60,19 @@ def sim_time(t: float) -> float:
     return round(t, TIME_RESOLUTION)
 
 
+def edge_delay(st: Any, consumer: str, producer: str) -> float:
+    """The lockstep delay (s) of the edge producer → consumer under the stack params `st` (StackParams).
+
+    0 when the producer comes earlier in `st.services` (synchronous), else `st.lockstep_delay` (a feedback
+    edge); the sim's inputs and the services it only paces against take `st.lag` where given.
+    """
+    order = list(st.services)
+    position = order.index(consumer) if consumer in order else len(order)
+    if producer in order and order.index(producer) < position:
+        return 0.0
+    return st.lag.get(producer, st.lockstep_delay) if consumer == "sim" else st.lockstep_delay
+
+
 @dataclass
 class _Subscription:
     index: int
@@ -144,10 +157,7 @@ class Node:
         return self.cfg.stack.producers.get(topic, K.PRODUCERS.get(topic))
 
     def _delay_for(self, producer: str) -> float:
-        st = self.cfg.stack
-        if producer in self.order and self.order.index(producer) < self.position:
-            return 0.0
-        return st.lag.get(producer, st.lockstep_delay) if self.service == "sim" else st.lockstep_delay
+        return edge_delay(self.cfg.stack, self.service, producer)
 
     def track(self, producer: str, *, wait_when_dead: bool = False) -> None:
         """Make this node's watermark depend on `producer`'s progress (lockstep only)."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 from pathlib import Path
@@ -15,9 +16,9 @@ from common import keys as K
 from common import messages as M
 from common.bus import zenoh_config
 from common.config import load_config
-from common.node import Node
+from common.node import Node, edge_delay
 
-from ..conftest import drive_sim, free_port
+from ..conftest import REPO, drive_sim, free_port
 
 
 @pytest.fixture
@@ -189,3 +190,19 @@ def test_data_that_comes_after_its_progress_report_is_taken_at_once(stack) -> No
     finally:
         pub.close()
         node.close()
+
+
+def test_the_default_order_puts_one_feedback_edge_on_the_control_loop() -> None:
+    """A navigator's velocity of stamp t is flown by flight at t and acts at t + delay (one feedback edge,
+    flight -> sim); the mapper, the heaviest service, feeds the loop only through feedback edges."""
+    st = load_config(REPO / "configs" / "default.toml", check_services=False).stack
+    d = st.lockstep_delay
+    loop = ["sim", "sensors", "estimator", "navigation", "flight", "sim"]
+    delays = [edge_delay(st, consumer, producer) for producer, consumer in itertools.pairwise(loop)]
+    assert delays == [0.0, 0.0, 0.0, 0.0, d]
+    assert edge_delay(st, "flight", "estimator") == 0.0  # flight commands from the state of its own stamp
+    for consumer in ("estimator", "navigation"):  # slam/pose, map/grid
+        assert edge_delay(st, consumer, "mapper") == d
+    assert edge_delay(st, "mapper", "estimator") == 0.0  # a scan's prior is the pose of its own stamp
+    assert edge_delay(st, "flight", "mission") == d and edge_delay(st, "navigation", "flight") == d
+    assert edge_delay(st, "sim", "metrics") == st.lag["metrics"]
