@@ -40,7 +40,7 @@ from typing import Any, NamedTuple
 from common import keys as K
 from common import messages as M
 from common.bus import Bus, open_session
-from common.config import Config, ConfigError, add_config_args, from_args
+from common.config import Config, ConfigError, StackParams, add_config_args, from_args
 
 log = logging.getLogger("quadscout.node")
 
@@ -60,7 +60,7 @@ def sim_time(t: float) -> float:
     return round(t, TIME_RESOLUTION)
 
 
-def edge_delay(st: Any, consumer: str, producer: str) -> float:
+def edge_delay(st: StackParams, consumer: str, producer: str) -> float:
     """The lockstep delay (s) of the edge producer → consumer under the stack params `st` (StackParams).
 
     0 when the producer comes earlier in `st.services` (synchronous), else `st.lockstep_delay` (a feedback
@@ -124,7 +124,6 @@ class Node:
         self.keys = K.Keys(st.vehicle)
         self.lockstep = st.lockstep
         self.order = list(st.services)
-        self.position = self.order.index(service) if service in self.order else len(self.order)
         self.bus = Bus(service, st.vehicle, session if session is not None else open_session(cfg.zenoh))
         self.counters: dict[str, Any] = defaultdict(int)
         self.now = 0.0

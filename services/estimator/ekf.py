@@ -29,8 +29,8 @@ Measurements, each gated by its Mahalanobis distance d^2 = y^T S^-1 y <= chi2.pp
 A measurement stamped dt_m before the last IMU sample is compared with the state carried back to its stamp.
 UWB and sonar (dt_m a few ms) are carried back by the estimated velocity and yaw rate: h(x) uses p - v dt_m
 and yaw - yaw_rate dt_m, good to a dt_m^2/2. slam/pose comes a lockstep_delay late (150 ms), when the vehicle
-may be starting or ending a turn at 65 deg/s: a constant rate there is wrong by 0.27 deg RMS, 2.3 deg at worst
-(measured on map1's flight; 0.61 and 4.9 deg at 150 ms), ten times what the scan match is good to. So it is
+may be starting or ending a turn at 65 deg/s: a constant rate there is wrong by 0.61 deg RMS, 4.9 deg at worst
+(measured on map1's flight; 0.27 and 2.3 deg at 100 ms), ten times what the scan match is good to. So it is
 carried back by the motion the filter itself integrated since its stamp:
     h(x) = [p_xy - (D_xy(now) - D_xy(t_m)), yaw - (D_yaw(now) - D_yaw(t_m))]
 with D the running sum of the predicted increments (v dt + a dt^2/2, yaw_rate dt), kept per IMU sample for
