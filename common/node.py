@@ -155,9 +155,6 @@ class Node:
     def producer_of(self, topic: str) -> str | None:
         return self.cfg.stack.producers.get(topic, K.PRODUCERS.get(topic))
 
-    def _delay_for(self, producer: str) -> float:
-        return edge_delay(self.cfg.stack, self.service, producer)
-
     def track(self, producer: str, *, wait_when_dead: bool = False) -> None:
         """Make this node's watermark depend on `producer`'s progress (lockstep only)."""
         if not self.lockstep or producer == self.service or producer not in self.order:
@@ -165,7 +162,7 @@ class Node:
         if producer in self._upstreams:
             self._upstreams[producer].wait_when_dead |= wait_when_dead
             return
-        delay = self._delay_for(producer)
+        delay = edge_delay(self.cfg.stack, self.service, producer)
         # A producer later in the order has nothing stamped before the start: let the node reach t = 0.
         start = -math.inf if delay == 0.0 else -delay
         alive = producer in self._alive

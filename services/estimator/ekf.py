@@ -340,6 +340,11 @@ class Estimator:
         """A sensor/sonar message, with the sensor's own limits (m), which it reads when it has no echo: a
         range strictly between them is measured (on_sonar); at or below min_range something is too close to
         measure (on_ground); at max_range nothing is in range. True if the range was used."""
+        try:
+            range_m, min_range, max_range = float(range_m), float(min_range), float(max_range)
+        except (TypeError, ValueError):
+            self.counters["sonar_bad"] += 1
+            return False
         if min_range < range_m < max_range:
             return self.on_sonar(stamp, range_m)
         self.counters["sonar_out_of_span"] += 1

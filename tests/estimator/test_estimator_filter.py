@@ -468,6 +468,26 @@ def test_fuzzed_inputs_never_raise():
     assert np.all(np.linalg.eigvalsh(s.covariance) > -1e-9)
 
 
+def test_fuzzed_sonar_messages_never_raise():
+    """Garbage in a sonar message's range or limits (on_sonar_reading) or stamp (on_ground): counted, never
+    raised, and the state stays finite."""
+    rng = np.random.default_rng(11)
+    _, est = _started()
+    t = est.state().stamp
+    junk = [None, "x", float("nan"), float("inf"), -1.0, 1e300, [], [1.0], np.zeros(5), {"a": 1}, object()]
+
+    def pick():
+        return junk[rng.integers(len(junk))] if rng.random() < 0.5 else float(rng.normal(1, 2))
+
+    for _ in range(500):
+        t += 0.005
+        est.on_sonar_reading(pick() if rng.random() < 0.2 else t, pick(), pick(), pick())
+        est.on_ground(pick())
+    assert est.counters["sonar_bad"] > 0
+    s = est.state()
+    assert np.all(np.isfinite(s.position)) and np.all(np.isfinite(s.covariance))
+
+
 def test_imu_time_base_resyncs_after_persistent_rejection():
     """If the clock restarts (or the last stamp was corrupt but plausible), the filter must not refuse
     every IMU sample forever: after imu_resync_after rejections it starts a new time base."""
