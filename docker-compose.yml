@@ -14,33 +14,33 @@ services:
     ports: ["7447:7447"]
   sim:
     <<: *service
-    command: ["python", "-m", "services.sim", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
+    command: ["python", "-m", "quadscout.services.sim", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   sensors:
     <<: *service
-    command: ["python", "-m", "services.sensors", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
+    command: ["python", "-m", "quadscout.services.sensors", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   estimator:
     <<: *service
-    command: ["python", "-m", "services.estimator", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
+    command: ["python", "-m", "quadscout.services.estimator", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   navigation:
     <<: *service
-    command: ["python", "-m", "services.navigation", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
+    command: ["python", "-m", "quadscout.services.navigation", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   flight:
     <<: *service
-    command: ["python", "-m", "services.flight", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
+    command: ["python", "-m", "quadscout.services.flight", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   mapper:
     <<: *service
-    command: ["python", "-m", "services.mapper", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
+    command: ["python", "-m", "quadscout.services.mapper", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   metrics:
     <<: *service
-    command: ["python", "-m", "services.metrics", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
+    command: ["python", "-m", "quadscout.services.metrics", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]
   mission:
     <<: *service
-    command: ["python", "-m", "services.mission", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
+    command: ["python", "-m", "quadscout.services.mission", "--config", "configs/default.toml", "--set", "zenoh.connect=['tcp/router:7447']", "--set", "zenoh.mode='client'"]
     depends_on: [router]

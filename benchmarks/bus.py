@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from common import messages as M  # noqa: E402
+from quadscout.common import messages as M  # noqa: E402
 
 
 def bench_codec(n: int) -> dict:

@@ -13,15 +13,14 @@ import platform
 import time
 
 import numpy as np
-
-from services.flight import interface as fi
-from services.flight.controller import FlightController
-from services.flight.interface import Goal, MissionCommand, VelocityRequest
-from services.flight.safety import limit_velocity
-from services.mission.mission import Mission
-from services.navigation.opening import OpeningExplorer, detect_openings
-from services.navigation.params import OpeningParams, WallParams
-from services.navigation.wall import WallFollower
+from quadscout.services.flight import interface as fi
+from quadscout.services.flight.controller import FlightController
+from quadscout.services.flight.interface import Goal, MissionCommand, VelocityRequest
+from quadscout.services.flight.safety import limit_velocity
+from quadscout.services.mission.mission import Mission
+from quadscout.services.navigation.opening import OpeningExplorer, detect_openings
+from quadscout.services.navigation.params import OpeningParams, WallParams
+from quadscout.services.navigation.wall import WallFollower
 
 ANGLES = np.deg2rad(-135.0 + 0.25 * np.arange(1081))
 WALLS = np.array(

@@ -15,10 +15,9 @@ import tempfile
 import time
 
 import numpy as np
-
-from common.geometry import relative_se2, wrap_angle
-from services.mapper.mapper import Mapper
-from services.mapper.params import MapperParams
+from quadscout.common.geometry import relative_se2, wrap_angle
+from quadscout.services.mapper.mapper import Mapper
+from quadscout.services.mapper.params import MapperParams
 
 # an office floor 20 m x 12 m: outer walls, a corridor wall with doors, rooms, pillars (not cell-aligned)
 SEGMENTS = [

@@ -27,17 +27,16 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
-
-from common import keys as K
-from common import messages as M
-from common.bus import zenoh_config
-from common.config import load_config
-from common.geometry import quat_to_rpy, wrap_angle
-from common.node import Node
-from common.world import load_world
-from services.metrics import coverage as cov
-from services.metrics.accumulator import TruthGrids
-from services.metrics.params import MetricsParams
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.bus import zenoh_config
+from quadscout.common.config import load_config, service_module
+from quadscout.common.geometry import quat_to_rpy, wrap_angle
+from quadscout.common.node import Node
+from quadscout.common.world import load_world
+from quadscout.services.metrics import coverage as cov
+from quadscout.services.metrics.accumulator import TruthGrids
+from quadscout.services.metrics.params import MetricsParams
 
 REPO = Path(__file__).resolve().parent.parent
 EST_STANDIN, FLY_STANDIN = "demo_talker", "demo_listener"
@@ -190,7 +189,7 @@ def main() -> int:
     for name in names:
         log = open(tmp / f"{name}.log", "w")  # noqa: SIM115
         sets = [a for o in args.overrides for a in ("--set", o)]
-        procs.append(subprocess.Popen([sys.executable, "-m", f"services.{name}", "--config", str(cfg_path), *sets],
+        procs.append(subprocess.Popen([sys.executable, "-m", service_module(name), "--config", str(cfg_path), *sets],
                                       cwd=REPO, stdout=subprocess.DEVNULL, stderr=log))
     stop = threading.Event()
     threads = []
@@ -327,14 +326,14 @@ def report(args, truths: Truths, grid, wall: float, tmp: Path, ok: bool, real_es
     print(f"map IoU occupied (±{iou['tolerance_cells']} cell) {iou['occupied']:.3f}, strict "
           f"{iou['occupied_strict']:.3f}, free {iou['free']:.3f}; coverage {coverage:.3f}; occupied IoU crediting "
           f"every mapped occupied cell {alt:.3f}", flush=True)
-    from services.mapper.persistence import save_map_server
+    from quadscout.services.mapper.persistence import save_map_server
 
     save_map_server(str(tmp / "final_map.pgm"), spec, grid.data)
     os.makedirs(tmp, exist_ok=True)
 
 
 def grid_spec(msg: M.OccupancyGrid):
-    from common.grids import GridSpec
+    from quadscout.common.grids import GridSpec
 
     h, w = msg.data.shape
     return GridSpec(msg.origin_x, msg.origin_y, msg.resolution, w, h)

@@ -18,12 +18,11 @@ import statistics
 import time
 
 import numpy as np
-
-from common.grids import GridSpec
-from services.navigation import make_navigator
-from services.navigation.navgrid import build_navgrid
-from services.navigation.params import FrontierParams, TargetParams
-from services.navigation.target import Point, find_open_spaces, information_gain
+from quadscout.common.grids import GridSpec
+from quadscout.services.navigation import make_navigator
+from quadscout.services.navigation.navgrid import build_navgrid
+from quadscout.services.navigation.params import FrontierParams, TargetParams
+from quadscout.services.navigation.target import Point, find_open_spaces, information_gain
 
 RES = 0.05
 W, H = 45.0, 25.0

@@ -12,13 +12,12 @@ import platform
 import time
 
 import numpy as np
-
-from common.geometry import rpy_to_quat
-from common.world import load_world
-from services.sensors.lidar import Lidar
-from services.sensors.params import SensorsParams
-from services.sensors.raycast import PybulletRaycaster, Raycaster
-from services.sensors.suite import SensorSuite
+from quadscout.common.geometry import rpy_to_quat
+from quadscout.common.world import load_world
+from quadscout.services.sensors.lidar import Lidar
+from quadscout.services.sensors.params import SensorsParams
+from quadscout.services.sensors.raycast import PybulletRaycaster, Raycaster
+from quadscout.services.sensors.suite import SensorSuite
 
 
 def poses(world, n, rng):

@@ -20,11 +20,10 @@ import time
 
 import numpy as np
 import pybullet as pb
-
-from common.geometry import GRAVITY, quat_to_rpy
-from common.world import StartPose, Wall, World, load_world
-from services.sim.params import SimParams
-from services.sim.simulation import Simulation
+from quadscout.common.geometry import GRAVITY, quat_to_rpy
+from quadscout.common.world import StartPose, Wall, World, load_world
+from quadscout.services.sim.params import SimParams
+from quadscout.services.sim.simulation import Simulation
 
 
 def run(sim: Simulation, seconds: float, cmd_fn) -> float:
@@ -94,7 +93,7 @@ def measure(world, params: SimParams, seconds: float, repeats: int) -> dict[str,
 
 def components(world, params: SimParams, n: int = 4000, repeats: int = 7) -> list[tuple[str, float, float]]:
     """Median and best cost (us) of the pieces of a hovering step, timed back to back in one process."""
-    from services.sim.simulation import _step_kernel
+    from quadscout.services.sim.simulation import _step_kernel
 
     with Simulation(world, params) as sim:
         sim.arm(True)

@@ -18,10 +18,9 @@ from collections.abc import Callable
 from typing import Any
 
 import zenoh
-
-from common import keys as K
-from common import messages
-from common.config import ZenohParams
+from quadscout.common import keys as K
+from quadscout.common import messages
+from quadscout.common.config import ZenohParams
 
 log = logging.getLogger("quadscout.bus")
 

@@ -22,6 +22,12 @@ from typing import Any
 REPO_ROOT = Path(__file__).resolve().parent.parent
 CONFIG_DIR = REPO_ROOT / "configs"
 DEFAULT_CONFIG = CONFIG_DIR / "default.toml"
+SERVICES_PACKAGE = "quadscout.services"  # services/ is installed as this package (pyproject's package-dir)
+
+
+def service_module(name: str) -> str:
+    """The module `python -m` runs for service `name` ("sim" → "quadscout.services.sim")."""
+    return f"{SERVICES_PACKAGE}.{name}"
 
 
 class ConfigError(ValueError):
@@ -97,9 +103,9 @@ BASE_SECTIONS: dict[str, type] = {"stack": StackParams, "zenoh": ZenohParams, "s
 def service_params_class(name: str) -> type | None:
     """The parameter dataclass of services/<name>/params.py (`<Name>Params`), or None if it has none."""
     try:
-        mod = importlib.import_module(f"services.{name}.params")
+        mod = importlib.import_module(f"{service_module(name)}.params")
     except ModuleNotFoundError as e:
-        if e.name in (f"services.{name}", f"services.{name}.params"):
+        if e.name in (service_module(name), f"{service_module(name)}.params"):
             return None
         raise
     cls_name = "".join(p.capitalize() for p in name.split("_")) + "Params"
@@ -305,7 +311,7 @@ def _check_stack(cfg: Config, check_services: bool) -> None:
             raise ValueError
     except ValueError:
         raise ConfigError(cfg.source, "stack.rtf", f"expected 'max' or a positive number, got {st.rtf!r}") from None
-    from common.keys import check_name
+    from quadscout.common.keys import check_name
 
     try:
         check_name("vehicle", st.vehicle)

@@ -37,10 +37,17 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
-from common import keys as K
-from common import messages as M
-from common.bus import Bus, open_session
-from common.config import Config, ConfigError, StackParams, add_config_args, from_args
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.bus import Bus, open_session
+from quadscout.common.config import (
+    Config,
+    ConfigError,
+    StackParams,
+    add_config_args,
+    from_args,
+    service_module,
+)
 
 log = logging.getLogger("quadscout.node")
 
@@ -565,7 +572,7 @@ def setup_logging(service: str, level: str = "INFO") -> None:
 
 
 def service_arg_parser(service: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=f"python -m services.{service}", description=f"quadscout {service} service")
+    p = argparse.ArgumentParser(prog=f"python -m {service_module(service)}", description=f"quadscout {service} service")
     add_config_args(p)
     p.add_argument("--log-level", default="INFO")
     return p

@@ -13,9 +13,8 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-
-from common.world import load_world
-from services.sensors.raycast import Raycaster
+from quadscout.common.world import load_world
+from quadscout.services.sensors.raycast import Raycaster
 
 
 def candidates(world, step: float, inset: float, z: float) -> np.ndarray:

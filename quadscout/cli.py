@@ -6,8 +6,8 @@ import argparse
 import importlib
 import sys
 
-from common.config import ConfigError, add_config_args, load_config
 from quadscout import debug
+from quadscout.common.config import ConfigError, add_config_args, load_config
 
 # Subcommands implemented in their own modules as main(argv) -> int, loaded only when used.
 EXTERNAL = {
@@ -40,7 +40,7 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     import zenoh
 
-    from common.bus import zenoh_config
+    from quadscout.common.bus import zenoh_config
 
     cfg = load_config(args.config, args.overrides, check_services=False)
     listen = args.listen or cfg.zenoh.router_listen

@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from common import keys as K
-from common import messages as M
-from common.bus import open_session
-from common.config import Config, ConfigError, load_config
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.bus import open_session
+from quadscout.common.config import Config, ConfigError, load_config
 
 
 def add_connection_args(p: argparse.ArgumentParser) -> None:

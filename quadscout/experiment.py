@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from common.world import load_world
+from quadscout.common.world import load_world
 
 # The thesis's Tables 5.1–5.4 (its "exploration algorithm" is our `opening`).
 THESIS = {
@@ -192,7 +192,7 @@ def results_markdown(rows: list[dict[str, Any]]) -> str:
 
 def repeatability_figures(rows: list[dict[str, Any]], out: Path) -> list[Path]:
     from quadscout.figures import repeatability_png
-    from services.mapper.persistence import load_map_server
+    from quadscout.services.mapper.persistence import load_map_server
 
     made = []
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}

@@ -23,10 +23,10 @@ from typing import Any
 
 import zenoh
 
-from common import keys as K
-from common import messages as M
-from common.bus import open_session
-from common.config import ConfigError, add_config_args, load_config
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.bus import open_session
+from quadscout.common.config import ConfigError, add_config_args, load_config
 
 REPORT = "report.json"
 

@@ -22,7 +22,7 @@ from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from common.grids import GridSpec
+from quadscout.common.grids import GridSpec
 
 UNKNOWN_RGB = (0.80, 0.82, 0.86)  # RViz-like light grey-blue for unknown cells
 PATH_COLOR = "#1f6fd1"
@@ -149,7 +149,7 @@ def heatmap_png(
     stamps (s) weight each sample by the time it stands for; without them each sample counts 1.
     obstacles: (spec, bool occupied) of the ground truth, drawn under the 2D histogram.
     """
-    from services.metrics.entropy import box_edges, time_weights, trajectory_histogram
+    from quadscout.services.metrics.entropy import box_edges, time_weights, trajectory_histogram
 
     xy = _as_xy(trajectory_xy)
     ex, ey = box_edges(bounds, bin_size)

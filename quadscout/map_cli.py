@@ -15,11 +15,11 @@ import sys
 import time
 from pathlib import Path
 
-from common import keys as K
-from common import messages as M
-from common.bus import open_session
-from common.config import ConfigError, load_config
-from common.grids import GridSpec
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.bus import open_session
+from quadscout.common.config import ConfigError, load_config
+from quadscout.common.grids import GridSpec
 from quadscout.debug import add_connection_args
 
 
@@ -56,7 +56,7 @@ def out_paths(out: str) -> tuple[Path, Path]:
 
 
 def cmd_save(args: argparse.Namespace) -> int:
-    from services.mapper.persistence import save_map_server
+    from quadscout.services.mapper.persistence import save_map_server
 
     try:
         cfg = load_config(args.config, check_services=False)

@@ -13,7 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
-from common.world import World, WorldError, load_world  # noqa: E402
+from quadscout.common.world import World, WorldError, load_world  # noqa: E402
 
 
 def render_map(world: World, out_png: str, dpi: int = 120, show_clearance: float | None = None) -> None:

@@ -30,10 +30,10 @@ import msgpack
 import zenoh
 from mcap.writer import Writer
 
-from common import keys as K
-from common import messages as M
-from common.bus import open_session
-from common.config import ConfigError, load_config
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.bus import open_session
+from quadscout.common.config import ConfigError, load_config
 from quadscout.debug import add_connection_args, resolve_key
 
 log = logging.getLogger("quadscout.record")

@@ -23,9 +23,9 @@ from pathlib import Path
 import zenoh
 from mcap.reader import make_reader
 
-from common import keys as K
-from common.bus import Bus, open_session
-from common.config import ConfigError, load_config
+from quadscout.common import keys as K
+from quadscout.common.bus import Bus, open_session
+from quadscout.common.config import ConfigError, load_config
 from quadscout.debug import resolve_key
 
 log = logging.getLogger("quadscout.replay")

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.geometry import compose_se2, relative_se2
+from quadscout.common.geometry import compose_se2, relative_se2
 
 
 @dataclass

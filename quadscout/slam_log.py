@@ -13,10 +13,10 @@ import time
 
 import numpy as np
 
-from common.geometry import compose_se2, relative_se2
-from services.mapper.carmen import CarmenParseError, read_carmen
-from services.mapper.mapper import Mapper
-from services.mapper.params import MapperParams
+from quadscout.common.geometry import compose_se2, relative_se2
+from quadscout.services.mapper.carmen import CarmenParseError, read_carmen
+from quadscout.services.mapper.mapper import Mapper
+from quadscout.services.mapper.params import MapperParams
 
 
 def run_log(
@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         for ts, p in poses:
             fh.write(f"{ts:.6f} {p[0]:.6f} {p[1]:.6f} {p[2]:.6f}\n")
     if args.map_out:
-        from services.mapper.persistence import save_map_server
+        from quadscout.services.mapper.persistence import save_map_server
 
         save_map_server(args.map_out, *mapper.occupancy())
     if times:

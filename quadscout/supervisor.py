@@ -24,9 +24,9 @@ from typing import IO
 
 import zenoh
 
-from common import keys as K
-from common.bus import zenoh_config
-from common.config import REPO_ROOT, Config
+from quadscout.common import keys as K
+from quadscout.common.bus import zenoh_config
+from quadscout.common.config import REPO_ROOT, Config, service_module
 
 log = logging.getLogger("quadscout.supervisor")
 
@@ -125,7 +125,7 @@ class Supervisor:
 
     # --- children -----------------------------------------------------------------------------------
     def _command(self, name: str) -> list[str]:
-        cmd = [sys.executable, "-m", f"services.{name}", "--config", str(self.config_path)]
+        cmd = [sys.executable, "-m", service_module(name), "--config", str(self.config_path)]
         for o in self.overrides:
             cmd += ["--set", o]
         return cmd

@@ -30,11 +30,11 @@ from typing import Any
 
 import numpy as np
 
-from common import keys as K
-from common import messages as M
-from common.bus import open_session
-from common.config import ConfigError, load_config
-from common.geometry import rpy_to_quat
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.bus import open_session
+from quadscout.common.config import ConfigError, load_config
+from quadscout.common.geometry import rpy_to_quat
 from quadscout.debug import add_connection_args
 
 TOPICS = (K.MAP_GRID, K.STATE_POSE, K.SLAM_POSE, K.SENSOR_SCAN, K.SENSOR_UWB_ANCHORS, K.SENSOR_UWB, K.NAV_GOAL,

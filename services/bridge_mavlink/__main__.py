@@ -1,6 +1,6 @@
-"""python -m services.bridge_mavlink --config FILE [--set k=v ...]"""
+"""python -m quadscout.services.bridge_mavlink --config FILE [--set k=v ...]"""
 import sys
 
-from services.bridge_mavlink.main import main
+from quadscout.services.bridge_mavlink.main import main
 
 sys.exit(main())

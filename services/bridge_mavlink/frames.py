@@ -24,8 +24,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from common.geometry import wrap_angle
+from quadscout.common.geometry import wrap_angle
 
 T_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 F_FLU_FRD = np.diag([1.0, -1.0, -1.0])

@@ -17,11 +17,10 @@ import time
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: MAVLink 2 (DISTANCE_SENSOR's fov etc.)
 
 from pymavlink import mavutil  # noqa: E402
-
-from common import keys as K  # noqa: E402
-from common import messages as M  # noqa: E402
-from common.node import Node, run_service  # noqa: E402
-from services.bridge_mavlink.protocol import MavlinkProtocol  # noqa: E402
+from quadscout.common import keys as K  # noqa: E402
+from quadscout.common import messages as M  # noqa: E402
+from quadscout.common.node import Node, run_service  # noqa: E402
+from quadscout.services.bridge_mavlink.protocol import MavlinkProtocol  # noqa: E402
 
 log = logging.getLogger("quadscout.bridge_mavlink")
 

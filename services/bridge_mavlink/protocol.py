@@ -22,12 +22,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from common import keys as K
-from common import messages as M
-from common.geometry import GRAVITY
-from services.bridge_mavlink import frames
-from services.bridge_mavlink.params import BridgeMavlinkParams
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.geometry import GRAVITY
+from quadscout.services.bridge_mavlink import frames
+from quadscout.services.bridge_mavlink.params import BridgeMavlinkParams
 
 log = logging.getLogger("quadscout.bridge_mavlink")
 

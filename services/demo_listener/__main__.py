@@ -1,5 +1,5 @@
 import sys
 
-from services.demo_listener.main import main
+from quadscout.services.demo_listener.main import main
 
 sys.exit(main())

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from common import keys as K
-from common import messages as M
-from common.node import Node, run_service
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.node import Node, run_service
 
 
 class RunningMean:

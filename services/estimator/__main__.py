@@ -1,5 +1,5 @@
 import sys
 
-from services.estimator.main import main
+from quadscout.services.estimator.main import main
 
 sys.exit(main())

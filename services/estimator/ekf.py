@@ -54,11 +54,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
-
-from common.geometry import GRAVITY, rpy_to_matrix, wrap_angle
-from services.estimator.nlos import InnovationRings, nlos_screen
-from services.estimator.params import EstimatorParams
-from services.estimator.trilateration import UwbFix, chi2_threshold, range_sigma, trilaterate
+from quadscout.common.geometry import GRAVITY, rpy_to_matrix, wrap_angle
+from quadscout.services.estimator.nlos import InnovationRings, nlos_screen
+from quadscout.services.estimator.params import EstimatorParams
+from quadscout.services.estimator.trilateration import UwbFix, chi2_threshold, range_sigma, trilaterate
 
 STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "yaw", "bax", "bay", "baz", "bgz", "bahrs")
 NX = len(STATE_NAMES)

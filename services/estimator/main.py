@@ -1,7 +1,7 @@
 """The estimator service: sensor/imu, sensor/uwb, sensor/sonar, sensor/uwb_anchors and slam/pose in;
 state/pose (at `pose_rate`, 50 Hz) and state/uwb_fix out (docs/estimator.md, "Service").
 
-A thin wrapper of `services.estimator.ekf.Estimator`: every message goes to the matching `on_*` method in
+A thin wrapper of `quadscout.services.estimator.ekf.Estimator`: every message goes to the matching `on_*` method in
 stamp order (the runtime's lockstep guarantees it; slam/pose is a feedback edge, handled at its stamp +
 `stack.lockstep_delay`, which the filter's latency compensation absorbs). The filter predicts with every
 accepted IMU sample; the state is published with the first one at or after each multiple of 1/pose_rate s.
@@ -16,13 +16,12 @@ import math
 import time
 
 import numpy as np
-
-from common import keys as K
-from common import messages as M
-from common.node import Node, run_service
-from services.estimator import nlos, trilateration
-from services.estimator.ekf import COUNTER_NAMES, STATE_NAMES, Estimator
-from services.estimator.params import EstimatorParams
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.node import Node, run_service
+from quadscout.services.estimator import nlos, trilateration
+from quadscout.services.estimator.ekf import COUNTER_NAMES, STATE_NAMES, Estimator
+from quadscout.services.estimator.params import EstimatorParams
 
 log = logging.getLogger("quadscout.estimator")
 

@@ -1,5 +1,5 @@
 import sys
 
-from services.flight.main import main
+from quadscout.services.flight.main import main
 
 sys.exit(main())

@@ -26,13 +26,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from common.geometry import wrap_angle
-from services.flight import interface as fi
-from services.flight.interface import FlightStatus, Goal, MissionCommand, VehicleCommand, VelocityRequest
-from services.flight.params import FlightParams
-from services.flight.pid import PID
-from services.flight.safety import limit_velocity
+from quadscout.common.geometry import wrap_angle
+from quadscout.services.flight import interface as fi
+from quadscout.services.flight.interface import (
+    FlightStatus,
+    Goal,
+    MissionCommand,
+    VehicleCommand,
+    VelocityRequest,
+)
+from quadscout.services.flight.params import FlightParams
+from quadscout.services.flight.pid import PID
+from quadscout.services.flight.safety import limit_velocity
 
 _AIRBORNE = (
     fi.ASCENDING,

@@ -24,14 +24,13 @@ import logging
 import math
 
 import numpy as np
-
-from common import keys as K
-from common import messages as M
-from common.node import Node, run_service
-from services.flight.controller import FlightController
-from services.flight.interface import Goal, MissionCommand, VelocityRequest
-from services.flight.params import FlightParams
-from services.flight.safety import limit_drift
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.node import Node, run_service
+from quadscout.services.flight.controller import FlightController
+from quadscout.services.flight.interface import Goal, MissionCommand, VelocityRequest
+from quadscout.services.flight.params import FlightParams
+from quadscout.services.flight.safety import limit_drift
 
 log = logging.getLogger("quadscout.flight")
 

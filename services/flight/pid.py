@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from services.flight.params import PIDGains
+from quadscout.services.flight.params import PIDGains
 
 
 def _clamp(v: float, limit: float) -> float:

@@ -1,5 +1,5 @@
 import sys
 
-from services.mapper.main import main
+from quadscout.services.mapper.main import main
 
 sys.exit(main())

@@ -15,8 +15,7 @@ import math
 
 import numba
 import numpy as np
-
-from common.grids import GridSpec
+from quadscout.common.grids import GridSpec
 
 
 @numba.njit(cache=True, nogil=True)

@@ -28,15 +28,20 @@ import time
 from collections import deque
 
 import numpy as np
-
-from common import keys as K
-from common import messages as M
-from common.geometry import wrap_angle
-from common.grids import GridSpec
-from common.node import Node, run_service
-from services.mapper.mapper import Mapper, extrapolate_pose
-from services.mapper.params import MapperParams
-from services.mapper.persistence import load_state, read_meta, save_map_server, state_arrays, write_state
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.geometry import wrap_angle
+from quadscout.common.grids import GridSpec
+from quadscout.common.node import Node, run_service
+from quadscout.services.mapper.mapper import Mapper, extrapolate_pose
+from quadscout.services.mapper.params import MapperParams
+from quadscout.services.mapper.persistence import (
+    load_state,
+    read_meta,
+    save_map_server,
+    state_arrays,
+    write_state,
+)
 
 log = logging.getLogger("quadscout.mapper")
 

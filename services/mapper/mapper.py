@@ -10,13 +10,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from common.geometry import wrap_angle
-from common.grids import GridSpec
-from services.mapper.grid import MultiResGrid
-from services.mapper.matcher import match
-from services.mapper.params import MapperParams
-from services.mapper.scan import project_scan, validate_scan
+from quadscout.common.geometry import wrap_angle
+from quadscout.common.grids import GridSpec
+from quadscout.services.mapper.grid import MultiResGrid
+from quadscout.services.mapper.matcher import match
+from quadscout.services.mapper.params import MapperParams
+from quadscout.services.mapper.scan import project_scan, validate_scan
 
 # covariance returned when a scan cannot be matched (too few beams): the prior passes, uninformative
 UNMATCHED_COV = np.diag([1e2, 1e2, 1e1])

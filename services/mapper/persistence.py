@@ -16,11 +16,10 @@ import os
 import zipfile
 
 import numpy as np
-
-from common.grids import GridSpec, occupancy_to_classes
-from services.mapper.grid import MultiResGrid
-from services.mapper.mapper import Mapper
-from services.mapper.params import MapperParams
+from quadscout.common.grids import GridSpec, occupancy_to_classes
+from quadscout.services.mapper.grid import MultiResGrid
+from quadscout.services.mapper.mapper import Mapper
+from quadscout.services.mapper.params import MapperParams
 
 SNAPSHOT_VERSION = 1
 OCCUPIED_THRESH = 0.65

@@ -17,8 +17,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from common.geometry import rpy_to_matrix
+from quadscout.common.geometry import rpy_to_matrix
 
 
 def validate_scan(ranges, angles, expected_beams: int | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -1,5 +1,5 @@
 import sys
 
-from services.metrics.main import main
+from quadscout.services.metrics.main import main
 
 sys.exit(main())

@@ -16,13 +16,12 @@ import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-
-from common.grids import GridSpec
-from services.metrics import coverage as cov
-from services.metrics import entropy as ent
-from services.metrics import trajectory as trj
-from services.metrics.localisation import pose_error
-from services.metrics.params import MetricsParams
+from quadscout.common.grids import GridSpec
+from quadscout.services.metrics import coverage as cov
+from quadscout.services.metrics import entropy as ent
+from quadscout.services.metrics import trajectory as trj
+from quadscout.services.metrics.localisation import pose_error
+from quadscout.services.metrics.params import MetricsParams
 
 
 @dataclass(frozen=True)

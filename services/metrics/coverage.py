@@ -19,9 +19,8 @@ Rules (docs/metrics.md):
 from __future__ import annotations
 
 import numpy as np
+from quadscout.common.grids import GridSpec, count_classes, occupancy_to_classes
 from scipy import ndimage
-
-from common.grids import GridSpec, count_classes, occupancy_to_classes
 
 
 def resample_map(

@@ -9,8 +9,7 @@ horizontal (x, y) in metres, yaw in radians, wrapped to [−π, π).
 from __future__ import annotations
 
 import numpy as np
-
-from common.geometry import wrap_angle
+from quadscout.common.geometry import wrap_angle
 
 
 def interpolate_truth(

@@ -21,17 +21,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from quadscout.common import grids
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.grids import GridSpec
+from quadscout.common.node import Node, run_service
+from quadscout.common.world import load_world
+from quadscout.services.mapper.persistence import save_map_server
+from quadscout.services.metrics.accumulator import MetricsAccumulator, TruthGrids, json_safe
+from quadscout.services.metrics.params import MetricsParams
 
-from common import grids
-from common import keys as K
-from common import messages as M
-from common.grids import GridSpec
-from common.node import Node, run_service
-from common.world import load_world
 from quadscout import figures
-from services.mapper.persistence import save_map_server
-from services.metrics.accumulator import MetricsAccumulator, TruthGrids, json_safe
-from services.metrics.params import MetricsParams
 
 log = logging.getLogger("quadscout.metrics")
 

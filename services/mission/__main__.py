@@ -1,5 +1,5 @@
 import sys
 
-from services.mission.main import main
+from quadscout.services.mission.main import main
 
 sys.exit(main())

@@ -22,12 +22,11 @@ import logging
 import math
 
 import numpy as np
-
-from common import keys as K
-from common import messages as M
-from common.node import Node, run_service
-from services.mission.mission import Mission
-from services.mission.params import MissionParams
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.node import Node, run_service
+from quadscout.services.mission.mission import Mission
+from quadscout.services.mission.params import MissionParams
 
 log = logging.getLogger("quadscout.mission")
 

@@ -20,9 +20,9 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from services.flight import interface as fi
-from services.flight.interface import MissionCommand
-from services.mission.params import MissionParams
+from quadscout.services.flight import interface as fi
+from quadscout.services.flight.interface import MissionCommand
+from quadscout.services.mission.params import MissionParams
 
 IDLE = "Idle"
 TAKING_OFF = "TakingOff"

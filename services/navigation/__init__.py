@@ -11,11 +11,11 @@ from __future__ import annotations
 def make_navigator(algorithm: str, params=None):
     """The stateful map-based planner for `algorithm` ("target" or "frontier"), with its params dataclass."""
     if algorithm == "target":
-        from services.navigation.target import TargetNavigator
+        from quadscout.services.navigation.target import TargetNavigator
 
         return TargetNavigator(params)
     if algorithm == "frontier":
-        from services.navigation.frontier import FrontierNavigator
+        from quadscout.services.navigation.frontier import FrontierNavigator
 
         return FrontierNavigator(params)
     raise ValueError(f"no map-based navigator {algorithm!r}; expected 'target' or 'frontier'")

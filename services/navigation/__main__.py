@@ -1,5 +1,5 @@
 import sys
 
-from services.navigation.main import main
+from quadscout.services.navigation.main import main
 
 sys.exit(main())

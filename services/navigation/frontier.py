@@ -20,10 +20,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from services.navigation.astar import dijkstra, path_from_parents
-from services.navigation.params import FrontierParams
-from services.navigation.target import XY, Decision, Goal, TargetNavigator, nearest_passable
+from quadscout.services.navigation.astar import dijkstra, path_from_parents
+from quadscout.services.navigation.params import FrontierParams
+from quadscout.services.navigation.target import XY, Decision, Goal, TargetNavigator, nearest_passable
 
 MAX_REPLANS = 5  # per goal, then the goal's point gets a failed try (no endless replanning)
 

@@ -32,18 +32,17 @@ import logging
 import math
 
 import numpy as np
-
-from common import grids
-from common import keys as K
-from common import messages as M
-from common.geometry import wrap_angle
-from common.grids import GridSpec
-from common.node import Node, run_service
-from services.navigation import make_navigator
-from services.navigation.astar import astar, turning_points
-from services.navigation.navgrid import NavGrid, build_navgrid
-from services.navigation.params import NavigationParams, TargetParams
-from services.navigation.target import NOT_REACHED, is_flyable, nearest_passable
+from quadscout.common import grids
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.geometry import wrap_angle
+from quadscout.common.grids import GridSpec
+from quadscout.common.node import Node, run_service
+from quadscout.services.navigation import make_navigator
+from quadscout.services.navigation.astar import astar, turning_points
+from quadscout.services.navigation.navgrid import NavGrid, build_navgrid
+from quadscout.services.navigation.params import NavigationParams, TargetParams
+from quadscout.services.navigation.target import NOT_REACHED, is_flyable, nearest_passable
 
 log = logging.getLogger("quadscout.navigation")
 
@@ -113,11 +112,11 @@ class NavigationService:
             self.grid_params: TargetParams = self.planner.params
         else:
             if self.algorithm == "wall":
-                from services.navigation.wall import WallFollower
+                from quadscout.services.navigation.wall import WallFollower
 
                 self.planner = WallFollower(self.params.wall)
             else:
-                from services.navigation.opening import OpeningExplorer
+                from quadscout.services.navigation.opening import OpeningExplorer
 
                 self.planner = OpeningExplorer(self.params.opening)
             self.grid_params = self.params.target

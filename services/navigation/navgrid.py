@@ -18,9 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from quadscout.common.grids import GridSpec, count_classes
 from scipy import ndimage
-
-from common.grids import GridSpec, count_classes
 
 
 @dataclass(frozen=True)

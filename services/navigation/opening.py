@@ -39,10 +39,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from common.geometry import wrap_angle
-from services.flight.interface import VelocityRequest
-from services.navigation.params import OpeningParams
+from quadscout.common.geometry import wrap_angle
+from quadscout.services.flight.interface import VelocityRequest
+from quadscout.services.navigation.params import OpeningParams
 
 
 def clean_ranges(ranges: np.ndarray, range_min: float = 0.0, range_max: float = 30.0) -> np.ndarray:

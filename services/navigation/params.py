@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from common.grids import FREE_THRESHOLD, OCCUPIED_THRESHOLD
+from quadscout.common.grids import FREE_THRESHOLD, OCCUPIED_THRESHOLD
 
 ALGORITHMS = ("target", "frontier", "wall", "opening")
 

@@ -23,12 +23,11 @@ import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from quadscout.common.grids import GridSpec
+from quadscout.services.navigation.astar import astar, turning_points
+from quadscout.services.navigation.navgrid import NavGrid, build_navgrid
+from quadscout.services.navigation.params import TargetParams
 from scipy import ndimage
-
-from common.grids import GridSpec
-from services.navigation.astar import astar, turning_points
-from services.navigation.navgrid import NavGrid, build_navgrid
-from services.navigation.params import TargetParams
 
 REACHED = "DestinationReached"
 NOT_REACHED = "DestinationNotReached"  # the flight controller's "accepted, on its way" (thesis Algorithm 2)

@@ -45,11 +45,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from common.geometry import wrap_angle
-from services.flight.interface import VelocityRequest
-from services.navigation.opening import ProgressMonitor, ReactiveStatus, avoidance_velocity
-from services.navigation.params import WallParams
+from quadscout.common.geometry import wrap_angle
+from quadscout.services.flight.interface import VelocityRequest
+from quadscout.services.navigation.opening import ProgressMonitor, ReactiveStatus, avoidance_velocity
+from quadscout.services.navigation.params import WallParams
 
 TURN_CCW = "turn_counter_clockwise"
 GO_STRAIGHT = "go_straight"

@@ -1,5 +1,5 @@
 import sys
 
-from services.sensors.main import main
+from quadscout.services.sensors.main import main
 
 sys.exit(main())

@@ -23,9 +23,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from common.geometry import GRAVITY, matrix_to_rpy, quat_to_matrix, wrap_angle
-from services.sensors.params import ImuParams
+from quadscout.common.geometry import GRAVITY, matrix_to_rpy, quat_to_matrix, wrap_angle
+from quadscout.services.sensors.params import ImuParams
 
 
 @dataclass

@@ -11,13 +11,12 @@ import logging
 import time
 
 import numpy as np
-
-from common import keys as K
-from common import messages as M
-from common.node import Node, run_service
-from common.world import load_world
-from services.sensors.params import SensorsParams
-from services.sensors.suite import SensorSuite, check_truth
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.node import Node, run_service
+from quadscout.common.world import load_world
+from quadscout.services.sensors.params import SensorsParams
+from quadscout.services.sensors.suite import SensorSuite, check_truth
 
 log = logging.getLogger("quadscout.sensors")
 

@@ -25,8 +25,7 @@ import math
 
 import numpy as np
 from numba import njit
-
-from common.world import World
+from quadscout.common.world import World
 
 
 @njit(cache=True, fastmath=False)

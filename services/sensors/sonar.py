@@ -14,9 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from common.geometry import quat_to_matrix
-from services.sensors.params import SonarParams
+from quadscout.common.geometry import quat_to_matrix
+from quadscout.services.sensors.params import SonarParams
 
 
 @dataclass

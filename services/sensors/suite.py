@@ -11,14 +11,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from common.world import World
-from services.sensors.imu import Imu, ImuSample
-from services.sensors.lidar import Lidar, Scan
-from services.sensors.params import SensorsParams
-from services.sensors.raycast import PybulletRaycaster, Raycaster
-from services.sensors.sonar import Sonar, SonarReading
-from services.sensors.uwb import Uwb, UwbReading, anchor_table
+from quadscout.common.world import World
+from quadscout.services.sensors.imu import Imu, ImuSample
+from quadscout.services.sensors.lidar import Lidar, Scan
+from quadscout.services.sensors.params import SensorsParams
+from quadscout.services.sensors.raycast import PybulletRaycaster, Raycaster
+from quadscout.services.sensors.sonar import Sonar, SonarReading
+from quadscout.services.sensors.uwb import Uwb, UwbReading, anchor_table
 
 SENSORS = ("imu", "scan", "sonar", "uwb")
 QUATERNION_TOLERANCE = 1e-3  # |‖q‖ − 1| above this is not a rotation: the truth sample is refused

@@ -14,10 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from common.geometry import quat_to_matrix
-from common.world import World
-from services.sensors.params import UwbParams
+from quadscout.common.geometry import quat_to_matrix
+from quadscout.common.world import World
+from quadscout.services.sensors.params import UwbParams
 
 
 @dataclass

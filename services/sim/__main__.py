@@ -1,5 +1,5 @@
 import sys
 
-from services.sim.main import main
+from quadscout.services.sim.main import main
 
 sys.exit(main())

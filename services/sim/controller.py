@@ -30,10 +30,9 @@ import math
 
 import numba
 import numpy as np
-
-from common.geometry import GRAVITY
-from services.sim.params import ControllerGains
-from services.sim.vehicle import VehicleConstants
+from quadscout.common.geometry import GRAVITY
+from quadscout.services.sim.params import ControllerGains
+from quadscout.services.sim.vehicle import VehicleConstants
 
 # index of each gain in the packed array (pack_gains)
 GAIN_ORDER = (

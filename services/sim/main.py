@@ -21,12 +21,11 @@ import math
 import time
 
 import numpy as np
-
-from common import keys as K
-from common import messages as M
-from common.node import Node, run_service
-from common.world import load_world
-from services.sim.simulation import Simulation
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.node import Node, run_service
+from quadscout.common.world import load_world
+from quadscout.services.sim.simulation import Simulation
 
 log = logging.getLogger("quadscout.sim")
 

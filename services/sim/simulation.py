@@ -36,13 +36,19 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import pybullet as pb
-
-from common.geometry import GRAVITY
-from common.grids import GridSpec
-from services.sim.collisions import CollisionEvent, ContactTracker
-from services.sim.controller import GAIN_ORDER, cascaded_pid, pack_gains
-from services.sim.params import SimParams
-from services.sim.vehicle import HECTOR, VehicleConstants, drag_body, mix, motor_lag_gain, rotor_wrench
+from quadscout.common.geometry import GRAVITY
+from quadscout.common.grids import GridSpec
+from quadscout.services.sim.collisions import CollisionEvent, ContactTracker
+from quadscout.services.sim.controller import GAIN_ORDER, cascaded_pid, pack_gains
+from quadscout.services.sim.params import SimParams
+from quadscout.services.sim.vehicle import (
+    HECTOR,
+    VehicleConstants,
+    drag_body,
+    mix,
+    motor_lag_gain,
+    rotor_wrench,
+)
 
 
 @dataclass(slots=True)

@@ -50,7 +50,7 @@ class VehicleConstants:
 
     @property
     def hover_thrust(self) -> float:
-        from common.geometry import GRAVITY
+        from quadscout.common.geometry import GRAVITY
 
         return self.mass * GRAVITY
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from common.config import REPO_ROOT, load_config
+from quadscout.common.config import REPO_ROOT, load_config
 
 
 def test_real_mavlink_config_loads_and_swaps_the_vehicle():

@@ -6,10 +6,9 @@ import math
 
 import numpy as np
 import pytest
-
-from common.geometry import matrix_to_rpy, rpy_to_matrix, wrap_angle
-from services.bridge_mavlink import frames
-from services.bridge_mavlink.protocol import VELOCITY_YAW_RATE_MASK, VehicleClock
+from quadscout.common.geometry import matrix_to_rpy, rpy_to_matrix, wrap_angle
+from quadscout.services.bridge_mavlink import frames
+from quadscout.services.bridge_mavlink.protocol import VELOCITY_YAW_RATE_MASK, VehicleClock
 
 
 @pytest.mark.parametrize("rpy", [(0.0, 0.0, 0.0), (0.1, 0.2, 0.3), (-0.4, 0.3, 2.9), (0.2, -0.5, -1.7)])

@@ -1,6 +1,6 @@
 """The MAVLink bridge as a real process against an emulated vehicle (tests/bridge/mav_emulator.py).
 
-A Zenoh router runs in the test; the bridge is `python -m services.bridge_mavlink --config
+A Zenoh router runs in the test; the bridge is `python -m quadscout.services.bridge_mavlink --config
 configs/real_mavlink.toml --set ...` talking to the emulator over UDP on 127.0.0.1. The test publishes cmd/arm
 and cmd/vel on the bus and checks what the vehicle receives, and checks the telemetry decoded on our keys.
 """
@@ -17,11 +17,10 @@ from pathlib import Path
 
 import pytest
 import zenoh
-
-from common import keys as K
-from common import messages as M
-from common.bus import zenoh_config
-from common.config import load_config
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.bus import zenoh_config
+from quadscout.common.config import load_config
 
 from ..conftest import REPO, endpoint_overrides, free_port
 from . import mav_emulator as emu
@@ -90,7 +89,7 @@ class Bus:
 def start_bridge(port: int, udp: int, log_path: Path, *extra: str) -> subprocess.Popen:
     sets = [*endpoint_overrides(port), 'stack.services=["bridge_mavlink"]', 'stack.required=["bridge_mavlink"]',
             f'bridge_mavlink.url="udpin:127.0.0.1:{udp}"', *extra]
-    cmd = [sys.executable, "-m", "services.bridge_mavlink", "--config", str(CONFIG)]
+    cmd = [sys.executable, "-m", "quadscout.services.bridge_mavlink", "--config", str(CONFIG)]
     for s in sets:
         cmd += ["--set", s]
     return subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=log_path.open("w"))

@@ -5,10 +5,9 @@ from __future__ import annotations
 import math
 
 import pytest
-
-from common import messages as M
-from services.bridge_mavlink import protocol as P
-from services.bridge_mavlink.params import BridgeMavlinkParams
+from quadscout.common import messages as M
+from quadscout.services.bridge_mavlink import protocol as P
+from quadscout.services.bridge_mavlink.params import BridgeMavlinkParams
 
 
 class Msg:

@@ -5,10 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from common.grids import GridSpec
-from services.navigation.main import navgrid_of, plan_home
-from services.navigation.params import TargetParams
+from quadscout.common.grids import GridSpec
+from quadscout.services.navigation.main import navgrid_of, plan_home
+from quadscout.services.navigation.params import TargetParams
 
 
 def two_rooms() -> tuple[GridSpec, np.ndarray]:
@@ -64,9 +63,9 @@ def test_plan_home_at_home():
 def test_flight_lands_when_z_stops_falling_above_landed_altitude():
     """Seen end to end: on the ground the estimate's z read 0.10-0.6 m, above landed_altitude, and the
     vehicle stayed in Landing for ever. The controller now counts a stall in descent as touch-down."""
-    from services.flight import interface as fi
-    from services.flight.controller import FlightController
-    from services.flight.interface import MissionCommand
+    from quadscout.services.flight import interface as fi
+    from quadscout.services.flight.controller import FlightController
+    from quadscout.services.flight.interface import MissionCommand
 
     fc = FlightController()
     fc.on_pose(0.0, 1.0, 1.0, 0.0, 0.0)
@@ -100,7 +99,7 @@ def _wall_scan(distance: float) -> tuple[np.ndarray, np.ndarray]:
 
 def test_safety_lets_a_vehicle_near_a_wall_move_along_and_away_not_towards():
     """Seen end to end: a vehicle closer than radius + margin to a pillar was held at zero speed for ever."""
-    from services.flight.safety import limit_velocity
+    from quadscout.services.flight.safety import limit_velocity
 
     r, a = _wall_scan(0.4)  # inside radius 0.3 + margin 0.2
     args = (r, a, 1.5, 0.25, 0.3, 0.2, 0.0, 30.0)
@@ -121,7 +120,7 @@ def test_safety_lets_a_vehicle_near_a_wall_move_along_and_away_not_towards():
 
 def test_drift_towards_a_wall_is_braked_even_when_the_command_points_elsewhere():
     """Seen end to end: after a turn near a door edge the vehicle kept moving the old way and touched it."""
-    from services.flight.safety import limit_drift
+    from quadscout.services.flight.safety import limit_drift
 
     r, a = _wall_scan(0.6)  # wall 0.6 m to the left
     args = (r, a, 1.5, 0.25, 0.3, 0.2, 0.0, 30.0)

@@ -28,12 +28,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.config import load_config
+from quadscout.common.geometry import quat_to_rpy, wrap_angle
+from quadscout.common.node import Node
 
-from common import keys as K
-from common import messages as M
-from common.config import load_config
-from common.geometry import quat_to_rpy, wrap_angle
-from common.node import Node
 from quadscout.supervisor import Supervisor
 
 # Start 0 of map2_obstacles is (2.5, 2.5), in the south-west corner of the outer corridor. The path goes
@@ -103,7 +103,7 @@ class _TestSupervisor(Supervisor):
     def _command(self, name: str) -> list[str]:
         code = ("import sys, common.config as c; _load = c.load_config; "
                 "c.load_config = lambda p=None, o=(), **k: _load(p, o, check_services=False); "
-                f"from services.{name}.main import main; sys.exit(main(sys.argv[1:]))")
+                f"from quadscout.services.{name}.main import main; sys.exit(main(sys.argv[1:]))")
         cmd = [sys.executable, "-c", code, "--config", str(self.config_path)]
         for o in self.overrides:
             cmd += ["--set", o]
@@ -372,7 +372,7 @@ def replay(lg: FlightLog, params, *, uwb_gap: tuple[float, float] | None = None)
     service handles them (stamp, then subscription order imu, uwb, sonar), leaving out UWB epochs stamped
     inside `uwb_gap` (t0, t1). Returns (stamps, positions (N, 3), velocities (N, 3), yaws, covariances
     (N, 11, 11)) after each accepted IMU sample, and the estimator."""
-    from services.estimator.ekf import Estimator
+    from quadscout.services.estimator.ekf import Estimator
 
     est = Estimator(params)
     est.set_anchors(lg.anchors.anchor_ids.tolist(), lg.anchors.positions)

@@ -19,8 +19,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from common.geometry import GRAVITY, rpy_to_matrix, wrap_angle
+from quadscout.common.geometry import GRAVITY, rpy_to_matrix, wrap_angle
 
 ANCHORS = np.array([
     [0.0, 0.0, 0.3], [12.0, 0.0, 2.5], [12.0, 8.0, 0.4],

@@ -20,10 +20,9 @@ from functools import cache
 import numpy as np
 import pytest
 from estimator_flight import horizontal_rmse, nees, replay, run_flight, truth_at, yaw_rmse
+from quadscout.common.geometry import wrap_angle
+from quadscout.services.estimator.params import EstimatorParams
 from scipy.stats import chi2
-
-from common.geometry import wrap_angle
-from services.estimator.params import EstimatorParams
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 

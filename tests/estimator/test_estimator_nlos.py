@@ -6,9 +6,8 @@ import math
 
 import numpy as np
 import pytest
-
-from services.estimator.ekf import mahalanobis2
-from services.estimator.nlos import InnovationRings, nlos_screen
+from quadscout.services.estimator.ekf import mahalanobis2
+from quadscout.services.estimator.nlos import InnovationRings, nlos_screen
 
 
 def reference_screen(tag, A, r, sig, P6, lag, history, ids, window, nlos_std, gate, one_sided, short_gate):

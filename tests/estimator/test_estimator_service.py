@@ -3,7 +3,7 @@
 Two levels:
 - the handlers with a stand-in node (no Zenoh): messages of the real types from a synthetic flight in, what is
   published and counted out;
-- the real `python -m services.estimator` process under the supervisor, fed over Zenoh by an in-process
+- the real `python -m quadscout.services.estimator` process under the supervisor, fed over Zenoh by an in-process
   "sensors" node in lockstep: state/pose at IMU rate (pose_rate 0), state/uwb_fix, counters in the heartbeat, bad input.
 """
 
@@ -19,14 +19,14 @@ import numpy as np
 import pytest
 from estimator_flight import _free_port
 from estimator_synthetic import ANCHOR_IDS, ANCHORS, ScenarioConfig, make_scenario
+from quadscout.common import keys as K  # noqa: N812
+from quadscout.common import messages as M  # noqa: N812
+from quadscout.common.config import load_config
+from quadscout.common.node import Node
+from quadscout.services.estimator.ekf import COUNTER_NAMES, NX, STATE_NAMES
+from quadscout.services.estimator.main import SERVICE_COUNTERS, EstimatorService, setup
 
-from common import keys as K  # noqa: N812
-from common import messages as M  # noqa: N812
-from common.config import load_config
-from common.node import Node
 from quadscout.supervisor import Supervisor
-from services.estimator.ekf import COUNTER_NAMES, NX, STATE_NAMES
-from services.estimator.main import SERVICE_COUNTERS, EstimatorService, setup
 
 
 class FakeNode:
@@ -179,7 +179,7 @@ def test_bad_input_is_counted_never_raised():
 
 # --------------------------------------------------------------------------- the real process, over Zenoh
 def test_service_process_over_the_bus(tmp_path):
-    """`python -m services.estimator` under the supervisor, fed by an in-process "sensors" node (lockstep)."""
+    """`python -m quadscout.services.estimator` under the supervisor, fed by an in-process "sensors" node (lockstep)."""
     port = _free_port()
     cfg_path = tmp_path / "stack.toml"
     cfg_path.write_text("\n".join([

@@ -5,11 +5,10 @@ import math
 import numpy as np
 import pytest
 from pointmass import PointMass
-
-from services.flight import interface as fi
-from services.flight.controller import FlightController
-from services.flight.interface import MissionCommand
-from services.flight.params import FlightParams, thesis_profile
+from quadscout.services.flight import interface as fi
+from quadscout.services.flight.controller import FlightController
+from quadscout.services.flight.interface import MissionCommand
+from quadscout.services.flight.params import FlightParams, thesis_profile
 
 ANGLES = np.deg2rad(-135.0 + 0.25 * np.arange(1081))
 PATH = ((3.0, 0.0), (3.0, 3.0), (0.0, 3.0))

@@ -1,7 +1,7 @@
 import math
 
-from services.flight.params import PIDGains
-from services.flight.pid import PID
+from quadscout.services.flight.params import PIDGains
+from quadscout.services.flight.pid import PID
 
 
 def test_pid_terms_eq_3_51():

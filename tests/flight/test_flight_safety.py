@@ -2,8 +2,7 @@ import math
 
 import numpy as np
 import pytest
-
-from services.flight.safety import free_distance, limit_velocity, stopping_speed_limit
+from quadscout.services.flight.safety import free_distance, limit_velocity, stopping_speed_limit
 
 ANGLES = np.deg2rad(-135.0 + 0.25 * np.arange(1081))
 
@@ -60,7 +59,7 @@ def test_scaling_keeps_direction():
 
 
 def test_point_beside_the_path_does_not_stop_and_contacts_slide():
-    from services.flight.safety import slide_off_contacts
+    from quadscout.services.flight.safety import slide_off_contacts
 
     # A door edge 0.45 m to the left, level with the vehicle (inside the 0.5 m margin).
     r = np.full(ANGLES.shape, np.inf)

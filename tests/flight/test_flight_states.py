@@ -4,11 +4,10 @@ import math
 
 import numpy as np
 import pytest
-
-from services.flight import interface as fi
-from services.flight.controller import FlightController
-from services.flight.interface import Goal, MissionCommand, VelocityRequest
-from services.flight.params import FlightParams
+from quadscout.services.flight import interface as fi
+from quadscout.services.flight.controller import FlightController
+from quadscout.services.flight.interface import Goal, MissionCommand, VelocityRequest
+from quadscout.services.flight.params import FlightParams
 
 ANGLES = np.deg2rad(-135.0 + 0.25 * np.arange(1081))
 OPEN = np.full(1081, np.inf)

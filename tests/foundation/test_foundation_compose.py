@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import yaml
-
-from common.config import load_config
+from quadscout.common.config import load_config
 
 from ..conftest import REPO
 
@@ -17,7 +16,7 @@ def test_compose_matches_the_default_stack() -> None:
     assert services["router"]["command"][:2] == ["quadscout", "router"]
     for name in cfg.stack.services:
         cmd = services[name]["command"]
-        assert cmd[:3] == ["python", "-m", f"services.{name}"], cmd
+        assert cmd[:3] == ["python", "-m", f"quadscout.services.{name}"], cmd
         assert cmd[cmd.index("--config") + 1] == "configs/default.toml"
         assert "zenoh.connect=['tcp/router:7447']" in cmd
         assert "router" in services[name]["depends_on"]

@@ -1,6 +1,6 @@
 """docs/messages.md is the reference generated from common/messages.py."""
 
-from common import messages as M
+from quadscout.common import messages as M
 
 from ..conftest import REPO
 

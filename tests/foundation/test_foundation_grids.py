@@ -1,10 +1,9 @@
-"""common.grids.count_classes: the per-cell class counts behind metrics' coverage and navigation's grid."""
+"""quadscout.common.grids.count_classes: the per-cell class counts behind metrics' coverage and navigation's grid."""
 
 from __future__ import annotations
 
 import numpy as np
-
-from common.grids import count_classes, occupancy_to_classes
+from quadscout.common.grids import count_classes, occupancy_to_classes
 
 
 def test_counts_by_hand():

@@ -5,9 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
-from common import keys as K
-from common.config import ConfigError, load_config, parse_override
+from quadscout.common import keys as K
+from quadscout.common.config import ConfigError, load_config, parse_override
 
 
 def test_keys() -> None:
@@ -24,7 +23,7 @@ def test_keys() -> None:
 
 
 def test_every_produced_topic_has_a_message_type() -> None:
-    from common import messages as M
+    from quadscout.common import messages as M
 
     assert all(M.expected_type(t) is not None for t in K.PRODUCERS)
 

@@ -11,12 +11,11 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
-
-from common import keys as K
-from common import messages as M
-from common.bus import zenoh_config
-from common.config import load_config
-from common.node import Node, edge_delay
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.bus import zenoh_config
+from quadscout.common.config import load_config
+from quadscout.common.node import Node, edge_delay
 
 from ..conftest import REPO, drive_sim, free_port
 

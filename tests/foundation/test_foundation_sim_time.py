@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from common.node import _Upstream, sim_time
+from quadscout.common.node import _Upstream, sim_time
 
 
 def accumulated(steps: int, delay: float = 0.05) -> float:

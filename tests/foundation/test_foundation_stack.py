@@ -11,10 +11,9 @@ import time
 import msgpack
 import pytest
 import zenoh
-
-from common import messages as M
-from common.bus import zenoh_config
-from common.config import load_config
+from quadscout.common import messages as M
+from quadscout.common.bus import zenoh_config
+from quadscout.common.config import load_config
 
 from ..conftest import REPO, endpoint_overrides, quadscout_cmd, run_quadscout
 
@@ -29,7 +28,7 @@ def children_of(pid: int) -> list[int]:
 
 def services_running(tag: str) -> list[str]:
     out = subprocess.run(["ps", "-ewwo", "pid,args"], capture_output=True, text=True).stdout
-    return [line for line in out.splitlines() if "services.demo_" in line and tag in line]
+    return [line for line in out.splitlines() if "quadscout.services.demo_" in line and tag in line]
 
 
 class Stack:

@@ -1,8 +1,7 @@
 import math
 
 import numpy as np
-
-from services.mapper.grid import MultiResGrid
+from quadscout.services.mapper.grid import MultiResGrid
 
 
 def logit(p):

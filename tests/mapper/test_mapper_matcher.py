@@ -2,9 +2,8 @@ import math
 
 import numpy as np
 import pytest
-
-from services.mapper.mapper import Mapper
-from services.mapper.matcher import interp_with_gradient, match, normal_equations
+from quadscout.services.mapper.mapper import Mapper
+from quadscout.services.mapper.matcher import interp_with_gradient, match, normal_equations
 
 
 def test_gradient_matches_finite_differences():

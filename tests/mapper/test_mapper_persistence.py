@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
-
-from services.mapper.mapper import Mapper
-from services.mapper.persistence import (
+from quadscout.services.mapper.mapper import Mapper
+from quadscout.services.mapper.persistence import (
     load_map_server,
     load_state,
     save_map_server,

@@ -11,12 +11,11 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
-
-from common import messages as M  # noqa: N812
-from common.config import load_config
-from services.estimator.ekf import STATE_NAMES
-from services.mapper.main import MapperService
-from services.mapper.mapper import extrapolate_pose
+from quadscout.common import messages as M  # noqa: N812
+from quadscout.common.config import load_config
+from quadscout.services.estimator.ekf import STATE_NAMES
+from quadscout.services.mapper.main import MapperService
+from quadscout.services.mapper.mapper import extrapolate_pose
 
 
 class FakeNode:

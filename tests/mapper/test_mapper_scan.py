@@ -2,10 +2,9 @@ import math
 
 import numpy as np
 import pytest
-
-from services.mapper.mapper import Mapper
-from services.mapper.params import MapperParams
-from services.mapper.scan import project_scan, validate_scan
+from quadscout.services.mapper.mapper import Mapper
+from quadscout.services.mapper.params import MapperParams
+from quadscout.services.mapper.scan import project_scan, validate_scan
 
 
 def test_validate_rejects_bad_scans():
@@ -87,7 +86,7 @@ def test_floor_hits_are_dropped():
 def tilted_ranges(room, pose, angles, roll, pitch, height):
     """Ranges of a tilted LIDAR at `height` over a flat floor in the room: the wall (2D ray cast on the
     horizontal projection of the beam) or the floor, whichever is nearer."""
-    from common.geometry import rpy_to_matrix
+    from quadscout.common.geometry import rpy_to_matrix
 
     R = rpy_to_matrix(roll, pitch, 0.0)
     d = R @ np.vstack([np.cos(angles), np.sin(angles), np.zeros_like(angles)])

@@ -23,21 +23,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-
-from common import keys as K
-from common import messages as M
-from common.bus import zenoh_config
-from common.config import load_config
-from common.geometry import rpy_to_quat, wrap_angle
-from common.node import Node
-from common.world import load_world
-from services.mapper.main import lidar_height, slam_covariance
-from services.mapper.mapper import Mapper
-from services.mapper.params import MapperParams
-from services.mapper.persistence import load_map_server, load_state
-from services.sensors.lidar import Lidar
-from services.sensors.params import LidarParams
-from services.sensors.raycast import Raycaster
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.bus import zenoh_config
+from quadscout.common.config import load_config
+from quadscout.common.geometry import rpy_to_quat, wrap_angle
+from quadscout.common.node import Node
+from quadscout.common.world import load_world
+from quadscout.services.mapper.main import lidar_height, slam_covariance
+from quadscout.services.mapper.mapper import Mapper
+from quadscout.services.mapper.params import MapperParams
+from quadscout.services.mapper.persistence import load_map_server, load_state
+from quadscout.services.sensors.lidar import Lidar
+from quadscout.services.sensors.params import LidarParams
+from quadscout.services.sensors.raycast import Raycaster
 
 from ..conftest import REPO, free_port
 
@@ -81,7 +80,7 @@ def stack(tmp_path: Path):
 
     def start_mapper() -> subprocess.Popen:
         log = open(tmp_path / f"mapper{len(procs)}.log", "w")  # noqa: SIM115 (lives as long as the process)
-        p = subprocess.Popen([sys.executable, "-m", "services.mapper", "--config", str(cfg_path)], cwd=REPO,
+        p = subprocess.Popen([sys.executable, "-m", "quadscout.services.mapper", "--config", str(cfg_path)], cwd=REPO,
                              stdout=subprocess.DEVNULL, stderr=log)
         procs.append(p)
         return p

@@ -3,8 +3,8 @@ import os
 
 import numpy as np
 import pytest
+from quadscout.common.geometry import compose_se2
 
-from common.geometry import compose_se2
 from quadscout.slam_eval import load_relations, main, relative_pose_error
 
 DATA = "/work/shared/data/intel-lab"
@@ -12,7 +12,7 @@ DATA = "/work/shared/data/intel-lab"
 
 def relations_of(stamps, poses, pairs):
     """Exact relations (t1 t2 dx dy 0 0 0 dyaw) of a trajectory."""
-    from common.geometry import relative_se2
+    from quadscout.common.geometry import relative_se2
 
     rows = []
     for i, j in pairs:
@@ -87,7 +87,7 @@ def test_cli(tmp_path, capsys):
 
 @pytest.mark.skipif(not os.path.isdir(DATA), reason="intel-lab data not present")
 def test_odometry_alone_on_intel():
-    from services.mapper.carmen import read_carmen
+    from quadscout.services.mapper.carmen import read_carmen
 
     recs = list(read_carmen(f"{DATA}/intel-lab-first5505.clf"))
     t = np.array([r.timestamp for r in recs])

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+from quadscout.common.grids import GridSpec
+from quadscout.services.metrics.accumulator import TruthGrids
 from scipy import ndimage
-
-from common.grids import GridSpec
-from services.metrics.accumulator import TruthGrids
 
 
 def room_truth(resolution: float = 0.1) -> TruthGrids:

@@ -6,11 +6,10 @@ import math
 import numpy as np
 import pytest
 from metrics_synthetic import lawnmower, reveal_map, room_truth
-
-from common.grids import GridSpec
-from services.metrics import MetricsAccumulator, MetricsParams, TruthGrids
-from services.metrics import entropy as ent
-from services.metrics import trajectory as trj
+from quadscout.common.grids import GridSpec
+from quadscout.services.metrics import MetricsAccumulator, MetricsParams, TruthGrids
+from quadscout.services.metrics import entropy as ent
+from quadscout.services.metrics import trajectory as trj
 
 RATE = 50.0  # Hz of the synthetic truth
 

@@ -3,9 +3,8 @@
 import numpy as np
 import pytest
 from metrics_synthetic import reveal_map, room_truth
-
-from common.grids import GridSpec
-from services.metrics import coverage as cov
+from quadscout.common.grids import GridSpec
+from quadscout.services.metrics import coverage as cov
 
 
 def test_full_perfect_map_covers_everything_and_iou_is_one(truth):

@@ -4,8 +4,7 @@ import math
 
 import numpy as np
 import pytest
-
-from services.metrics import entropy as ent
+from quadscout.services.metrics import entropy as ent
 
 
 def h2(f):

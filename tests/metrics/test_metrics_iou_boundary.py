@@ -1,8 +1,7 @@
 """A wall face on a cell boundary: the mapper's face cells sit on 'hidden' truth cells and must still count."""
 
 import numpy as np
-
-from services.metrics.coverage import map_iou
+from quadscout.services.metrics.coverage import map_iou
 
 
 def test_face_cells_on_hidden_truth_cells_are_hits() -> None:

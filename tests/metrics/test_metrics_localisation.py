@@ -4,8 +4,7 @@ import math
 
 import numpy as np
 import pytest
-
-from services.metrics.localisation import interpolate_truth, pose_error
+from quadscout.services.metrics.localisation import interpolate_truth, pose_error
 
 
 def truth_line():

@@ -3,9 +3,8 @@
 import dataclasses
 
 import pytest
-
-from common.config import ConfigError, build, service_params_class
-from services.metrics.params import MetricsParams
+from quadscout.common.config import ConfigError, build, service_params_class
+from quadscout.services.metrics.params import MetricsParams
 
 
 def test_every_field_is_documented_and_defaults_validate():

@@ -3,8 +3,7 @@
 import math
 
 import pytest
-
-from services.metrics.repeatability import flatten_numeric, repeatability, summary
+from quadscout.services.metrics.repeatability import flatten_numeric, repeatability, summary
 
 
 def test_mean_std_cv():

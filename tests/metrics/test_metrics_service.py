@@ -13,16 +13,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-
-from common import keys as K
-from common import messages as M
-from common.bus import zenoh_config
-from common.config import load_config
-from common.geometry import rpy_to_quat
-from common.grids import occupancy_to_classes
-from common.node import Node
-from common.world import load_world
-from services.mapper.persistence import load_map_server
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.bus import zenoh_config
+from quadscout.common.config import load_config
+from quadscout.common.geometry import rpy_to_quat
+from quadscout.common.grids import occupancy_to_classes
+from quadscout.common.node import Node
+from quadscout.common.world import load_world
+from quadscout.services.mapper.persistence import load_map_server
 
 from ..conftest import REPO, drive_sim, free_port
 
@@ -46,7 +45,7 @@ def stack(tmp_path: Path):
     cfg = load_config(cfg_path)
     router = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=[], listen=[ep]))
     with open(tmp_path / "metrics.log", "w") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "services.metrics", "--config", str(cfg_path)],
+        proc = subprocess.Popen([sys.executable, "-m", "quadscout.services.metrics", "--config", str(cfg_path)],
                                 cwd=REPO, stdout=subprocess.DEVNULL, stderr=log)
         yield cfg, proc, run_dir, tmp_path / "metrics.log"
         if proc.poll() is None:
@@ -232,7 +231,7 @@ class FakeNode:
 
 
 def service(tmp_path: Path, run_dir: Path):
-    from services.metrics.main import MetricsService
+    from quadscout.services.metrics.main import MetricsService
 
     cfg = load_config(None, ["stack.map=map1", f"metrics.out_dir={json.dumps(str(run_dir))}"],
                       check_services=False)
@@ -275,7 +274,7 @@ def test_the_report_is_written_once_and_a_restarted_service_keeps_it(tmp_path: P
 
 
 def test_no_out_dir_writes_nothing(tmp_path: Path, monkeypatch) -> None:
-    from services.metrics.main import MetricsService
+    from quadscout.services.metrics.main import MetricsService
 
     monkeypatch.chdir(tmp_path)
     svc = MetricsService(FakeNode(load_config(None, ["stack.map=map1"], check_services=False)))

@@ -4,9 +4,8 @@ import math
 
 import numpy as np
 import pytest
-
-from common.grids import GridSpec
-from services.metrics import trajectory as trj
+from quadscout.common.grids import GridSpec
+from quadscout.services.metrics import trajectory as trj
 
 
 def square(side: float, n_per_side: int) -> np.ndarray:

@@ -2,10 +2,9 @@
 
 import numpy as np
 import pytest
-
-from common.world import load_world
-from services.metrics import MetricsAccumulator, MetricsParams, TruthGrids
-from services.metrics import coverage as cov
+from quadscout.common.world import load_world
+from quadscout.services.metrics import MetricsAccumulator, MetricsParams, TruthGrids
+from quadscout.services.metrics import coverage as cov
 
 
 @pytest.mark.parametrize("name", ["map1", "map1_obstacles", "map2", "map2_obstacles"])

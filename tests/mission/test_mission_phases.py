@@ -9,11 +9,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "flight"))
 from pointmass import PointMass  # noqa: E402
-
-from services.flight import interface as fi  # noqa: E402
-from services.flight.controller import FlightController  # noqa: E402
-from services.flight.interface import FlightStatus  # noqa: E402
-from services.mission.mission import (  # noqa: E402
+from quadscout.services.flight import interface as fi  # noqa: E402
+from quadscout.services.flight.controller import FlightController  # noqa: E402
+from quadscout.services.flight.interface import FlightStatus  # noqa: E402
+from quadscout.services.mission.mission import (  # noqa: E402
     EXPLORING,
     IDLE,
     LANDED,
@@ -22,7 +21,7 @@ from services.mission.mission import (  # noqa: E402
     TAKING_OFF,
     Mission,
 )
-from services.mission.params import MissionParams  # noqa: E402
+from quadscout.services.mission.params import MissionParams  # noqa: E402
 
 
 def fs(stamp, state=fi.GROUND_AT_REST, pos=(1.0, 2.0, 0.0), seq=-1, outcome=fi.DESTINATION_NOT_REACHED):

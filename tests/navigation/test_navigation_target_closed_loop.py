@@ -11,12 +11,11 @@ import math
 
 import numpy as np
 import pytest
+from quadscout.common.grids import GridSpec
+from quadscout.services.navigation import make_navigator
+from quadscout.services.navigation.params import FrontierParams, TargetParams
+from quadscout.services.navigation.target import Decision
 from scipy import ndimage
-
-from common.grids import GridSpec
-from services.navigation import make_navigator
-from services.navigation.params import FrontierParams, TargetParams
-from services.navigation.target import Decision
 
 RES = 0.05
 

@@ -49,10 +49,9 @@ def fly_reactive(nav, walls, start, t_max, dt=0.025, nav_every=2, noise=0.0, see
 
     sys.path.insert(0, str(Path(__file__).parents[1] / "flight"))
     from pointmass import PointMass
-
-    from services.flight import interface as fi
-    from services.flight.controller import FlightController
-    from services.flight.interface import MissionCommand
+    from quadscout.services.flight import interface as fi
+    from quadscout.services.flight.controller import FlightController
+    from quadscout.services.flight.interface import MissionCommand
 
     rng = np.random.default_rng(seed)
     fc = FlightController()
@@ -87,7 +86,7 @@ def fly_reactive(nav, walls, start, t_max, dt=0.025, nav_every=2, noise=0.0, see
 
 def world_segments(name, z=1.0, cylinder_sides=16):
     """The solids of a world file (maps/<name>.toml) cut at height z, as wall segments (ground truth: tests only)."""
-    from common.world import load_world
+    from quadscout.common.world import load_world
 
     w = load_world(name)
     boxes, cylinders = w._solids_at(z)

@@ -6,12 +6,11 @@ import math
 
 import numpy as np
 import pytest
-
-from common.geometry import quat_to_matrix, rpy_to_quat
-from common.world import load_world
-from services.sensors.lidar import Lidar
-from services.sensors.params import LidarParams
-from services.sensors.raycast import PybulletRaycaster, Raycaster
+from quadscout.common.geometry import quat_to_matrix, rpy_to_quat
+from quadscout.common.world import load_world
+from quadscout.services.sensors.lidar import Lidar
+from quadscout.services.sensors.params import LidarParams
+from quadscout.services.sensors.raycast import PybulletRaycaster, Raycaster
 
 ROOM = """
 name = "box room"

@@ -7,15 +7,14 @@ import textwrap
 
 import numpy as np
 import pytest
-
-from common.geometry import GRAVITY, rpy_to_quat
-from common.world import load_world
-from services.sensors.imu import Imu
-from services.sensors.params import ImuParams, SensorsParams, SonarParams, UwbParams
-from services.sensors.raycast import Raycaster
-from services.sensors.sonar import Sonar
-from services.sensors.suite import SensorSuite
-from services.sensors.uwb import Uwb, anchor_table
+from quadscout.common.geometry import GRAVITY, rpy_to_quat
+from quadscout.common.world import load_world
+from quadscout.services.sensors.imu import Imu
+from quadscout.services.sensors.params import ImuParams, SensorsParams, SonarParams, UwbParams
+from quadscout.services.sensors.raycast import Raycaster
+from quadscout.services.sensors.sonar import Sonar
+from quadscout.services.sensors.suite import SensorSuite
+from quadscout.services.sensors.uwb import Uwb, anchor_table
 
 LEVEL = np.array([0.0, 0.0, 0.0, 1.0])
 
@@ -99,7 +98,7 @@ def test_imu_noise_free_is_exact_in_body_frame():
     a_w = np.array([1.0, -2.0, 0.5])
     w_b = np.array([0.1, 0.2, -0.3])
     s = imu.sample(a_w, w_b, q, 0.005)
-    from common.geometry import rpy_to_matrix
+    from quadscout.common.geometry import rpy_to_matrix
 
     R = rpy_to_matrix(roll, pitch, yaw)
     assert np.allclose(s.specific_force, R.T @ (a_w + [0, 0, GRAVITY]))

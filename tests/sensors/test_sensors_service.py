@@ -14,15 +14,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-
-from common import keys as K
-from common import messages as M
-from common.bus import zenoh_config
-from common.config import load_config
-from common.geometry import rpy_to_quat
-from common.node import Node
-from common.world import load_world
-from services.sensors.suite import check_truth
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.bus import zenoh_config
+from quadscout.common.config import load_config
+from quadscout.common.geometry import rpy_to_quat
+from quadscout.common.node import Node
+from quadscout.common.world import load_world
+from quadscout.services.sensors.suite import check_truth
 
 from ..conftest import REPO, drive_sim, free_port
 
@@ -43,7 +42,7 @@ def stack(tmp_path: Path):
     cfg = load_config(cfg_path)
     router = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=[], listen=[ep]))
     with open(tmp_path / "sensors.log", "w") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "services.sensors", "--config", str(cfg_path)],
+        proc = subprocess.Popen([sys.executable, "-m", "quadscout.services.sensors", "--config", str(cfg_path)],
                                 cwd=REPO, stdout=subprocess.DEVNULL, stderr=log)
         yield cfg, proc, tmp_path
         if proc.poll() is None:

@@ -5,8 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-
-from common.world import Box, Cylinder, StartPose, Wall, World
+from quadscout.common.world import Box, Cylinder, StartPose, Wall, World
 
 
 def room(half: float = 5.0, boxes=(), cylinders=(), starts=None) -> World:

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import pytest
-
-from services.sim.collisions import ContactTracker
-from services.sim.simulation import Simulation
+from quadscout.services.sim.collisions import ContactTracker
+from quadscout.services.sim.simulation import Simulation
 
 
 def fly(sim: Simulation, cmd, duration: float, period: float = 0.05) -> None:

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-
-from services.sim.params import SimParams
-from services.sim.simulation import Simulation
+from quadscout.services.sim.params import SimParams
+from quadscout.services.sim.simulation import Simulation
 
 
 def trajectory(world, seed: int, gust: float) -> np.ndarray:

@@ -6,10 +6,9 @@ import math
 
 import numpy as np
 import pybullet as pb
-
-from common.geometry import rpy_to_quat
-from services.sim.params import SimParams
-from services.sim.simulation import Simulation
+from quadscout.common.geometry import rpy_to_quat
+from quadscout.services.sim.params import SimParams
+from quadscout.services.sim.simulation import Simulation
 
 
 def fly(sim: Simulation, cmd, duration: float, period: float = 0.05) -> None:

@@ -7,11 +7,10 @@ import math
 import numpy as np
 import pybullet as pb
 import pytest
-
-from common.geometry import GRAVITY, quat_to_rpy
-from services.sim.params import SimParams
-from services.sim.simulation import Simulation
-from services.sim.vehicle import HECTOR
+from quadscout.common.geometry import GRAVITY, quat_to_rpy
+from quadscout.services.sim.params import SimParams
+from quadscout.services.sim.simulation import Simulation
+from quadscout.services.sim.vehicle import HECTOR
 
 CMD_PERIOD = 0.05  # s, how often the tests send cmd/vel (20 Hz, well inside the 0.5 s failsafe)
 

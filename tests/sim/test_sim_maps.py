@@ -5,10 +5,9 @@ from __future__ import annotations
 import math
 
 import pytest
-
-from common.world import load_world
-from services.sim.params import SimParams
-from services.sim.simulation import Simulation
+from quadscout.common.world import load_world
+from quadscout.services.sim.params import SimParams
+from quadscout.services.sim.simulation import Simulation
 
 MAPS = ("map1", "map1_obstacles", "map2", "map2_obstacles")
 

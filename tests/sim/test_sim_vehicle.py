@@ -7,11 +7,10 @@ import math
 
 import numpy as np
 import pytest
-
-from common.geometry import GRAVITY, rpy_to_matrix
-from services.sim.controller import CascadedController
-from services.sim.params import ControllerGains, SimParams
-from services.sim.vehicle import HECTOR, drag_body, mix, motor_lag_gain, rotor_wrench
+from quadscout.common.geometry import GRAVITY, rpy_to_matrix
+from quadscout.services.sim.controller import CascadedController
+from quadscout.services.sim.params import ControllerGains, SimParams
+from quadscout.services.sim.vehicle import HECTOR, drag_body, mix, motor_lag_gain, rotor_wrench
 
 V = HECTOR
 FMAX, L, KM = V.motor_thrust_max, V.arm_length, V.yaw_moment_ratio
@@ -101,7 +100,7 @@ def test_params_validate():
 
 
 def test_params_load_from_a_stack_config():
-    from common.config import ConfigError, load_config
+    from quadscout.common.config import ConfigError, load_config
 
     over = ["sim.gains.tilt_max=0.3", "sim.start_pose=[1.0, 2.0, 0.5]"]
     cfg = load_config(None, over, check_services=False)

@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from quadscout.common import keys as K
+from quadscout.common import messages as M
+from quadscout.common.bus import zenoh_config
+from quadscout.common.config import load_config
+from quadscout.common.node import Node
+from quadscout.services.mapper.persistence import load_map_server
 
-from common import keys as K
-from common import messages as M
-from common.bus import zenoh_config
-from common.config import load_config
-from common.node import Node
 from quadscout import map_cli
-from services.mapper.persistence import load_map_server
 
 from ..conftest import free_port, run_quadscout
 
