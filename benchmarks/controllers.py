@@ -13,6 +13,7 @@ import platform
 import time
 
 import numpy as np
+
 from quadscout.services.flight import interface as fi
 from quadscout.services.flight.controller import FlightController
 from quadscout.services.flight.interface import Goal, MissionCommand, VelocityRequest

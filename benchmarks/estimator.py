@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "estimato
 
 from estimator_flight import horizontal_rmse, nees, run_flight, yaw_rmse  # noqa: E402
 from estimator_synthetic import ANCHOR_IDS, ANCHORS, ScenarioConfig, make_scenario, run  # noqa: E402
+
 from quadscout.services.estimator.ekf import Estimator  # noqa: E402
 from quadscout.services.estimator.params import EstimatorParams  # noqa: E402
 from quadscout.services.estimator.trilateration import trilaterate  # noqa: E402

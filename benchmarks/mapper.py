@@ -15,6 +15,7 @@ import tempfile
 import time
 
 import numpy as np
+
 from quadscout.common.geometry import relative_se2, wrap_angle
 from quadscout.services.mapper.mapper import Mapper
 from quadscout.services.mapper.params import MapperParams

@@ -11,10 +11,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from quadscout.common.world import load_world
-from quadscout.services.metrics import MetricsAccumulator, TruthGrids
 
 from quadscout import figures
+from quadscout.common.world import load_world
+from quadscout.services.metrics import MetricsAccumulator, TruthGrids
 
 
 def timed(fn, repeats: int) -> float:

@@ -18,6 +18,7 @@ import statistics
 import time
 
 import numpy as np
+
 from quadscout.common.grids import GridSpec
 from quadscout.services.navigation import make_navigator
 from quadscout.services.navigation.navgrid import build_navgrid

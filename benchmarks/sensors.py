@@ -12,6 +12,7 @@ import platform
 import time
 
 import numpy as np
+
 from quadscout.common.geometry import rpy_to_quat
 from quadscout.common.world import load_world
 from quadscout.services.sensors.lidar import Lidar

@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 import pybullet as pb
+
 from quadscout.common.geometry import GRAVITY, quat_to_rpy
 from quadscout.common.world import StartPose, Wall, World, load_world
 from quadscout.services.sim.params import SimParams

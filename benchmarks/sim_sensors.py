@@ -24,11 +24,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import zenoh  # noqa: E402
+
 from quadscout.common import keys as K  # noqa: E402
 from quadscout.common import messages as M  # noqa: E402
 from quadscout.common.bus import open_session  # noqa: E402
 from quadscout.common.config import load_config  # noqa: E402
-
 from quadscout.supervisor import Supervisor  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

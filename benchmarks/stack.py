@@ -36,11 +36,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 import zenoh  # noqa: E402
+
 from quadscout.common import keys as K  # noqa: E402
 from quadscout.common import messages as M  # noqa: E402
 from quadscout.common.bus import open_session  # noqa: E402
 from quadscout.common.config import load_config  # noqa: E402
-
 from quadscout.supervisor import Supervisor  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")

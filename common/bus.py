@@ -18,6 +18,7 @@ from collections.abc import Callable
 from typing import Any
 
 import zenoh
+
 from quadscout.common import keys as K
 from quadscout.common import messages
 from quadscout.common.config import ZenohParams

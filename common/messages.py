@@ -22,6 +22,7 @@ from typing import Any, ClassVar, get_type_hints
 
 import msgpack
 import numpy as np
+
 from quadscout.common import keys
 
 ENCODING_PREFIX = "application/msgpack;quadscout."

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from quadscout.common.grids import GridSpec
 
 MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"

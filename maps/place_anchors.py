@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+
 from quadscout.common.world import load_world
 from quadscout.services.sensors.raycast import Raycaster
 

@@ -17,6 +17,7 @@ import time
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: MAVLink 2 (DISTANCE_SENSOR's fov etc.)
 
 from pymavlink import mavutil  # noqa: E402
+
 from quadscout.common import keys as K  # noqa: E402
 from quadscout.common import messages as M  # noqa: E402
 from quadscout.common.node import Node, run_service  # noqa: E402

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.geometry import GRAVITY

@@ -54,6 +54,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
+
 from quadscout.common.geometry import GRAVITY, rpy_to_matrix, wrap_angle
 from quadscout.services.estimator.nlos import InnovationRings, nlos_screen
 from quadscout.services.estimator.params import EstimatorParams

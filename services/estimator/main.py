@@ -16,6 +16,7 @@ import math
 import time
 
 import numpy as np
+
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.node import Node, run_service

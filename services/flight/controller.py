@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from quadscout.common.geometry import wrap_angle
 from quadscout.services.flight import interface as fi
 from quadscout.services.flight.interface import (

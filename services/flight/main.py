@@ -24,6 +24,7 @@ import logging
 import math
 
 import numpy as np
+
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.node import Node, run_service

@@ -15,6 +15,7 @@ import math
 
 import numba
 import numpy as np
+
 from quadscout.common.grids import GridSpec
 
 

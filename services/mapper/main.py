@@ -28,6 +28,7 @@ import time
 from collections import deque
 
 import numpy as np
+
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.geometry import wrap_angle

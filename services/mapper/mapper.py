@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from quadscout.common.geometry import wrap_angle
 from quadscout.common.grids import GridSpec
 from quadscout.services.mapper.grid import MultiResGrid

@@ -16,6 +16,7 @@ import os
 import zipfile
 
 import numpy as np
+
 from quadscout.common.grids import GridSpec, occupancy_to_classes
 from quadscout.services.mapper.grid import MultiResGrid
 from quadscout.services.mapper.mapper import Mapper

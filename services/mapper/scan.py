@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from quadscout.common.geometry import rpy_to_matrix
 
 

@@ -16,6 +16,7 @@ import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+
 from quadscout.common.grids import GridSpec
 from quadscout.services.metrics import coverage as cov
 from quadscout.services.metrics import entropy as ent

@@ -19,8 +19,9 @@ Rules (docs/metrics.md):
 from __future__ import annotations
 
 import numpy as np
-from quadscout.common.grids import GridSpec, count_classes, occupancy_to_classes
 from scipy import ndimage
+
+from quadscout.common.grids import GridSpec, count_classes, occupancy_to_classes
 
 
 def resample_map(

@@ -9,6 +9,7 @@ horizontal (x, y) in metres, yaw in radians, wrapped to [−π, π).
 from __future__ import annotations
 
 import numpy as np
+
 from quadscout.common.geometry import wrap_angle
 
 

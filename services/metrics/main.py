@@ -21,6 +21,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from quadscout import figures
 from quadscout.common import grids
 from quadscout.common import keys as K
 from quadscout.common import messages as M
@@ -30,8 +32,6 @@ from quadscout.common.world import load_world
 from quadscout.services.mapper.persistence import save_map_server
 from quadscout.services.metrics.accumulator import MetricsAccumulator, TruthGrids, json_safe
 from quadscout.services.metrics.params import MetricsParams
-
-from quadscout import figures
 
 log = logging.getLogger("quadscout.metrics")
 

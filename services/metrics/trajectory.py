@@ -7,8 +7,9 @@ Thesis §4.2.2.1–4.2.2.3: d is the distance the robot travelled (m), P_d = d /
 from __future__ import annotations
 
 import numpy as np
-from quadscout.common.grids import GridSpec
 from scipy import ndimage
+
+from quadscout.common.grids import GridSpec
 
 
 def path_length(xy: np.ndarray) -> float:

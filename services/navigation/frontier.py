@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from quadscout.services.navigation.astar import dijkstra, path_from_parents
 from quadscout.services.navigation.params import FrontierParams
 from quadscout.services.navigation.target import XY, Decision, Goal, TargetNavigator, nearest_passable

@@ -32,6 +32,7 @@ import logging
 import math
 
 import numpy as np
+
 from quadscout.common import grids
 from quadscout.common import keys as K
 from quadscout.common import messages as M

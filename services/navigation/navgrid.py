@@ -18,8 +18,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from quadscout.common.grids import GridSpec, count_classes
 from scipy import ndimage
+
+from quadscout.common.grids import GridSpec, count_classes
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from quadscout.common.geometry import wrap_angle
 from quadscout.services.flight.interface import VelocityRequest
 from quadscout.services.navigation.params import OpeningParams

@@ -23,11 +23,12 @@ import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from scipy import ndimage
+
 from quadscout.common.grids import GridSpec
 from quadscout.services.navigation.astar import astar, turning_points
 from quadscout.services.navigation.navgrid import NavGrid, build_navgrid
 from quadscout.services.navigation.params import TargetParams
-from scipy import ndimage
 
 REACHED = "DestinationReached"
 NOT_REACHED = "DestinationNotReached"  # the flight controller's "accepted, on its way" (thesis Algorithm 2)

@@ -45,6 +45,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from quadscout.common.geometry import wrap_angle
 from quadscout.services.flight.interface import VelocityRequest
 from quadscout.services.navigation.opening import ProgressMonitor, ReactiveStatus, avoidance_velocity

@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from quadscout.common.geometry import GRAVITY, matrix_to_rpy, quat_to_matrix, wrap_angle
 from quadscout.services.sensors.params import ImuParams
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from quadscout.common.geometry import quat_to_matrix
 from quadscout.services.sensors.params import LidarParams
 

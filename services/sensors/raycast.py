@@ -25,6 +25,7 @@ import math
 
 import numpy as np
 from numba import njit
+
 from quadscout.common.world import World
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from quadscout.common.world import World
 from quadscout.services.sensors.imu import Imu, ImuSample
 from quadscout.services.sensors.lidar import Lidar, Scan

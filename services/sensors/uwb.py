@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from quadscout.common.geometry import quat_to_matrix
 from quadscout.common.world import World
 from quadscout.services.sensors.params import UwbParams

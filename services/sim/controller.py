@@ -30,6 +30,7 @@ import math
 
 import numba
 import numpy as np
+
 from quadscout.common.geometry import GRAVITY
 from quadscout.services.sim.params import ControllerGains
 from quadscout.services.sim.vehicle import VehicleConstants

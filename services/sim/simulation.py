@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import pybullet as pb
+
 from quadscout.common.geometry import GRAVITY
 from quadscout.common.grids import GridSpec
 from quadscout.services.sim.collisions import CollisionEvent, ContactTracker

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadscout.common.geometry import matrix_to_rpy, rpy_to_matrix, wrap_angle
 from quadscout.services.bridge_mavlink import frames
 from quadscout.services.bridge_mavlink.protocol import VELOCITY_YAW_RATE_MASK, VehicleClock

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.bus import zenoh_config

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from quadscout.common import messages as M
 from quadscout.services.bridge_mavlink import protocol as P
 from quadscout.services.bridge_mavlink.params import BridgeMavlinkParams

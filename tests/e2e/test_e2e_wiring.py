@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from quadscout.common.grids import GridSpec
 from quadscout.services.navigation.main import navgrid_of, plan_home
 from quadscout.services.navigation.params import TargetParams

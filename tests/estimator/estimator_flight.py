@@ -28,12 +28,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.config import load_config
 from quadscout.common.geometry import quat_to_rpy, wrap_angle
 from quadscout.common.node import Node
-
 from quadscout.supervisor import Supervisor
 
 # Start 0 of map2_obstacles is (2.5, 2.5), in the south-west corner of the outer corridor. The path goes

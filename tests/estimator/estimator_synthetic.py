@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from quadscout.common.geometry import GRAVITY, rpy_to_matrix, wrap_angle
 
 ANCHORS = np.array([

@@ -20,9 +20,10 @@ from functools import cache
 import numpy as np
 import pytest
 from estimator_flight import horizontal_rmse, nees, replay, run_flight, truth_at, yaw_rmse
+from scipy.stats import chi2
+
 from quadscout.common.geometry import wrap_angle
 from quadscout.services.estimator.params import EstimatorParams
-from scipy.stats import chi2
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 

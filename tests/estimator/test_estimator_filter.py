@@ -8,10 +8,11 @@ from functools import cache
 import numpy as np
 import pytest
 from estimator_synthetic import ANCHOR_IDS, ANCHORS, TAG_OFFSET, ScenarioConfig, make_scenario, run
+from scipy.stats import chi2
+
 from quadscout.common.geometry import wrap_angle
 from quadscout.services.estimator.ekf import NX, STATE_NAMES, Estimator
 from quadscout.services.estimator.params import EstimatorParams
-from scipy.stats import chi2
 
 MODES = ("ranges", "trilateration")
 RMSE_LIMIT = {"ranges": 0.10, "trilateration": 0.15}

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadscout.services.estimator.ekf import mahalanobis2
 from quadscout.services.estimator.nlos import InnovationRings, nlos_screen
 

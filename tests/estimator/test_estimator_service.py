@@ -19,13 +19,13 @@ import numpy as np
 import pytest
 from estimator_flight import _free_port
 from estimator_synthetic import ANCHOR_IDS, ANCHORS, ScenarioConfig, make_scenario
+
 from quadscout.common import keys as K  # noqa: N812
 from quadscout.common import messages as M  # noqa: N812
 from quadscout.common.config import load_config
 from quadscout.common.node import Node
 from quadscout.services.estimator.ekf import COUNTER_NAMES, NX, STATE_NAMES
 from quadscout.services.estimator.main import SERVICE_COUNTERS, EstimatorService, setup
-
 from quadscout.supervisor import Supervisor
 
 

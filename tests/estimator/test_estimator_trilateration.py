@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from quadscout.services.estimator.trilateration import trilaterate, warm_up
 
 ANCHORS = np.array([[0.0, 0.0, 0.3], [12.0, 0.0, 2.5], [12.0, 8.0, 0.4], [0.0, 8.0, 2.2], [6.0, -0.5, 1.5]])

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 from pointmass import PointMass
+
 from quadscout.services.flight import interface as fi
 from quadscout.services.flight.controller import FlightController
 from quadscout.services.flight.interface import MissionCommand

@@ -2,6 +2,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadscout.services.flight.safety import free_distance, limit_velocity, stopping_speed_limit
 
 ANGLES = np.deg2rad(-135.0 + 0.25 * np.arange(1081))

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadscout.services.flight import interface as fi
 from quadscout.services.flight.controller import FlightController
 from quadscout.services.flight.interface import Goal, MissionCommand, VelocityRequest

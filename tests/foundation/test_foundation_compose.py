@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import yaml
+
 from quadscout.common.config import load_config
 
 from ..conftest import REPO

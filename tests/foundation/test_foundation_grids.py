@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from quadscout.common.grids import count_classes, occupancy_to_classes
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+
 from quadscout.common import keys as K
 from quadscout.common.config import ConfigError, load_config, parse_override
 

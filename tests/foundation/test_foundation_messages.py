@@ -7,6 +7,7 @@ import dataclasses
 import msgpack
 import numpy as np
 import pytest
+
 from quadscout.common import messages as M
 
 KEY = {cls: f"quadscout/uav1/{topic}" for topic, cls in M.TOPIC_TYPES.items()}

@@ -11,6 +11,7 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
+
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.bus import zenoh_config

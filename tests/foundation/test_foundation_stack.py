@@ -11,6 +11,7 @@ import time
 import msgpack
 import pytest
 import zenoh
+
 from quadscout.common import messages as M
 from quadscout.common.bus import zenoh_config
 from quadscout.common.config import load_config

@@ -2,6 +2,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadscout.services.mapper.carmen import CarmenParseError, flaser_angles, read_carmen
 
 FLASER = "FLASER 5 1.0 2.0 81.83 3.0 4.5 1.1 2.2 0.3 1.1 2.2 0.3 976052905.167303 nohost 0.002"

@@ -1,6 +1,7 @@
 import math
 
 import numpy as np
+
 from quadscout.services.mapper.grid import MultiResGrid
 
 

@@ -2,6 +2,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadscout.services.mapper.mapper import Mapper
 from quadscout.services.mapper.matcher import interp_with_gradient, match, normal_equations
 

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+
 from quadscout.services.mapper.mapper import Mapper
 from quadscout.services.mapper.persistence import (
     load_map_server,

@@ -11,6 +11,7 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
+
 from quadscout.common import messages as M  # noqa: N812
 from quadscout.common.config import load_config
 from quadscout.services.estimator.ekf import STATE_NAMES

@@ -2,6 +2,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadscout.services.mapper.mapper import Mapper
 from quadscout.services.mapper.params import MapperParams
 from quadscout.services.mapper.scan import project_scan, validate_scan

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.bus import zenoh_config

@@ -3,8 +3,8 @@ import os
 
 import numpy as np
 import pytest
-from quadscout.common.geometry import compose_se2
 
+from quadscout.common.geometry import compose_se2
 from quadscout.slam_eval import load_relations, main, relative_pose_error
 
 DATA = "/work/shared/data/intel-lab"

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy import ndimage
+
 from quadscout.common.grids import GridSpec
 from quadscout.services.metrics.accumulator import TruthGrids
-from scipy import ndimage
 
 
 def room_truth(resolution: float = 0.1) -> TruthGrids:

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 from metrics_synthetic import lawnmower, reveal_map, room_truth
+
 from quadscout.common.grids import GridSpec
 from quadscout.services.metrics import MetricsAccumulator, MetricsParams, TruthGrids
 from quadscout.services.metrics import entropy as ent

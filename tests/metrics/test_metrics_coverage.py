@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from metrics_synthetic import reveal_map, room_truth
+
 from quadscout.common.grids import GridSpec
 from quadscout.services.metrics import coverage as cov
 

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadscout.services.metrics import entropy as ent
 
 

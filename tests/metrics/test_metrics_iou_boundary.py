@@ -1,6 +1,7 @@
 """A wall face on a cell boundary: the mapper's face cells sit on 'hidden' truth cells and must still count."""
 
 import numpy as np
+
 from quadscout.services.metrics.coverage import map_iou
 
 

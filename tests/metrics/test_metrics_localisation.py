@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadscout.services.metrics.localisation import interpolate_truth, pose_error
 
 

@@ -3,6 +3,7 @@
 import dataclasses
 
 import pytest
+
 from quadscout.common.config import ConfigError, build, service_params_class
 from quadscout.services.metrics.params import MetricsParams
 

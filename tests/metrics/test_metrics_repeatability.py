@@ -3,6 +3,7 @@
 import math
 
 import pytest
+
 from quadscout.services.metrics.repeatability import flatten_numeric, repeatability, summary
 
 

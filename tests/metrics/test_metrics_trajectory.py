@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadscout.common.grids import GridSpec
 from quadscout.services.metrics import trajectory as trj
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from quadscout.common.world import load_world
 from quadscout.services.metrics import MetricsAccumulator, MetricsParams, TruthGrids
 from quadscout.services.metrics import coverage as cov

@@ -9,6 +9,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "flight"))
 from pointmass import PointMass  # noqa: E402
+
 from quadscout.services.flight import interface as fi  # noqa: E402
 from quadscout.services.flight.controller import FlightController  # noqa: E402
 from quadscout.services.flight.interface import FlightStatus  # noqa: E402

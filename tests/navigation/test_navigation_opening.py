@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
+from test_navigation_wall_world import ANGLES, scan_of  # noqa: E402
+
 from quadscout.services.navigation.opening import (  # noqa: E402
     OpeningExplorer,
     ProgressMonitor,
@@ -16,7 +18,6 @@ from quadscout.services.navigation.opening import (  # noqa: E402
     forward_speed,
 )
 from quadscout.services.navigation.params import OpeningParams  # noqa: E402
-from test_navigation_wall_world import ANGLES, scan_of  # noqa: E402
 
 ROOM = [((-6, -6), (6, -6)), ((6, -6), (6, 6)), ((6, 6), (-6, 6)), ((-6, 6), (-6, -6))]
 PARTITION = [((2.0, -6.0), (2.0, 0.5))]  # its end (2, 0.5) is the corner; the far wall x = 6 behind it

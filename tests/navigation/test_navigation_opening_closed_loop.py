@@ -6,9 +6,10 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
+from test_navigation_wall_world import fly_reactive, polygon  # noqa: E402
+
 from quadscout.services.navigation.opening import OpeningExplorer  # noqa: E402
 from quadscout.services.navigation.params import OpeningParams  # noqa: E402
-from test_navigation_wall_world import fly_reactive, polygon  # noqa: E402
 
 VEHICLE_RADIUS = 0.3
 TWO_ROOMS = (

@@ -7,14 +7,15 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
+from scipy.sparse import lil_matrix
+from scipy.sparse.csgraph import shortest_path
+
 from quadscout.common.grids import GridSpec
 from quadscout.services.navigation import make_navigator
 from quadscout.services.navigation.astar import SQRT2, air_distance, astar, dijkstra, turning_points
 from quadscout.services.navigation.navgrid import build_navgrid
 from quadscout.services.navigation.params import ALGORITHMS, FrontierParams, NavigationParams, TargetParams
 from quadscout.services.navigation.target import Point, find_open_spaces, information_gain, is_flyable
-from scipy.sparse import lil_matrix
-from scipy.sparse.csgraph import shortest_path
 
 FINE = 0.05
 K = 10  # mapper cells per navigation cell at 0.5 m

@@ -11,11 +11,12 @@ import math
 
 import numpy as np
 import pytest
+from scipy import ndimage
+
 from quadscout.common.grids import GridSpec
 from quadscout.services.navigation import make_navigator
 from quadscout.services.navigation.params import FrontierParams, TargetParams
 from quadscout.services.navigation.target import Decision
-from scipy import ndimage
 
 RES = 0.05
 

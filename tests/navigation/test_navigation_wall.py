@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
+from test_navigation_wall_world import ANGLES, scan_of  # noqa: E402
+
 from quadscout.services.navigation.params import WallParams  # noqa: E402
 from quadscout.services.navigation.wall import (  # noqa: E402
     GO_STRAIGHT,
@@ -18,7 +20,6 @@ from quadscout.services.navigation.wall import (  # noqa: E402
     left_wall_distance,
     wall_ranges,
 )
-from test_navigation_wall_world import ANGLES, scan_of  # noqa: E402
 
 LEFT_WALL = [((-20.0, 1.0), (20.0, 1.0))]  # a wall 1 m to the left, parallel
 FRONT_WALL = [((1.2, -20.0), (1.2, 20.0))]  # a wall 1.2 m ahead (below 1.5 m)

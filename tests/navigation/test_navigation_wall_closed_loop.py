@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from quadscout.services.navigation.wall import WallFollower  # noqa: E402
 from test_navigation_wall_world import fly_reactive, polygon  # noqa: E402
+
+from quadscout.services.navigation.wall import WallFollower  # noqa: E402
 
 VEHICLE_RADIUS = 0.3
 

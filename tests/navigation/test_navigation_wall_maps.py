@@ -7,9 +7,10 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
+from test_navigation_wall_world import fly_reactive, world_segments  # noqa: E402
+
 from quadscout.services.navigation.opening import OpeningExplorer  # noqa: E402
 from quadscout.services.navigation.wall import WallFollower  # noqa: E402
-from test_navigation_wall_world import fly_reactive, world_segments  # noqa: E402
 
 VEHICLE_RADIUS = 0.3
 

@@ -49,6 +49,7 @@ def fly_reactive(nav, walls, start, t_max, dt=0.025, nav_every=2, noise=0.0, see
 
     sys.path.insert(0, str(Path(__file__).parents[1] / "flight"))
     from pointmass import PointMass
+
     from quadscout.services.flight import interface as fi
     from quadscout.services.flight.controller import FlightController
     from quadscout.services.flight.interface import MissionCommand

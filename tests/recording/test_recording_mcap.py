@@ -13,11 +13,11 @@ from pathlib import Path
 import pytest
 import zenoh
 from mcap.reader import make_reader
+
 from quadscout.common import messages as M
 from quadscout.common.bus import zenoh_config
 from quadscout.common.config import load_config
 from quadscout.common.messages import json_schema
-
 from quadscout.recording import schema_name
 from quadscout.replay import is_latched, parse_rate
 

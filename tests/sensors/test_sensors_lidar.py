@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadscout.common.geometry import quat_to_matrix, rpy_to_quat
 from quadscout.common.world import load_world
 from quadscout.services.sensors.lidar import Lidar

@@ -7,6 +7,7 @@ import textwrap
 
 import numpy as np
 import pytest
+
 from quadscout.common.geometry import GRAVITY, rpy_to_quat
 from quadscout.common.world import load_world
 from quadscout.services.sensors.imu import Imu

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from quadscout.common.world import Box, Cylinder, StartPose, Wall, World
 
 

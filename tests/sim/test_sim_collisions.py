@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+
 from quadscout.services.sim.collisions import ContactTracker
 from quadscout.services.sim.simulation import Simulation
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from quadscout.services.sim.params import SimParams
 from quadscout.services.sim.simulation import Simulation
 

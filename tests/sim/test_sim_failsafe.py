@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pybullet as pb
+
 from quadscout.common.geometry import rpy_to_quat
 from quadscout.services.sim.params import SimParams
 from quadscout.services.sim.simulation import Simulation

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pybullet as pb
 import pytest
+
 from quadscout.common.geometry import GRAVITY, quat_to_rpy
 from quadscout.services.sim.params import SimParams
 from quadscout.services.sim.simulation import Simulation

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from quadscout.common.world import load_world
 from quadscout.services.sim.params import SimParams
 from quadscout.services.sim.simulation import Simulation

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+
 from quadscout.common.geometry import GRAVITY, rpy_to_matrix
 from quadscout.services.sim.controller import CascadedController
 from quadscout.services.sim.params import ControllerGains, SimParams

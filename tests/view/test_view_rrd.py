@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.bus import zenoh_config
 from quadscout.common.config import load_config
-
 from quadscout.view import grid_image, grid_quad, scan_points_world
 
 from ..conftest import REPO, endpoint_overrides, free_port, quadscout_cmd

@@ -7,6 +7,7 @@ import textwrap
 
 import numpy as np
 import pytest
+
 from quadscout.common.world import MAPS_DIR, Box, Wall, WorldError, load_world
 
 MAPS = ("map1", "map1_obstacles", "map2", "map2_obstacles")

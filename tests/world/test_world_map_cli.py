@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+
+from quadscout import map_cli
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.bus import zenoh_config
 from quadscout.common.config import load_config
 from quadscout.common.node import Node
 from quadscout.services.mapper.persistence import load_map_server
-
-from quadscout import map_cli
 
 from ..conftest import free_port, run_quadscout
 

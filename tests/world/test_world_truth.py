@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import ndimage
+
 from quadscout.common.world import WorldError, load_world
 from quadscout.services.sensors.raycast import Raycaster
-from scipy import ndimage
 
 MAPS = ("map1", "map1_obstacles", "map2", "map2_obstacles")
 FOUR = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]])
