@@ -14,9 +14,9 @@ import time
 
 import numpy as np
 
-from quadscout.services.flight import interface as fi
+from quadscout.common import protocol as fi
+from quadscout.common.protocol import Goal, MissionOrder, VelocityRequest
 from quadscout.services.flight.controller import FlightController
-from quadscout.services.flight.interface import Goal, MissionCommand, VelocityRequest
 from quadscout.services.flight.safety import limit_velocity
 from quadscout.services.mission.mission import Mission
 from quadscout.services.navigation.opening import OpeningExplorer, detect_openings
@@ -62,8 +62,8 @@ def main() -> None:
     clock = [0.0]
 
     fc = FlightController()
-    fc.on_mission_command(MissionCommand("takeoff", 1))
-    fc.on_mission_command(MissionCommand("navigate", 2))
+    fc.on_mission_command(MissionOrder("takeoff", 1))
+    fc.on_mission_command(MissionOrder("navigate", 2))
 
     def flight_velocity():
         clock[0] += 0.02
@@ -74,8 +74,8 @@ def main() -> None:
         fc.step(t)
 
     fc2 = FlightController()
-    fc2.on_mission_command(MissionCommand("takeoff", 1))
-    fc2.on_mission_command(MissionCommand("navigate", 2))
+    fc2.on_mission_command(MissionOrder("takeoff", 1))
+    fc2.on_mission_command(MissionOrder("navigate", 2))
 
     def flight_goal():
         clock[0] += 0.02

@@ -17,6 +17,7 @@ import time
 import numpy as np
 
 from quadscout.common.geometry import relative_se2, wrap_angle
+from quadscout.datasets import intel_lab
 from quadscout.services.mapper.mapper import Mapper
 from quadscout.services.mapper.params import MapperParams
 
@@ -118,7 +119,7 @@ def jit_cost():
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--intel", default="/work/shared/data/intel-lab")
+    ap.add_argument("--intel", default=str(intel_lab()), help="folder of the Intel lab log and relations")
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
 

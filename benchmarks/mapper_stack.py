@@ -327,7 +327,7 @@ def report(args, truths: Truths, grid, wall: float, tmp: Path, ok: bool, real_es
     print(f"map IoU occupied (±{iou['tolerance_cells']} cell) {iou['occupied']:.3f}, strict "
           f"{iou['occupied_strict']:.3f}, free {iou['free']:.3f}; coverage {coverage:.3f}; occupied IoU crediting "
           f"every mapped occupied cell {alt:.3f}", flush=True)
-    from quadscout.services.mapper.persistence import save_map_server
+    from quadscout.common.mapio import save_map_server
 
     save_map_server(str(tmp / "final_map.pgm"), spec, grid.data)
     os.makedirs(tmp, exist_ok=True)

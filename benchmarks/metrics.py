@@ -12,9 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from quadscout import figures
 from quadscout.common.world import load_world
-from quadscout.services.metrics import MetricsAccumulator, TruthGrids
+from quadscout.services.metrics import MetricsAccumulator, TruthGrids, figures
 
 
 def timed(fn, repeats: int) -> float:

@@ -49,8 +49,11 @@ class StackParams:
     required: list[str] = field(default_factory=list, metadata={"doc": "services whose repeated death stops the stack"})
     lockstep: bool = field(default=True, metadata={"doc": "sim waits for the stack (deterministic runs)"})
     lockstep_delay: float = field(
-        default=0.15, metadata={"doc": "latency of an input that flows against the service order", "unit": "s",
-                                "min": 0.001, "max": 1.0})
+        default=0.15, metadata={
+            "doc": "latency of an input that flows against the service order (a feedback edge): a command acts "
+                   "this long after its stamp, within flight.reaction_time (0.25 s); a SLAM pose reaches the "
+                   "estimator this late (compensated by the motion integrated since its stamp); the sim runs at "
+                   "most this far ahead of flight", "unit": "s", "min": 0.001, "max": 1.0})
     sync_period: float = field(default=0.05, metadata={"doc": "progress report quantum", "unit": "s",
                                                           "min": 0.0, "max": 0.5})
     lag: dict[str, float] = field(default_factory=dict,
@@ -97,7 +100,27 @@ class SupervisorParams:
     grace_period: float = field(default=6.0, metadata={"doc": "SIGINT → SIGTERM → SIGKILL step", "unit": "s", "min": 0.1})
 
 
-BASE_SECTIONS: dict[str, type] = {"stack": StackParams, "zenoh": ZenohParams, "supervisor": SupervisorParams}
+@dataclass
+class VehicleParams:
+    """Facts about the airframe that several services share, in one place (body frame FLU, m).
+
+    The sensors service emulates the sensors where these say; the mapper, the estimator, flight, navigation and
+    the mission compute with the same values. Defaults are hector_quadrotor's sensor placement.
+    """
+
+    lidar_mount: list[float] = field(default_factory=lambda: [0.0, 0.0, -0.097], metadata={
+        "doc": "LIDAR origin in the body frame (hector_quadrotor: the UTM-30LX 0.097 m under base_link)", "unit": "m"})
+    sonar_mount: list[float] = field(default_factory=lambda: [0.0, 0.0, -0.05], metadata={
+        "doc": "down-looking sonar in the body frame (it looks along -z_body)", "unit": "m"})
+    uwb_mount: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.1], metadata={
+        "doc": "UWB tag antenna in the body frame", "unit": "m"})
+    operating_altitude: float = field(default=0.5, metadata={
+        "doc": "OperatingAltitude: the height the vehicle explores at (thesis 0.5 m)", "unit": "m",
+        "min": 0.2, "max": 10.0})
+
+
+BASE_SECTIONS: dict[str, type] = {"stack": StackParams, "zenoh": ZenohParams, "supervisor": SupervisorParams,
+                                  "vehicle": VehicleParams}
 
 
 def service_params_class(name: str) -> type | None:
@@ -243,6 +266,10 @@ class Config:
         return self.sections["stack"]
 
     @property
+    def vehicle(self) -> VehicleParams:
+        return self.sections["vehicle"]
+
+    @property
     def zenoh(self) -> ZenohParams:
         return self.sections["zenoh"]
 
@@ -326,6 +353,10 @@ def _check_stack(cfg: Config, check_services: bool) -> None:
         # a feedback edge must span two progress reports, or producer and consumer wait on each other
         raise ConfigError(cfg.source, "stack.sync_period",
                           f"expected ≤ lockstep_delay / 2 = {st.lockstep_delay / 2:g}, got {st.sync_period:g}")
+    for name in ("lidar_mount", "sonar_mount", "uwb_mount"):
+        v = getattr(cfg.vehicle, name)
+        if len(v) != 3 or not all(isinstance(c, int | float) and math.isfinite(c) for c in v):
+            raise ConfigError(cfg.source, f"vehicle.{name}", f"expected [x, y, z] in metres, got {v!r}")
     missing = sorted(set(st.required) - set(st.services))
     if missing:
         raise ConfigError(cfg.source, "stack.required", f"{missing[0]!r} is not in stack.services")

@@ -23,12 +23,6 @@ def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     )
 
 
-def rot_z(yaw: float) -> np.ndarray:
-    """2x2 rotation by yaw (rad), counter-clockwise."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s], [s, c]])
-
-
 def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """3x3 body→world rotation R = Rz(yaw) Ry(pitch) Rx(roll)."""
     cr, sr = math.cos(roll), math.sin(roll)

@@ -503,6 +503,10 @@ class LaserScan:
         if self.angle_increment <= 0.0 and len(self.ranges) > 1:
             raise ValueError("angle_increment: must be positive")
 
+    def angles(self) -> np.ndarray:
+        """Every beam's angle (rad, laser frame): angle_min + i * angle_increment."""
+        return self.angle_min + self.angle_increment * np.arange(len(self.ranges))
+
 
 @message("Range")
 class Range:
@@ -608,7 +612,7 @@ class NavGoal:
     header: Header = field(default_factory=Header)
     goal_id: int = 0
     waypoints: np.ndarray = array("<f8", (None, 2))
-    altitude: float = 0.5
+    altitude: float = nonfinite()  # m; NaN = the vehicle's operating altitude
     final_yaw: float = nonfinite()  # rad; NaN = any heading
 
 
@@ -653,7 +657,7 @@ class MissionCommand:
     command: str = "hold"
     seq: int = 0  # the mission's command number: a repeat has the same seq
     waypoints: np.ndarray = array("<f8", (None, 2))  # for goto: a path (world x, y; m), the last the target
-    altitude: float = 0.5
+    altitude: float = nonfinite()  # m; NaN = the vehicle's operating altitude
 
     def check(self) -> None:
         if self.command not in self.COMMANDS:

@@ -191,8 +191,8 @@ def results_markdown(rows: list[dict[str, Any]]) -> str:
 
 
 def repeatability_figures(rows: list[dict[str, Any]], out: Path) -> list[Path]:
-    from quadscout.figures import repeatability_png
-    from quadscout.services.mapper.persistence import load_map_server
+    from quadscout.common.mapio import load_map_server
+    from quadscout.services.metrics.figures import repeatability_png
 
     made = []
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}

@@ -56,7 +56,7 @@ def out_paths(out: str) -> tuple[Path, Path]:
 
 
 def cmd_save(args: argparse.Namespace) -> int:
-    from quadscout.services.mapper.persistence import save_map_server
+    from quadscout.common.mapio import save_map_server
 
     try:
         cfg = load_config(args.config, check_services=False)

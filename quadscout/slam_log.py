@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         for ts, p in poses:
             fh.write(f"{ts:.6f} {p[0]:.6f} {p[1]:.6f} {p[2]:.6f}\n")
     if args.map_out:
-        from quadscout.services.mapper.persistence import save_map_server
+        from quadscout.common.mapio import save_map_server
 
         save_map_server(args.map_out, *mapper.occupancy())
     if times:

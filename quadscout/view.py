@@ -66,7 +66,7 @@ def grid_quad(origin_x: float, origin_y: float, resolution: float, width: int, h
 def scan_points_world(scan: M.LaserScan, x: float, y: float, z: float, yaw: float) -> np.ndarray:
     """Returns (range_min < r < range_max) of a scan as world points (N, 3), the laser at (x, y, z) facing yaw."""
     r = np.asarray(scan.ranges, dtype=float)
-    a = scan.angle_min + scan.angle_increment * np.arange(len(r)) + yaw
+    a = scan.angles() + yaw
     ok = (r > scan.range_min) & (r < scan.range_max) & np.isfinite(r)
     return np.column_stack([x + r[ok] * np.cos(a[ok]), y + r[ok] * np.sin(a[ok]), np.full(int(ok.sum()), z)])
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import socket
 import subprocess
 import sys
@@ -54,3 +56,46 @@ def drive_sim(sim, until: float, dt: float, publish, deadline: float) -> None:
             continue
         t = round(t + dt, 9)
         publish(t)
+
+
+def stack_config(tmp_path: Path, body: str) -> tuple[Path, str]:
+    """Write tmp_path/stack.toml: `body` (TOML sections) and a [zenoh] section on a free port of its own.
+    Returns (the file, the router endpoint)."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    path = tmp_path / "stack.toml"
+    path.write_text(body + f"[zenoh]\nconnect = ['{ep}']\nrouter_listen = ['{ep}']\n")
+    return path, ep
+
+
+@contextlib.contextmanager
+def router_at(ep: str):
+    """A Zenoh router listening on `ep` for as long as the block runs."""
+    import zenoh
+
+    from quadscout.common.bus import zenoh_config
+    from quadscout.common.config import ZenohParams
+
+    router = zenoh.open(zenoh_config(ZenohParams(), mode="router", connect=[], listen=[ep]))
+    try:
+        yield router
+    finally:
+        router.close()
+
+
+def start_service(name: str, cfg_path: Path, log_path: Path) -> subprocess.Popen:
+    """`python -m quadscout.services.<name> --config cfg_path`, its stderr (the log) into log_path."""
+    with open(log_path, "w") as log:  # the child keeps its own copy of the descriptor
+        return subprocess.Popen([sys.executable, "-m", f"quadscout.services.{name}", "--config", str(cfg_path)],
+                                cwd=REPO, stdout=subprocess.DEVNULL, stderr=log)
+
+
+def stop_process(proc: subprocess.Popen, grace: float = 10.0) -> None:
+    """SIGINT, then SIGKILL after `grace` s; waits (bounded) for it to be gone."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(grace)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5.0)

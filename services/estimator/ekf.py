@@ -50,11 +50,13 @@ from __future__ import annotations
 import bisect
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
+from quadscout.common.config import VehicleParams
 from quadscout.common.geometry import GRAVITY, rpy_to_matrix, wrap_angle
 from quadscout.services.estimator.nlos import InnovationRings, nlos_screen
 from quadscout.services.estimator.params import EstimatorParams
@@ -83,7 +85,7 @@ COUNTER_NAMES = (
 class EstimatorState:
     """The estimate at ``stamp`` (s, sim time): world ENU, SI units.
 
-    covariance is the full 11 x 11 covariance in STATE_NAMES order; roll and pitch are the AHRS's, passed
+    covariance is the full NX x NX (12 x 12) covariance in STATE_NAMES order; roll and pitch are the AHRS's, passed
     through (not in the covariance).
     """
 
@@ -129,7 +131,10 @@ def _finite(*values) -> bool:
 class Estimator:
     """Drive it with on_imu / on_uwb / on_sonar / on_slam_pose in stamp order (slam/pose may lag)."""
 
-    def __init__(self, params: EstimatorParams | None = None) -> None:
+    def __init__(self, params: EstimatorParams | None = None, sonar_mount: Sequence[float] | None = None,
+                 uwb_mount: Sequence[float] | None = None) -> None:
+        """`sonar_mount`, `uwb_mount`: the sonar and the UWB tag in the body frame (m); default the vehicle's
+        ([vehicle] in the config)."""
         self.params = params or EstimatorParams()
         if self.params.uwb_mode not in ("ranges", "trilateration"):
             raise ValueError(f"uwb_mode must be 'ranges' or 'trilateration', not {self.params.uwb_mode!r}")
@@ -167,8 +172,10 @@ class Estimator:
         self._Q = np.zeros((NX, NX))
         self._gate = {k: chi2_threshold(self.params.gate_prob, k) for k in (1, 2, 3)}
         self._R = np.eye(3)  # body -> world rotation of the last IMU sample (AHRS roll, pitch; yaw)
-        self._m_tag = np.asarray(self.params.uwb_tag_offset, dtype=float).reshape(3)
-        self._m_sonar = np.asarray(self.params.sonar_offset, dtype=float).reshape(3)
+        self._m_tag = np.asarray(VehicleParams().uwb_mount if uwb_mount is None else uwb_mount,
+                                 dtype=float).reshape(3)
+        self._m_sonar = np.asarray(VehicleParams().sonar_mount if sonar_mount is None else sonar_mount,
+                                   dtype=float).reshape(3)
 
     # ------------------------------------------------------------------------------------------ inputs
     def set_anchors(self, ids, positions) -> None:

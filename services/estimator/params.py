@@ -25,9 +25,6 @@ class EstimatorParams:
                                    "unit": "m/m", "min": 0.0, "max": 1.0})
     uwb_max_range: float = field(default=50.0, metadata={"doc": "ranges beyond this are rejected as bad",
                                                          "unit": "m", "min": 1.0, "max": 1000.0})
-    uwb_tag_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.1], metadata={
-        "doc": "UWB tag position in the body frame (lever arm; services/sensors/params.py UwbParams)",
-        "unit": "m"})
     uwb_nlos_gate: float = field(default=2.4, metadata={"doc": "NLOS test: a range longer than predicted by "
                                  "more than this many innovation stds is not used (NLOS only lengthens "
                                  "ranges); in trilateration mode the fix drops the most positive residual "
@@ -117,8 +114,6 @@ class EstimatorParams:
     # --- sonar -----------------------------------------------------------------------------------------
     sonar_sigma: float = field(default=0.02, metadata={"doc": "sonar range noise std", "unit": "m",
                                                        "min": 0.001, "max": 1.0})
-    sonar_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, -0.05], metadata={
-        "doc": "sonar position in the body frame, looking down -z_body (SonarParams.mount)", "unit": "m"})
     sonar_min_range: float = field(default=0.15, metadata={"doc": "shorter sonar ranges are rejected",
                                                            "unit": "m", "min": 0.0, "max": 1.0})
     sonar_max_range: float = field(default=6.0, metadata={"doc": "longer sonar ranges are rejected",

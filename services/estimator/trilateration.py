@@ -246,9 +246,9 @@ def _solve(anchors, ranges, keep, sigma0, sigma_per_m, weight_power, z_fixed,
                   residual=float(rms)), normalised
 
 
-def warm_up() -> None:
-    """Compile (or load from the on-disk cache) the numba kernels, for both 2D and 3D fixes."""
+def warm_up() -> tuple[UwbFix | None, UwbFix | None]:
+    """Compile (or load from the on-disk cache) the numba kernels, for both 2D and 3D fixes; returns the two
+    fixes of its exact test geometry (the tag at (2, 2, 1) m), so a caller can see that they ran."""
     a = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 1.0], [0.0, 5.0, 2.0], [5.0, 5.0, 0.5]])
     r = np.linalg.norm(a - np.array([2.0, 2.0, 1.0]), axis=1)
-    trilaterate(a, r, z_fixed=1.0)
-    trilaterate(a, r, z_fixed=None)
+    return trilaterate(a, r, z_fixed=1.0), trilaterate(a, r, z_fixed=None)

@@ -1,6 +1,6 @@
 """The flight controller: thesis Algorithms 2-3 as a state machine, PID per section 3.5.
 
-States (services/flight/interface.py):
+States (common/protocol.py):
 
     GroundAtRest --takeoff--> AscendingToFlightAltitude --|z - z_op| < tol--> Hovering
     Hovering --new destination--> CorrectingHeading                    (publish DestinationNotReached)
@@ -27,12 +27,13 @@ import math
 
 import numpy as np
 
+from quadscout.common import protocol as fi
+from quadscout.common.config import VehicleParams
 from quadscout.common.geometry import wrap_angle
-from quadscout.services.flight import interface as fi
-from quadscout.services.flight.interface import (
-    FlightStatus,
+from quadscout.common.protocol import (
+    ControllerStatus,
     Goal,
-    MissionCommand,
+    MissionOrder,
     VehicleCommand,
     VelocityRequest,
 )
@@ -57,14 +58,17 @@ def _clamp(v: float, limit: float) -> float:
 class FlightController:
     """Drive it with the on_* callbacks and call step(stamp) at the control rate (e.g. 20-50 Hz sim time)."""
 
-    def __init__(self, params: FlightParams | None = None) -> None:
+    def __init__(self, params: FlightParams | None = None, operating_altitude: float | None = None) -> None:
+        """`operating_altitude` (m): the height to explore at; default the vehicle's ([vehicle])."""
         self.p = params or FlightParams()
+        self.operating_altitude = (VehicleParams().operating_altitude if operating_altitude is None
+                                   else float(operating_altitude))
         self.state = fi.GROUND_AT_REST
         self.mode = fi.MODE_MISSION
         self.armed = False
         self.outcome = fi.DESTINATION_NOT_REACHED
         self.reason = "initial"
-        self.target_altitude = self.p.operating_altitude
+        self.target_altitude = self.operating_altitude
         # Pose: stamp, x, y, z, yaw
         self._pose: tuple[float, float, float, float, float] | None = None
         self._scan: tuple[float | None, np.ndarray, np.ndarray, float, float] | None = None
@@ -138,7 +142,7 @@ class FlightController:
         if all(math.isfinite(v) for v in vals):
             self._vel = (float(stamp), request)
 
-    def on_mission_command(self, cmd: MissionCommand) -> None:
+    def on_mission_command(self, cmd: MissionOrder) -> None:
         """mission/command; a command whose seq is not newer than the last accepted one is ignored."""
         if cmd.kind not in fi.MISSION_COMMAND_KINDS:
             raise ValueError(
@@ -149,7 +153,7 @@ class FlightController:
         self._mission_seq = cmd.seq
         airborne = self.state in _AIRBORNE
         if cmd.kind == "takeoff":
-            self.target_altitude = cmd.altitude if cmd.altitude is not None else self.p.operating_altitude
+            self.target_altitude = cmd.altitude if cmd.altitude is not None else self.operating_altitude
             if self.state in (fi.GROUND_AT_REST, fi.LANDED):
                 self.armed = True
                 self._hold = self._pose[1:3] if self._pose else None
@@ -259,7 +263,7 @@ class FlightController:
         return req if stamp - t <= self.p.velocity_timeout else None
 
     # ------------------------------------------------------------------ step
-    def step(self, stamp: float) -> tuple[VehicleCommand, bool, FlightStatus]:
+    def step(self, stamp: float) -> tuple[VehicleCommand, bool, ControllerStatus]:
         """Advance to sim time `stamp` (s) and return (cmd/vel command, cmd/arm, flight/status)."""
         p = self.p
         dt = 0.0 if self._last_stamp is None else min(max(stamp - self._last_stamp, 0.0), _MAX_DT)
@@ -390,13 +394,13 @@ class FlightController:
             vx, vy, r, a, p.max_deceleration, p.reaction_time, p.vehicle_radius, p.safety_margin, rmin, rmax
         )
 
-    def _status(self, stamp: float, stale: bool) -> FlightStatus:
+    def _status(self, stamp: float, stale: bool) -> ControllerStatus:
         dest = None
         if self._path and not (self._path_done and self.outcome != fi.DESTINATION_REACHED):
             tx, ty = self._path[min(self._wp, len(self._path) - 1)]
             dest = (tx, ty, self.target_altitude)
         pos = self._pose[1:4] if self._pose else None
-        return FlightStatus(
+        return ControllerStatus(
             stamp=stamp,
             state=self.state,
             mode=self.mode,

@@ -28,8 +28,8 @@ import numpy as np
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.node import Node, run_service
+from quadscout.common.protocol import Goal, MissionOrder, VelocityRequest
 from quadscout.services.flight.controller import FlightController
-from quadscout.services.flight.interface import Goal, MissionCommand, VelocityRequest
 from quadscout.services.flight.params import FlightParams
 from quadscout.services.flight.safety import limit_drift
 
@@ -44,7 +44,7 @@ class FlightService:
     def __init__(self, node: Node) -> None:
         self.node = node
         self.params: FlightParams = node.cfg.service("flight")
-        self.core = FlightController(self.params)
+        self.core = FlightController(self.params, node.cfg.vehicle.operating_altitude)
         self.z = 0.0
         self.velocity = (0.0, 0.0, 0.0)  # state/pose: world velocity (m/s) and yaw (rad)
         self.scan: tuple[np.ndarray, np.ndarray, float, float, float] | None = None
@@ -65,8 +65,7 @@ class FlightService:
         self.node.counters["poses"] += 1
 
     def on_scan(self, msg: M.LaserScan) -> None:
-        n = len(msg.ranges)
-        angles = msg.angle_min + msg.angle_increment * np.arange(n)
+        angles = msg.angles()
         r = np.asarray(msg.ranges, float)
         self.scan = (r, angles, msg.header.stamp, float(msg.range_min), float(msg.range_max))
         self.core.on_scan(r, angles, msg.header.stamp, float(msg.range_min), float(msg.range_max))
@@ -99,7 +98,7 @@ class FlightService:
         if int(msg.seq) > self.last_seq:
             self.last_seq = int(msg.seq)
             log.info("flight: mission command %s (seq %d) at t=%.2f", msg.command, msg.seq, self.node.now)
-        self.core.on_mission_command(MissionCommand(msg.command, int(msg.seq), wps, altitude))
+        self.core.on_mission_command(MissionOrder(msg.command, int(msg.seq), wps, altitude))
         self.node.counters["commands"] += 1
 
     def on_tick(self, stamp: float) -> None:

@@ -28,10 +28,6 @@ class PIDGains:
 class FlightParams:
     """Flight controller parameters. Distances m, angles rad, times s of sim time, speeds m/s, rad/s."""
 
-    operating_altitude: float = field(
-        default=0.5,
-        metadata={"doc": "OperatingAltitude (thesis 0.5 m)", "unit": "m", "min": 0.2, "max": 10.0},
-    )
     # Ours (faster than the thesis's Kp 0.1: at Kp 0.1 the last metre to a destination takes > 20 s).
     horizontal: PIDGains = field(
         default_factory=lambda: PIDGains(kp=0.8, ki=0.02, kd=0.05, integral_limit=0.2, output_limit=1.0),
@@ -143,7 +139,6 @@ def thesis_profile() -> FlightParams:
     g = dict(kp=0.1, ki=0.0005, kd=0.00005)
     return replace(
         p,
-        operating_altitude=0.5,
         horizontal=replace(p.horizontal, **g),
         vertical=replace(p.vertical, **g),
         yaw=replace(p.yaw, **g),

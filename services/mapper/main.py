@@ -33,16 +33,11 @@ from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.geometry import wrap_angle
 from quadscout.common.grids import GridSpec
+from quadscout.common.mapio import save_map_server
 from quadscout.common.node import Node, run_service
 from quadscout.services.mapper.mapper import Mapper, extrapolate_pose
 from quadscout.services.mapper.params import MapperParams
-from quadscout.services.mapper.persistence import (
-    load_state,
-    read_meta,
-    save_map_server,
-    state_arrays,
-    write_state,
-)
+from quadscout.services.mapper.persistence import load_state, read_meta, state_arrays, write_state
 
 log = logging.getLogger("quadscout.mapper")
 
@@ -86,7 +81,8 @@ class MapperService:
         self.snapshot_path = os.path.join(self.snapshot_dir, SNAPSHOT)
         self.expected_beams = self.params.expected_beams or None
         self.angle_spec: tuple[float, float] | None = None  # (angle_min, angle_increment) of the first scan
-        self.mapper = Mapper(self.params, self.expected_beams)
+        self.lidar_z = float(node.cfg.vehicle.lidar_mount[2])  # the LIDAR under the body (m)
+        self.mapper = Mapper(self.params, self.expected_beams, self.lidar_z)
         self.pending: Mapper | None = None  # a snapshot loaded at start, adopted or dropped at the first scan
         self.pose_stamps: deque[float] = deque()
         # per pose_stamps entry: ((x, y, z, roll, pitch, yaw), (vx, vy, vz) m/s world)
@@ -105,25 +101,15 @@ class MapperService:
             c[name] = 0
         for name in ("scan_ms", "scan_ms_median", "scan_ms_max", "snapshot_ms", "snapshot_copy_ms"):
             c[name] = 0.0
-        self._check_mount()
         self._warm_up()
         self._load_snapshot()
 
     # --- start-up -----------------------------------------------------------------------------------
-    def _check_mount(self) -> None:
-        try:
-            mount = self.node.cfg.service("sensors").lidar.mount
-        except (KeyError, AttributeError):
-            return
-        if abs(float(mount[2]) - self.params.sensor_offset_z) > 1e-6:
-            log.warning("mapper: sensor_offset_z = %.3f m but sensors.lidar.mount z = %.3f m: the floor filter "
-                        "uses the mapper's value", self.params.sensor_offset_z, float(mount[2]))
-
     def _warm_up(self) -> None:
         """Compile (or load from the numba cache) the grid update and matcher kernels before going alive:
         two scans of a 6 m x 4 m box on a throwaway Mapper, then an int8 export."""
         t0 = time.perf_counter()
-        m = Mapper(self.params)
+        m = Mapper(self.params, lidar_z=self.lidar_z)
         a = np.linspace(-0.75 * math.pi, 0.75 * math.pi, 1081)
         for x in (2.0, 2.05):
             d = np.cos(a), np.sin(a)
@@ -151,6 +137,7 @@ class MapperService:
             return
         m.params = self.params  # the grid layout matches (meta); the matcher settings are this config's
         m.expected_beams = self.expected_beams
+        m.lidar_z = self.lidar_z
         self.pending = m
         log.info("mapper: snapshot of t=%.2f loaded (%d scans); resumed if the first scan is not older",
                  m.last_stamp, m.n_scans)
@@ -267,7 +254,7 @@ class MapperService:
             c["time_backwards"] += 1
             log.warning("mapper: scan at t=%.3f after one at t=%.3f: sim time went backwards, a new run; "
                         "starting a new map", stamp, self.last_scan_stamp)
-            self.mapper = Mapper(self.params, self.expected_beams)
+            self.mapper = Mapper(self.params, self.expected_beams, self.lidar_z)
             self.saved_scans = -1
         if self.pending is not None:
             self._decide_resume(stamp)
@@ -283,8 +270,8 @@ class MapperService:
         with np.errstate(invalid="ignore"):
             ranges = np.where((ranges >= msg.range_max) | ((ranges < msg.range_min) & (ranges >= 0)), np.inf,
                               ranges)
-        angles = msg.angle_min + msg.angle_increment * np.arange(n)
-        height = lidar_height(z, roll, pitch, self.params.sensor_offset_z)
+        angles = msg.angles()
+        height = lidar_height(z, roll, pitch, self.lidar_z)
         t0 = time.perf_counter()
         try:
             pose, cov = self.mapper.process_scan(ranges, angles, (x, y, yaw), roll=roll, pitch=pitch,

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from quadscout.common.config import VehicleParams
 from quadscout.common.geometry import wrap_angle
 from quadscout.common.grids import GridSpec
 from quadscout.services.mapper.grid import MultiResGrid
@@ -35,8 +36,12 @@ def extrapolate_pose(pose: tuple[float, ...], velocity: tuple[float, float, floa
 class Mapper:
     """process_scan() per scan; occupancy() for the map; state() / from_state() for snapshots."""
 
-    def __init__(self, params: MapperParams | None = None, expected_beams: int | None = None):
+    def __init__(self, params: MapperParams | None = None, expected_beams: int | None = None,
+                 lidar_z: float | None = None):
+        """`lidar_z`: the LIDAR origin's height over the body origin, body frame (m; default the vehicle's
+        lidar_mount z, [vehicle] in the config)."""
         self.params = params or MapperParams()
+        self.lidar_z = VehicleParams().lidar_mount[2] if lidar_z is None else float(lidar_z)
         self.expected_beams = expected_beams
         self.grid: MultiResGrid | None = None
         self.last_update_pose: np.ndarray | None = None
@@ -93,7 +98,7 @@ class Mapper:
             p.range_min,
             p.range_max,
             p.sensor_height if height is None else height,
-            p.sensor_offset_z,
+            self.lidar_z,
             p.floor_margin,
             p.wall_height,
         )

@@ -168,15 +168,6 @@ class MapperParams:
             "max": 100.0,
         },
     )
-    sensor_offset_z: float = field(
-        default=-0.097,
-        metadata={
-            "doc": "LIDAR origin below (negative) the body origin, body frame (= sensors.lidar.mount z)",
-            "unit": "m",
-            "min": -2.0,
-            "max": 2.0,
-        },
-    )
 
     # --- the live service (services/mapper/main.py); the offline tools ignore these ---
     expected_beams: int = field(

@@ -52,11 +52,6 @@ def validate_scan(ranges, angles, expected_beams: int | None = None) -> tuple[np
     return r, a
 
 
-def scan_angles(angle_min: float, angle_increment: float, n: int) -> np.ndarray:
-    """Beam angles (rad) of a sensor_msgs/LaserScan-style spec."""
-    return angle_min + angle_increment * np.arange(n)
-
-
 def project_scan(
     ranges: np.ndarray,
     angles: np.ndarray,

@@ -217,10 +217,6 @@ class MetricsAccumulator:
     def coverage_now(self) -> float:
         return self._cov[-1] if self._cov else 0.0
 
-    @property
-    def distance_now(self) -> float:
-        return self._distance
-
     def live_values(self) -> dict:
         """The run so far, for metrics/* (MetricsReport.values) and the progress bar: coverage (0..1),
         distance (m), elapsed since take-off (s, 0 before), collisions, airborne, the mission phase."""
@@ -276,14 +272,55 @@ class MetricsAccumulator:
         p, truth = self.params, self.truth
         t, xy = self.mission_trajectory()
         d = trj.path_length(xy)
-        if self.takeoff_stamp is None or len(t) == 0:
-            mission_time = float("nan")
-        else:
-            end = self.landing_stamp if self.landing_stamp is not None else float(t[-1])
-            mission_time = end - self.takeoff_stamp
         entropy = ent.entropy_metrics(xy, t, truth.bounds, p.entropy_bin_size, p.entropy_hist3_bins)
+        stops = trj.detect_stops(t, xy, p.stop_speed, p.stop_min_duration)
+        rep = {
+            # the thesis's table (§4.2.2, Tables 5.1-5.4)
+            "d": d,
+            "P_d": trj.effective_distance(d, truth.floor_area),
+            "t": self._mission_time(t),
+            "H": entropy["H"],
+            # details
+            "floor_area_m2": truth.floor_area,
+            "takeoff_stamp": self.takeoff_stamp,
+            "landing_stamp": self.landing_stamp,
+            "landed": self.landing_stamp is not None,
+            "mission_phase": self.phase,
+            "mission_success": self.mission_success,
+            "end_reason": end_reason if end_reason is not None else self._end_reason(),
+            "entropy": entropy,
+            "coverage": self._coverage(t, xy),
+            "map_iou": self._map_iou(),
+            "collisions": {"count": self.collision_count(), "events": self._collisions},
+            "min_clearance_m": self.min_clearance(xy),
+            "stops": stops,
+            "n_stops": len(stops),
+            "localisation": self._localisation(),
+            "params": asdict(p),
+            "samples": {
+                "truth": len(self._t),
+                "maps": len(self._cov),
+                "estimates": len(self.estimate.t),
+                "slam_poses": len(self.slam.t),
+            },
+        }
+        return json_safe(rep)
 
-        # coverage curve against time (from take-off) and distance flown by then
+    def _mission_time(self, t: np.ndarray) -> float:
+        """t (s): take-off to landing (or to the last sample); NaN before take-off."""
+        if self.takeoff_stamp is None or len(t) == 0:
+            return float("nan")
+        end = self.landing_stamp if self.landing_stamp is not None else float(t[-1])
+        return end - self.takeoff_stamp
+
+    def _end_reason(self) -> str:
+        return self.mission_reason or (
+            "landed" if self.landing_stamp is not None
+            else ("no take-off" if self.takeoff_stamp is None else "did not land"))
+
+    def _coverage(self, t: np.ndarray, xy: np.ndarray) -> dict:
+        """The coverage curve against time from take-off and the distance flown by then, and its milestones."""
+        p, truth = self.params, self.truth
         cov_t = np.asarray(self._cov_t)
         cov_v = np.asarray(self._cov)
         t0 = self.takeoff_stamp if self.takeoff_stamp is not None else (self._t[0] if self._t else 0.0)
@@ -292,7 +329,7 @@ class MetricsAccumulator:
         cov_d = np.where(cov_t < t0, 0.0, cov_d)
         cov_time = np.maximum(cov_t - t0, 0.0)
         n_reach = int(truth.reachable.sum())
-        coverage = {
+        return {
             "final": float(cov_v[-1]) if len(cov_v) else 0.0,
             "max": float(cov_v.max()) if len(cov_v) else 0.0,
             "resolution_m": truth.spec.resolution,
@@ -307,63 +344,23 @@ class MetricsAccumulator:
                 "coverage": cov_v.tolist(),
             },
         }
-        if self._last_map is not None:
-            spec, occ, _ = self._last_map
-            mfree, mocc = cov.resample_map(
-                spec, occ, truth.spec, p.occupied_threshold, p.free_threshold, p.free_majority
-            )
-            iou = cov.map_iou(truth.occupied, truth.reachable, mfree, mocc, p.iou_tolerance_cells)
-        else:
-            iou = {
-                "occupied": None,
-                "occupied_strict": None,
-                "free": None,
-                "tolerance_cells": p.iou_tolerance_cells,
-            }
 
-        stops = trj.detect_stops(t, xy, p.stop_speed, p.stop_min_duration)
+    def _map_iou(self) -> dict:
+        """The last map against the truth (coverage.map_iou); None values before any map."""
+        p, truth = self.params, self.truth
+        if self._last_map is None:
+            return {"occupied": None, "occupied_strict": None, "free": None, "tolerance_cells": p.iou_tolerance_cells}
+        spec, occ, _ = self._last_map
+        mfree, mocc = cov.resample_map(spec, occ, truth.spec, p.occupied_threshold, p.free_threshold, p.free_majority)
+        return cov.map_iou(truth.occupied, truth.reachable, mfree, mocc, p.iou_tolerance_cells)
+
+    def _localisation(self) -> dict:
+        """The estimator's and the SLAM poses' errors against the truth at their stamps."""
         tt = np.asarray(self._t)
         txy = np.column_stack([self._x, self._y]) if self._t else np.zeros((0, 2))
         tyaw = np.asarray(self._yaw)
         loc = {}
         for name, stream in (("estimator", self.estimate), ("slam", self.slam)):
             et, exy, eyaw = stream.arrays()
-            loc[name] = pose_error(tt, txy, tyaw, et, exy, eyaw, p.max_truth_gap)
-
-        if end_reason is None:
-            end_reason = self.mission_reason or (
-                "landed"
-                if self.landing_stamp is not None
-                else ("no take-off" if self.takeoff_stamp is None else "did not land")
-            )
-        rep = {
-            # the thesis's table (§4.2.2, Tables 5.1-5.4)
-            "d": d,
-            "P_d": trj.effective_distance(d, truth.floor_area),
-            "t": mission_time,
-            "H": entropy["H"],
-            # details
-            "floor_area_m2": truth.floor_area,
-            "takeoff_stamp": self.takeoff_stamp,
-            "landing_stamp": self.landing_stamp,
-            "landed": self.landing_stamp is not None,
-            "mission_phase": self.phase,
-            "mission_success": self.mission_success,
-            "end_reason": end_reason,
-            "entropy": entropy,
-            "coverage": coverage,
-            "map_iou": iou,
-            "collisions": {"count": self.collision_count(), "events": self._collisions},
-            "min_clearance_m": self.min_clearance(xy),
-            "stops": stops,
-            "n_stops": len(stops),
-            "localisation": loc,
-            "params": asdict(p),
-            "samples": {
-                "truth": len(self._t),
-                "maps": len(self._cov),
-                "estimates": len(self.estimate.t),
-                "slam_poses": len(self.slam.t),
-            },
-        }
-        return json_safe(rep)
+            loc[name] = pose_error(tt, txy, tyaw, et, exy, eyaw, self.params.max_truth_gap)
+        return loc

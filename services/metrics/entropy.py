@@ -42,13 +42,6 @@ def matlab_entropy(image: np.ndarray) -> float:
     return float(-np.sum(p * np.log2(p)))
 
 
-def binary_entropy(f: float) -> float:
-    """−f·log2 f − (1−f)·log2(1−f) (bits); 0 at f = 0 or 1."""
-    if f <= 0.0 or f >= 1.0:
-        return 0.0
-    return -f * math.log2(f) - (1.0 - f) * math.log2(1.0 - f)
-
-
 def densify(xy: np.ndarray, max_step: float) -> np.ndarray:
     """The polyline with points inserted so that consecutive points are at most max_step (m) apart.
 

@@ -11,25 +11,23 @@ complete.
 from __future__ import annotations
 
 import importlib.metadata
-import json
 import logging
 import math
 import os
 import platform
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from quadscout import figures
 from quadscout.common import grids
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.grids import GridSpec
+from quadscout.common.mapio import save_map_server, write_json_atomic
 from quadscout.common.node import Node, run_service
 from quadscout.common.world import load_world
-from quadscout.services.mapper.persistence import save_map_server
+from quadscout.services.metrics import figures
 from quadscout.services.metrics.accumulator import MetricsAccumulator, TruthGrids, json_safe
 from quadscout.services.metrics.params import MetricsParams
 
@@ -60,17 +58,6 @@ def versions() -> dict[str, str]:
         except importlib.metadata.PackageNotFoundError:
             out[dist] = "not installed"
     return out
-
-
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """JSON to a temporary file in the same folder, fsync, rename: the old file or the new one, never half."""
-    text = json.dumps(obj, indent=1, allow_nan=False)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 class MetricsService:

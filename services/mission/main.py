@@ -40,10 +40,7 @@ class MissionService:
         self.node = node
         self.params: MissionParams = node.cfg.service("mission")
         self.core = Mission(self.params)
-        try:
-            self.default_altitude = float(node.cfg.service("flight").operating_altitude)
-        except (KeyError, AttributeError, TypeError):
-            self.default_altitude = 0.5
+        self.default_altitude = float(node.cfg.vehicle.operating_altitude)
         self.flight: dict | None = None
         self.nav: dict | None = None
         self.last_seq = 0

@@ -18,19 +18,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
-from quadscout.services.flight import interface as fi
-from quadscout.services.flight.interface import MissionCommand
+from quadscout.common import protocol as fi
+from quadscout.common.protocol import MissionOrder
 from quadscout.services.mission.params import MissionParams
 
-IDLE = "Idle"
-TAKING_OFF = "TakingOff"
-EXPLORING = "Exploring"
-RETURNING = "Returning"
-LANDING = "Landing"
-LANDED = "Landed"
-PHASES = (IDLE, TAKING_OFF, EXPLORING, RETURNING, LANDING, LANDED)
+# The phases are the contract's (mission/status carries them); LANDING/LANDED name the mission's phases here.
+IDLE, TAKING_OFF, EXPLORING, RETURNING = fi.IDLE, fi.TAKING_OFF, fi.EXPLORING, fi.RETURNING
+LANDING, LANDED, PHASES = fi.PHASE_LANDING, fi.PHASE_LANDED, fi.PHASES
 
 
 def _get(obj: Any, name: str, default: Any = None) -> Any:
@@ -53,8 +49,22 @@ def nav_finished(nav_status: Any) -> bool:
     )
 
 
+class _Inputs(NamedTuple):
+    """What one step of the mission sees: sim time (s), time since the first step (s), the latest nav/status
+    and flight/status, and what is read off the latter."""
+
+    stamp: float
+    elapsed: float
+    nav: Any
+    flight: Any
+    lost: bool  # flight/status older than flight_status_timeout (or none yet)
+    fstate: str | None
+    fpos: Any
+    accepted: bool  # flight has taken the last command issued
+
+
 @dataclass(frozen=True)
-class MissionStatus:
+class MissionState:
     """mission/status."""
 
     stamp: float
@@ -69,7 +79,7 @@ class MissionStatus:
 
 
 class Mission:
-    """step(stamp, nav_status, flight_status) -> (MissionCommand or None, MissionStatus)."""
+    """step(stamp, nav_status, flight_status) -> (MissionOrder or None, MissionState)."""
 
     def __init__(self, params: MissionParams | None = None) -> None:
         self.p = params or MissionParams()
@@ -79,7 +89,7 @@ class Mission:
         self._t0: float | None = None
         self._phase_t = 0.0
         self._seq = 0
-        self._cmd: MissionCommand | None = None
+        self._cmd: MissionOrder | None = None
         self._sent_t = -math.inf
         self._new = False
         self._flight_t: float | None = None
@@ -89,7 +99,7 @@ class Mission:
 
     def _issue(self, stamp: float, kind: str, **kw: Any) -> None:
         self._seq += 1
-        self._cmd = MissionCommand(kind, self._seq, **kw)
+        self._cmd = MissionOrder(kind, self._seq, **kw)
         self._new = True
 
     def _enter(self, stamp: float, phase: str) -> None:
@@ -121,77 +131,32 @@ class Mission:
 
     def step(
         self, stamp: float, nav_status: Any, flight_status: Any
-    ) -> tuple[MissionCommand | None, MissionStatus]:
+    ) -> tuple[MissionOrder | None, MissionState]:
         """Advance to sim time stamp (s). nav_status: nav/status (object or dict with `done`/`state`,
-        `reason`, optional `return_path`); flight_status: flight/status (FlightStatus or dict). Either may be
+        `reason`, optional `return_path`); flight_status: flight/status (ControllerStatus or dict). Either may be
         None (not received yet). Returns the command to publish on mission/command (new, or the current one
         repeated every resend_period; None otherwise) and the status."""
         p = self.p
         if self._t0 is None:
             self._t0 = stamp
-        elapsed = stamp - self._t0
         if flight_status is not None:
             self._flight_t = float(_get(flight_status, "stamp", stamp))
-        lost = self._flight_t is None or stamp - self._flight_t > p.flight_status_timeout
-        fstate = _get(flight_status, "state")
-        fpos = _get(flight_status, "position")
         fseq = _get(flight_status, "mission_seq")
-        # Without a mission_seq field (an older flight/status) acceptance cannot be checked: assume it.
-        accepted = fseq is None or int(fseq) >= self._seq
-
-        if self.phase == IDLE:
-            if not lost and not _get(flight_status, "pose_stale", False) and (
-                fpos is not None or _get(flight_status, "state") is not None
-            ):
-                # Home is where it takes off; a flight/status without a position leaves it unknown (then the
-                # return needs the navigation's return_path, or it lands where it is).
-                self.home = None if fpos is None else (float(fpos[0]), float(fpos[1]))
-                self._issue(stamp, "takeoff", altitude=p.operating_altitude)
-                self._enter(stamp, TAKING_OFF)
-            elif elapsed > p.time_limit:
-                self.reason = "time limit before takeoff (no flight status with a pose)"
-                self._enter(stamp, LANDED)
-        elif self.phase == TAKING_OFF:
-            if accepted and fstate == fi.HOVERING:
-                self._issue(stamp, "navigate")
-                self._enter(stamp, EXPLORING)
-            elif stamp - self._phase_t > p.takeoff_timeout:
-                self._land(stamp, f"takeoff timeout ({p.takeoff_timeout:.0f} s)")
-            elif elapsed > p.time_limit:
-                self._land(stamp, "time limit")
-        elif self.phase == EXPLORING:
-            if fstate in (fi.LANDED, fi.GROUND_AT_REST) and not lost:
-                self._add_reason(f"flight on the ground unexpectedly ({fstate})")
-                self._enter(stamp, LANDED)
-            elif nav_finished(nav_status):
-                nav_reason = _get(nav_status, "reason", "") or ""
-                failed = bool(_get(nav_status, "failed", False)) or _get(nav_status, "state") == "failed"
-                word = "navigation failed" if failed else "navigation done"
-                self._start_return(stamp, f"{word}: {nav_reason}" if nav_reason else word, nav_status)
-            elif elapsed > p.time_limit:
-                self._start_return(stamp, f"time limit ({p.time_limit:.0f} s)", nav_status)
-        elif self.phase == RETURNING:
-            if fpos is not None and self.home is not None:
-                d = math.dist((float(fpos[0]), float(fpos[1])), self.home)
-                if d < self._best_home - p.return_stuck_distance:
-                    self._best_home, self._best_home_t = d, stamp
-            if (
-                accepted
-                and fstate == fi.HOVERING
-                and _get(flight_status, "outcome") == fi.DESTINATION_REACHED
-            ):
-                self._land(stamp)
-            elif stamp - self._phase_t > p.return_timeout:
-                self._land(stamp, f"return timeout ({p.return_timeout:.0f} s): landing where it is")
-            elif stamp - self._best_home_t > p.return_stuck_time:
-                self._land(
-                    stamp, f"return blocked (no progress in {p.return_stuck_time:.0f} s): landing here"
-                )
-        elif self.phase == LANDING:
-            if accepted and fstate == fi.LANDED:
-                self._enter(stamp, LANDED)
-            elif stamp - self._phase_t > p.land_timeout and "land timeout" not in self.reason:
-                self._add_reason(f"land timeout ({p.land_timeout:.0f} s)")
+        now = _Inputs(
+            stamp=stamp,
+            elapsed=stamp - self._t0,
+            nav=nav_status,
+            flight=flight_status,
+            lost=self._flight_t is None or stamp - self._flight_t > p.flight_status_timeout,
+            fstate=_get(flight_status, "state"),
+            fpos=_get(flight_status, "position"),
+            # Without a mission_seq field (an older flight/status) acceptance cannot be checked: assume it.
+            accepted=fseq is None or int(fseq) >= self._seq,
+        )
+        phase_step = {IDLE: self._idle, TAKING_OFF: self._taking_off, EXPLORING: self._exploring,
+                      RETURNING: self._returning, LANDING: self._landing}.get(self.phase)
+        if phase_step is not None:
+            phase_step(now)
 
         cmd = None
         if (
@@ -200,15 +165,73 @@ class Mission:
             and (self._new or stamp - self._sent_t >= p.resend_period)
         ):
             cmd, self._sent_t, self._new = self._cmd, stamp, False
-        status = MissionStatus(
+        status = MissionState(
             stamp=stamp,
             phase=self.phase,
-            elapsed=elapsed,
+            elapsed=now.elapsed,
             finished=self.phase == LANDED,
             success=self.phase == LANDED and self._clean and self.reason.startswith("navigation done"),
             reason=self.reason,
             home=self.home,
             command_seq=self._seq,
-            flight_lost=lost,
+            flight_lost=now.lost,
         )
         return cmd, status
+
+    # --- one method per phase: what moves the mission on from it ------------------------------------------
+    def _idle(self, now: _Inputs) -> None:
+        p = self.p
+        if not now.lost and not _get(now.flight, "pose_stale", False) and (
+            now.fpos is not None or now.fstate is not None
+        ):
+            # Home is where it takes off; a flight/status without a position leaves it unknown (then the
+            # return needs the navigation's return_path, or it lands where it is).
+            self.home = None if now.fpos is None else (float(now.fpos[0]), float(now.fpos[1]))
+            self._issue(now.stamp, "takeoff", altitude=p.operating_altitude)
+            self._enter(now.stamp, TAKING_OFF)
+        elif now.elapsed > p.time_limit:
+            self.reason = "time limit before takeoff (no flight status with a pose)"
+            self._enter(now.stamp, LANDED)
+
+    def _taking_off(self, now: _Inputs) -> None:
+        p = self.p
+        if now.accepted and now.fstate == fi.HOVERING:
+            self._issue(now.stamp, "navigate")
+            self._enter(now.stamp, EXPLORING)
+        elif now.stamp - self._phase_t > p.takeoff_timeout:
+            self._land(now.stamp, f"takeoff timeout ({p.takeoff_timeout:.0f} s)")
+        elif now.elapsed > p.time_limit:
+            self._land(now.stamp, "time limit")
+
+    def _exploring(self, now: _Inputs) -> None:
+        p = self.p
+        if now.fstate in (fi.LANDED, fi.GROUND_AT_REST) and not now.lost:
+            self._add_reason(f"flight on the ground unexpectedly ({now.fstate})")
+            self._enter(now.stamp, LANDED)
+        elif nav_finished(now.nav):
+            nav_reason = _get(now.nav, "reason", "") or ""
+            failed = bool(_get(now.nav, "failed", False)) or _get(now.nav, "state") == "failed"
+            word = "navigation failed" if failed else "navigation done"
+            self._start_return(now.stamp, f"{word}: {nav_reason}" if nav_reason else word, now.nav)
+        elif now.elapsed > p.time_limit:
+            self._start_return(now.stamp, f"time limit ({p.time_limit:.0f} s)", now.nav)
+
+    def _returning(self, now: _Inputs) -> None:
+        p = self.p
+        if now.fpos is not None and self.home is not None:
+            d = math.dist((float(now.fpos[0]), float(now.fpos[1])), self.home)
+            if d < self._best_home - p.return_stuck_distance:
+                self._best_home, self._best_home_t = d, now.stamp
+        if now.accepted and now.fstate == fi.HOVERING and _get(now.flight, "outcome") == fi.DESTINATION_REACHED:
+            self._land(now.stamp)
+        elif now.stamp - self._phase_t > p.return_timeout:
+            self._land(now.stamp, f"return timeout ({p.return_timeout:.0f} s): landing where it is")
+        elif now.stamp - self._best_home_t > p.return_stuck_time:
+            self._land(now.stamp, f"return blocked (no progress in {p.return_stuck_time:.0f} s): landing here")
+
+    def _landing(self, now: _Inputs) -> None:
+        p = self.p
+        if now.accepted and now.fstate == fi.LANDED:
+            self._enter(now.stamp, LANDED)
+        elif now.stamp - self._phase_t > p.land_timeout and "land timeout" not in self.reason:
+            self._add_reason(f"land timeout ({p.land_timeout:.0f} s)")

@@ -12,7 +12,7 @@ class MissionParams:
     operating_altitude: float | None = field(
         default=None,
         metadata={
-            "doc": "takeoff altitude; None: the flight controller's OperatingAltitude",
+            "doc": "takeoff altitude; None: the vehicle's operating_altitude",
             "unit": "m",
             "min": 0.2,
             "max": 10.0,

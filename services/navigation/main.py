@@ -33,21 +33,19 @@ import math
 
 import numpy as np
 
-from quadscout.common import grids
+from quadscout.common import grids, protocol
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.geometry import wrap_angle
 from quadscout.common.grids import GridSpec
 from quadscout.common.node import Node, run_service
 from quadscout.services.navigation import make_navigator
-from quadscout.services.navigation.astar import astar, turning_points
 from quadscout.services.navigation.navgrid import NavGrid, build_navgrid
 from quadscout.services.navigation.params import NavigationParams, TargetParams
-from quadscout.services.navigation.target import NOT_REACHED, is_flyable, nearest_passable
+from quadscout.services.navigation.target import NOT_REACHED, plan_home
 
 log = logging.getLogger("quadscout.navigation")
 
-EXPLORING = "Exploring"  # the mission phase in which navigation steers
 CONTROL_PERIOD = 0.05  # s of sim time: the reactive algorithms' control rate (20 Hz)
 STATUS_PERIOD = 0.5  # s: nav/status at least this often
 LOOK_RATE = 0.6  # rad/s: the look-around turn before the first plan (map-based)
@@ -65,40 +63,6 @@ def navgrid_of(params: TargetParams, spec: GridSpec, occupancy: np.ndarray) -> N
     p = params
     return build_navgrid(spec, occupancy, p.map_resolution, p.occupied_threshold, p.free_threshold,
                          p.min_occupied_cells, p.min_free_fraction)
-
-
-def plan_home(
-    params: TargetParams, nav: NavGrid, xy: tuple[float, float], home: tuple[float, float]
-) -> list[tuple[float, float]] | None:
-    """Waypoints (world, m) from xy to home on the navigation grid: straight if isFlyable, else A* with the
-    clearance relaxed step by step down to 0 (narrow doors). None if there is no path."""
-    p = params
-    if math.dist(xy, home) < HOME_TOLERANCE:
-        return [home]
-    for c in range(p.clearance_for_flight, -1, -1):
-        passable = nav.passable(c, p.unknown_is_flyable)
-        step = min(p.flyable_step, max(c, 0.25) * nav.spec.resolution)
-        if is_flyable(nav, xy, home, passable, step):
-            return [home]
-        start = nearest_passable(passable, nav.cell_of(*xy), p.start_search_radius)
-        goal = nearest_passable(passable, nav.cell_of(*home), p.start_search_radius + 2)
-        if start is None or goal is None:
-            continue
-        cost = None
-        if c == 0 and p.clearance_for_flight > 0:  # relaxed: keep as far from walls as the space allows
-            level = sum(nav.passable(k, p.unknown_is_flyable).astype(float)
-                        for k in range(1, p.clearance_for_flight + 1))
-            cost = 1.0 + p.relax_penalty * (p.clearance_for_flight - level)
-        found = astar(passable, start, goal, p.astar_diagonal, math.inf, cost)
-        if found is None:
-            continue
-        cells = turning_points(found[0])
-        if start != nav.cell_of(*xy):
-            cells = [start, *[c_ for c_ in cells if c_ != start]]
-        wps = [nav.centre_of(*c_) for c_ in cells] or [home]
-        wps[-1] = home
-        return wps
-    return None
 
 
 class NavigationService:
@@ -166,7 +130,7 @@ class NavigationService:
     def on_mission(self, msg: M.MissionStatus) -> None:
         was = self.active
         self.phase = msg.phase
-        self.active = msg.phase == EXPLORING and not msg.ended
+        self.active = msg.phase == protocol.EXPLORING and not msg.ended
         if self.active and not was:
             log.info("navigation: mission exploring at t=%.2f: %s starts", self.node.now, self.algorithm)
             # the map-based planner starts with the first map/grid made while exploring: an older one was
@@ -230,7 +194,7 @@ class NavigationService:
                 and self.scan is not None:
             x, y, z, yaw = self.pose
             sc = self.scan
-            angles = sc.angle_min + sc.angle_increment * np.arange(len(sc.ranges))
+            angles = sc.angles()
             req, st = self.planner.step(stamp, (x, y, yaw), np.asarray(sc.ranges, float), angles,
                                         float(sc.range_min), float(sc.range_max))
             self.state, self.counts = st.state, dict(st.counts)
@@ -266,7 +230,7 @@ class NavigationService:
             if self.nav is None:
                 self.nav = navgrid_of(self.grid_params, *self.map)
             nav = self.nav
-        wps = plan_home(self.grid_params, nav, self.pose[:2], self.home)
+        wps = plan_home(self.grid_params, nav, self.pose[:2], self.home, HOME_TOLERANCE)
         self.node.counters["home_plans"] += 1
         if wps is None:
             self.node.counters["no_path_home"] += 1
@@ -282,10 +246,7 @@ class NavigationService:
         self.node.counters["goals"] += 1
 
     def flight_altitude(self) -> float:
-        try:
-            return float(self.node.cfg.service("flight").operating_altitude)
-        except (KeyError, AttributeError, TypeError):
-            return 0.5
+        return float(self.node.cfg.vehicle.operating_altitude)
 
     def publish_velocity(self, vx: float, vy: float, wz: float, heading: float, altitude: float,
                          frame: str) -> None:

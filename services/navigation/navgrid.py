@@ -41,10 +41,6 @@ class NavGrid:
         x, y = self.spec.cell_to_world(ix, iy)
         return float(x), float(y)
 
-    def clear_of_occupied(self, clearance: int) -> np.ndarray:
-        """Cells with no occupied cell within `clearance` cells (a (2c+1)^2 square); outside is unknown."""
-        return _clear(self.occupied, clearance, outside_bad=False)
-
     def all_free_within(self, clearance: int) -> np.ndarray:
         """Cells whose whole (2c+1)^2 square is free; the square must lie inside the grid."""
         return _clear(~self.free, clearance, outside_bad=True)

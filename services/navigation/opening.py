@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from quadscout.common.geometry import wrap_angle
-from quadscout.services.flight.interface import VelocityRequest
+from quadscout.common.protocol import VelocityRequest
 from quadscout.services.navigation.params import OpeningParams
 
 

@@ -20,7 +20,8 @@ Everything here is pure: grids in, decisions out; no Zenoh. World frame (ENU) me
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
@@ -154,6 +155,70 @@ def nearest_passable(passable: np.ndarray, cell: tuple[int, int], radius: int) -
     return int(ix[k] + x0), int(iy[k] + y0)
 
 
+def flyable_step(params: TargetParams, clearance: int, resolution: float) -> float:
+    """isFlyable's sampling step (m). With the thesis's clearance (2 cells) the samples' clearance squares
+    overlap at 1 m; with less clearance (relaxed A*) the step shrinks so that no wall slips between samples."""
+    return min(params.flyable_step, max(clearance, 0.25) * resolution)
+
+
+Level = tuple[np.ndarray, "np.ndarray | None", int]  # (passable cells, per-cell step cost or None, clearance)
+
+
+def clearance_levels(passable: Callable[[int], np.ndarray], params: TargetParams, *,
+                     every_step: bool = False) -> list[Level]:
+    """The grids A* searches, in order, for a planner with `params` (clearance_for_flight c).
+
+    First the thesis's: cells with clearance c. Then, where that finds no path (a corridor or door narrower
+    than the clearance square), less clearance: every clearance c-1 … 1 when `every_step` (the way home), and
+    last every cell at clearance 0, each step costing 1 + relax_penalty * (cells of clearance missing), so
+    the path may go through the narrow part but keeps as far from walls as the space allows elsewhere.
+    `passable(k)` is the passable grid at clearance k."""
+    c = params.clearance_for_flight
+    out: list[Level] = [(passable(c), None, c)]
+    if c == 0:
+        return out
+    if every_step:
+        out += [(passable(k), None, k) for k in range(c - 1, 0, -1)]
+    level = np.zeros(passable(c).shape)
+    for k in range(1, c + 1):
+        level += passable(k)
+    out.append((passable(0), 1.0 + params.relax_penalty * (c - level), 0))
+    return out
+
+
+def path_waypoints(nav: NavGrid, cells: list[tuple[int, int]], start: tuple[int, int], xy: XY) -> list[XY]:
+    """An A* path as the flight controller's waypoints (world, m): its turning points (the same path); the
+    start cell is kept when the vehicle at `xy` stands outside it (it began from the nearest passable cell)."""
+    out = turning_points(cells)
+    if start != nav.cell_of(*xy):
+        out = [start, *[c for c in out if c != start]]
+    return [nav.centre_of(*c) for c in out]
+
+
+def plan_home(params: TargetParams, nav: NavGrid, xy: XY, home: XY,
+              tolerance: float = 0.3) -> list[XY] | None:
+    """Waypoints (world, m) from xy to home: straight if isFlyable, else A*, at the clearance levels of
+    clearance_levels(every_step=True) in turn (narrow doors). None if there is no path at any level.
+    Closer than `tolerance` (m), the way home is home itself."""
+    p = params
+    if math.dist(xy, home) < tolerance:
+        return [home]
+    for passable, cost, c in clearance_levels(lambda k: nav.passable(k, p.unknown_is_flyable), p, every_step=True):
+        if is_flyable(nav, xy, home, passable, flyable_step(p, c, nav.spec.resolution)):
+            return [home]
+        start = nearest_passable(passable, nav.cell_of(*xy), p.start_search_radius)
+        goal = nearest_passable(passable, nav.cell_of(*home), p.start_search_radius + 2)
+        if start is None or goal is None:
+            continue
+        found = astar(passable, start, goal, p.astar_diagonal, math.inf, cost)
+        if found is None:
+            continue
+        wps = path_waypoints(nav, found[0], start, xy) or [home]
+        wps[-1] = home
+        return wps
+    return None
+
+
 # ------------------------------------------------------------------------------------------------ the planner
 
 
@@ -180,7 +245,7 @@ class Goal:
 
 
 @dataclass
-class NavStatus:
+class PlannerStatus:
     """What nav/status carries."""
 
     state: str  # "waiting" (no map yet / nothing reachable now), "exploring", "done"
@@ -191,9 +256,6 @@ class NavStatus:
     goals: int = 0  # goals issued so far
     reason: str = ""
 
-    def as_dict(self) -> dict:
-        return asdict(self)
-
 
 @dataclass
 class Decision:
@@ -202,7 +264,7 @@ class Decision:
 
     action: str
     goal: Goal | None
-    status: NavStatus
+    status: PlannerStatus
     reason: str = ""
 
 
@@ -257,7 +319,7 @@ class TargetNavigator:
     def dropped(self) -> list[tuple[XY, str]]:
         return list(self.s.dropped)
 
-    def status(self) -> NavStatus:
+    def status(self) -> PlannerStatus:
         s = self.s
         if s.done_reason:
             state = "done"
@@ -265,7 +327,7 @@ class TargetNavigator:
             state = "exploring"
         else:
             state = "waiting"
-        return NavStatus(
+        return PlannerStatus(
             state, len(s.visited), len(s.to_visit), len(s.dropped), s.pruned, s.goals, s.done_reason
         )
 
@@ -353,12 +415,9 @@ class TargetNavigator:
         return self._gain
 
     def flyable(self, a: XY, b: XY, clearance: int | None = None) -> bool:
-        """isFlyable on the current map. With the thesis's clearance (2 cells) the samples' clearance squares
-        overlap at 1 m; with less clearance (relaxed A*) the step shrinks so that no wall slips between
-        samples."""
+        """isFlyable on the current map, at `clearance` cells (default clearance_for_flight)."""
         c = self.params.clearance_for_flight if clearance is None else clearance
-        step = min(self.params.flyable_step, max(c, 0.25) * self.nav.spec.resolution)
-        return is_flyable(self.nav, a, b, self.passable(c), step)
+        return is_flyable(self.nav, a, b, self.passable(c), flyable_step(self.params, c, self.nav.spec.resolution))
 
     def _find_point(self, xy: XY) -> Point | None:
         for p in self.s.to_visit:
@@ -449,22 +508,11 @@ class TargetNavigator:
             return self._new_goal(nearest.xy, [nearest.xy], "straight", xy)
         return self._select_by_astar(xy, stamp)
 
-    def _levels(self) -> list[tuple[np.ndarray, np.ndarray | None, int]]:
-        """The grids A* searches, in order: (passable, cell cost or None, clearance).
-
-        First the thesis's: cells with clearance_for_flight. Then, if astar_relax_clearance and that finds
-        no path (a corridor or door narrower than the clearance square), every passable cell at clearance 0,
-        each step costing 1 + relax_penalty * (cells of clearance missing): the path may go through the
-        narrow part but keeps as far from walls as the space allows elsewhere."""
-        c = self.params.clearance_for_flight
-        out: list[tuple[np.ndarray, np.ndarray | None, int]] = [(self.passable(c), None, c)]
-        if self.params.astar_relax_clearance and c > 0:
-            level = np.zeros(self.nav.spec.shape)
-            for k in range(1, c + 1):
-                level += self.passable(k)
-            cost = 1.0 + self.params.relax_penalty * (c - level)
-            out.append((self.passable(0), cost, 0))
-        return out
+    def _levels(self) -> list[Level]:
+        """The grids A* searches for a destination (clearance_levels; only the thesis's clearance unless
+        astar_relax_clearance)."""
+        levels = clearance_levels(self.passable, self.params)
+        return levels if self.params.astar_relax_clearance else levels[:1]
 
     def _select_by_astar(self, xy: XY, stamp: float | None) -> Goal | None:
         """Algorithm 7: the point with the least-cost A* path, and that path as waypoints. Points without a
@@ -490,23 +538,12 @@ class TargetNavigator:
                 if found is not None and (best is None or found[1] < best[0]):
                     best = (found[1], pt, found[0])
             if best is not None:
-                cells = best[2]
-                waypoints = [nav.centre_of(*c_) for c_ in self._waypoint_cells(cells, start, xy)]
+                waypoints = path_waypoints(nav, best[2], start, xy)
                 waypoints[-1] = best[1].xy
                 return self._new_goal(best[1].xy, waypoints, "astar", xy)
         for pt in list(self.s.to_visit):
             self._failed(pt.xy, "no path", stamp)
         return None
-
-    def _waypoint_cells(
-        self, cells: list[tuple[int, int]], start: tuple[int, int], xy: XY
-    ) -> list[tuple[int, int]]:
-        """The A* path as the flight controller's waypoints: its turning points (the same path); the start
-        cell is kept when the vehicle stands outside it (it began from the nearest passable cell)."""
-        out = turning_points(cells)
-        if start != self.nav.cell_of(*xy):
-            out = [start, *[c for c in out if c != start]]
-        return out
 
     def _in_flight(self, xy: XY, stamp: float | None) -> Decision | None:
         """On a new map while a goal is flown: Algorithm 7's shortcut. A new goal, or None to continue."""

@@ -47,7 +47,7 @@ import math
 import numpy as np
 
 from quadscout.common.geometry import wrap_angle
-from quadscout.services.flight.interface import VelocityRequest
+from quadscout.common.protocol import VelocityRequest
 from quadscout.services.navigation.opening import ProgressMonitor, ReactiveStatus, avoidance_velocity
 from quadscout.services.navigation.params import WallParams
 

@@ -15,10 +15,12 @@ stamp (a real sweep takes 25 ms; at 1 m/s that is 2.5 cm of motion, below the no
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from quadscout.common.config import VehicleParams
 from quadscout.common.geometry import quat_to_matrix
 from quadscout.services.sensors.params import LidarParams
 
@@ -37,7 +39,8 @@ class Scan:
 class Lidar:
     """A scanning laser over a ray caster (services/sensors/raycast.py)."""
 
-    def __init__(self, raycaster, params: LidarParams | None = None):
+    def __init__(self, raycaster, params: LidarParams | None = None, mount: Sequence[float] | None = None):
+        """`mount`: the sensor's position in the body frame (m); default the vehicle's (lidar_mount)."""
         self.params = params or LidarParams()
         p = self.params
         self.raycaster = raycaster
@@ -45,7 +48,7 @@ class Lidar:
         self.angle_increment = p.fov / (p.n_beams - 1)
         th = self.angle_min + self.angle_increment * np.arange(p.n_beams)
         self._dirs_body = np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], axis=1)
-        self._mount = np.asarray(p.mount, dtype=float).reshape(3)
+        self._mount = np.asarray(VehicleParams().lidar_mount if mount is None else mount, dtype=float).reshape(3)
 
     @property
     def angles(self) -> np.ndarray:

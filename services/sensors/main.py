@@ -27,7 +27,7 @@ class SensorsService:
         self.node = node
         self.params: SensorsParams = node.cfg.service("sensors")
         self.world = load_world(node.cfg.stack.map)
-        self.suite = SensorSuite(self.world, self.params, seed=node.cfg.stack.seed)
+        self.suite = SensorSuite(self.world, self.params, seed=node.cfg.stack.seed, vehicle=node.cfg.vehicle)
         for name in ("scans", "imu", "sonar", "uwb", "bad_truth"):
             node.counters[name] = 0
         node.counters["scan_ms"] = 0.0

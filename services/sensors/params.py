@@ -1,6 +1,6 @@
 """Parameters of the sensor models: the one place for their defaults (docs/sensors.md gives the sources).
 
-Frames: body FLU; a sensor's `mount` is its position in the body frame (m).
+Frames: body FLU. Where each sensor sits on the body is the vehicle's (`[vehicle]`, common/config.py).
 """
 
 from __future__ import annotations
@@ -27,13 +27,6 @@ class LidarParams:
     )
     sigma: float = field(
         default=0.01, metadata={"doc": "Gaussian range noise (1 sigma)", "unit": "m", "min": 0.0, "max": 1.0}
-    )
-    mount: list[float] = field(
-        default_factory=lambda: [0.0, 0.0, -0.097],
-        metadata={
-            "doc": "laser origin in the body frame (hector quadrotor: 0.097 m under base_link)",
-            "unit": "m",
-        },
     )
 
 
@@ -125,10 +118,6 @@ class SonarParams:
     cone_rays: int = field(
         default=8, metadata={"doc": "rays on the cone's rim (plus the axis)", "min": 0, "max": 64}
     )
-    mount: list[float] = field(
-        default_factory=lambda: [0.0, 0.0, -0.05],
-        metadata={"doc": "sonar position in the body frame, looking down -z_body", "unit": "m"},
-    )
 
 
 @dataclass
@@ -155,10 +144,6 @@ class UwbParams:
     )
     dropout: float = field(
         default=0.02, metadata={"doc": "probability a range is lost", "min": 0.0, "max": 1.0}
-    )
-    mount: list[float] = field(
-        default_factory=lambda: [0.0, 0.0, 0.1],
-        metadata={"doc": "tag antenna in the body frame", "unit": "m"},
     )
 
 

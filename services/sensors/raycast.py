@@ -29,6 +29,24 @@ from numba import njit
 from quadscout.common.world import World
 
 
+@njit(cache=True, fastmath=False, inline="always")
+def _clip_to_height(oz, dz, z0, z1, tn, tf):
+    """The entry t (m, ≥ 0) of a ray already inside [tn, tf] across the shape's footprint, clipped to the
+    shape's height z0..z1 (a ray from height oz with vertical direction dz); np.inf when it misses."""
+    if dz != 0.0:
+        a = (z0 - oz) / dz
+        b = (z1 - oz) / dz
+        if a > b:
+            a, b = b, a
+        tn = max(tn, a)
+        tf = min(tf, b)
+    elif oz < z0 or oz > z1:
+        return np.inf
+    if tf >= tn and tf >= 0.0:
+        return tn if tn > 0.0 else 0.0
+    return np.inf
+
+
 @njit(cache=True, fastmath=False)
 def _cast_kernel(origin, dirs, tmax, box_c, box_cs, box_h, box_z, cyl_c, cyl_r, cyl_z, floor):
     """t (m) of the first hit of each ray within tmax[i]; np.inf where none. Rays from one origin."""
@@ -93,19 +111,9 @@ def _cast_kernel(origin, dirs, tmax, box_c, box_cs, box_h, box_z, cyl_c, cyl_r, 
                 elif ly < -hy or ly > hy:
                     continue
                 z0, z1 = box_z[j, 0], box_z[j, 1]
-                if dz != 0.0:
-                    a = (z0 - oz) / dz
-                    b = (z1 - oz) / dz
-                    if a > b:
-                        a, b = b, a
-                    tn = max(tn, a)
-                    tf = min(tf, b)
-                elif oz < z0 or oz > z1:
-                    continue
-                if tf >= tn and tf >= 0.0:
-                    t = tn if tn > 0.0 else 0.0
-                    if t < best:
-                        best = t
+                t = _clip_to_height(oz, dz, z0, z1, tn, tf)
+                if t < best:
+                    best = t
             else:
                 q = j - nb
                 px = ox - cyl_c[q, 0]
@@ -126,19 +134,9 @@ def _cast_kernel(origin, dirs, tmax, box_c, box_cs, box_h, box_z, cyl_c, cyl_r, 
                 elif cc > 0.0:
                     continue
                 z0, z1 = cyl_z[q, 0], cyl_z[q, 1]
-                if dz != 0.0:
-                    a = (z0 - oz) / dz
-                    b = (z1 - oz) / dz
-                    if a > b:
-                        a, b = b, a
-                    tn = max(tn, a)
-                    tf = min(tf, b)
-                elif oz < z0 or oz > z1:
-                    continue
-                if tf >= tn and tf >= 0.0:
-                    t = tn if tn > 0.0 else 0.0
-                    if t < best:
-                        best = t
+                t = _clip_to_height(oz, dz, z0, z1, tn, tf)
+                if t < best:
+                    best = t
         out[i] = best if best < tmax[i] else np.inf
     return out
 

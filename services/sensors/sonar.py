@@ -11,10 +11,12 @@ side (h/cos(φ − fov/2)) is shorter; over an obstacle the top of the obstacle 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from quadscout.common.config import VehicleParams
 from quadscout.common.geometry import quat_to_matrix
 from quadscout.services.sensors.params import SonarParams
 
@@ -30,7 +32,8 @@ class SonarReading:
 
 
 class Sonar:
-    def __init__(self, raycaster, params: SonarParams | None = None):
+    def __init__(self, raycaster, params: SonarParams | None = None, mount: Sequence[float] | None = None):
+        """`mount`: the sensor's position in the body frame (m); default the vehicle's (sonar_mount)."""
         self.params = params or SonarParams()
         p = self.params
         self.raycaster = raycaster
@@ -40,7 +43,7 @@ class Sonar:
             a = 2 * np.pi * k / p.cone_rays
             dirs.append(np.array([np.sin(half) * np.cos(a), np.sin(half) * np.sin(a), -np.cos(half)]))
         self._dirs_body = np.array(dirs)
-        self._mount = np.asarray(p.mount, dtype=float).reshape(3)
+        self._mount = np.asarray(VehicleParams().sonar_mount if mount is None else mount, dtype=float).reshape(3)
 
     def true_range(self, position: np.ndarray, quaternion: np.ndarray) -> float:
         """Noise-free nearest echo (m) in the cone; np.inf when nothing within max_range."""

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from quadscout.common.config import VehicleParams
 from quadscout.common.world import World
 from quadscout.services.sensors.imu import Imu, ImuSample
 from quadscout.services.sensors.lidar import Lidar, Scan
@@ -42,17 +43,19 @@ def check_truth(position: np.ndarray, quaternion: np.ndarray, tol: float = QUATE
 
 
 class SensorSuite:
-    def __init__(self, world: World, params: SensorsParams | None = None, seed: int = 0):
+    def __init__(self, world: World, params: SensorsParams | None = None, seed: int = 0,
+                 vehicle: VehicleParams | None = None):
         self.params = params or SensorsParams()
+        v = vehicle or VehicleParams()
         p = self.params
         self.world = world
         self.raycaster = Raycaster(world) if p.raycaster == "numba" else PybulletRaycaster(world)
         rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed + p.seed_offset).spawn(4)]
         self.rng = dict(zip(SENSORS, rngs, strict=True))
-        self.lidar = Lidar(self.raycaster, p.lidar)
+        self.lidar = Lidar(self.raycaster, p.lidar, v.lidar_mount)
         self.imu_model = Imu(self.rng["imu"], p.imu)
-        self.sonar_model = Sonar(self.raycaster, p.sonar)
-        self.uwb_model = Uwb(world, self.raycaster, p.uwb)
+        self.sonar_model = Sonar(self.raycaster, p.sonar, v.sonar_mount)
+        self.uwb_model = Uwb(world, self.raycaster, p.uwb, v.uwb_mount)
         self.rates = {"imu": p.imu.rate, "scan": p.lidar.rate, "sonar": p.sonar.rate, "uwb": p.uwb.rate}
         self._next = {k: 0 for k in SENSORS}  # index n of the next due instant n / rate
         self._last_imu_t: float | None = None

@@ -11,10 +11,12 @@ clipped at 0. The blocking test is a ray cast along the segment (floor ignored: 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from quadscout.common.config import VehicleParams
 from quadscout.common.geometry import quat_to_matrix
 from quadscout.common.world import World
 from quadscout.services.sensors.params import UwbParams
@@ -35,14 +37,16 @@ def anchor_table(world: World) -> tuple[np.ndarray, np.ndarray]:
 
 
 class Uwb:
-    def __init__(self, world: World, raycaster, params: UwbParams | None = None):
+    def __init__(self, world: World, raycaster, params: UwbParams | None = None,
+                 mount: Sequence[float] | None = None):
+        """`mount`: the tag antenna in the body frame (m); default the vehicle's (uwb_mount)."""
         self.params = params or UwbParams()
         p = self.params
         if p.nlos_bias_max < p.nlos_bias_min:
             raise ValueError(f"nlos_bias_max {p.nlos_bias_max} < nlos_bias_min {p.nlos_bias_min}")
         self.raycaster = raycaster
         self.ids, self.positions = anchor_table(world)
-        self._mount = np.asarray(p.mount, dtype=float).reshape(3)
+        self._mount = np.asarray(VehicleParams().uwb_mount if mount is None else mount, dtype=float).reshape(3)
 
     def tag_position(self, position: np.ndarray, quaternion: np.ndarray) -> np.ndarray:
         return np.asarray(position, dtype=float) + quat_to_matrix(quaternion) @ self._mount

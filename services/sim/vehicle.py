@@ -48,12 +48,6 @@ class VehicleConstants:
         """N, one rotor."""
         return self.thrust_max / 4.0
 
-    @property
-    def hover_thrust(self) -> float:
-        from quadscout.common.geometry import GRAVITY
-
-        return self.mass * GRAVITY
-
     def packed(self) -> np.ndarray:
         """The constants as a float64 array in the order of VEHICLE_ORDER (for the compiled step)."""
         vals = {

@@ -7,8 +7,9 @@ import math
 import numpy as np
 
 from quadscout.common.grids import GridSpec
-from quadscout.services.navigation.main import navgrid_of, plan_home
+from quadscout.services.navigation.main import navgrid_of
 from quadscout.services.navigation.params import TargetParams
+from quadscout.services.navigation.target import plan_home
 
 
 def two_rooms() -> tuple[GridSpec, np.ndarray]:
@@ -64,15 +65,15 @@ def test_plan_home_at_home():
 def test_flight_lands_when_z_stops_falling_above_landed_altitude():
     """Seen end to end: on the ground the estimate's z read 0.10-0.6 m, above landed_altitude, and the
     vehicle stayed in Landing for ever. The controller now counts a stall in descent as touch-down."""
-    from quadscout.services.flight import interface as fi
+    from quadscout.common import protocol as fi
+    from quadscout.common.protocol import MissionOrder
     from quadscout.services.flight.controller import FlightController
-    from quadscout.services.flight.interface import MissionCommand
 
     fc = FlightController()
     fc.on_pose(0.0, 1.0, 1.0, 0.0, 0.0)
-    fc.on_mission_command(MissionCommand("takeoff", 1))
+    fc.on_mission_command(MissionOrder("takeoff", 1))
     fc.state = fi.HOVERING  # airborne at 0.5 m
-    fc.on_mission_command(MissionCommand("land", 2))
+    fc.on_mission_command(MissionOrder("land", 2))
     assert fc.state == fi.LANDING
     t, z = 0.0, 0.5
     states = []

@@ -10,6 +10,7 @@ import pytest
 from estimator_synthetic import ANCHOR_IDS, ANCHORS, TAG_OFFSET, ScenarioConfig, make_scenario, run
 from scipy.stats import chi2
 
+from quadscout.common.config import VehicleParams
 from quadscout.common.geometry import wrap_angle
 from quadscout.services.estimator.ekf import NX, STATE_NAMES, Estimator
 from quadscout.services.estimator.params import EstimatorParams
@@ -233,7 +234,7 @@ def test_not_initialised_until_a_good_fix():
     est.set_anchors(ANCHOR_IDS, ANCHORS)
     assert not est.initialized and est.state() is None and est.last_fix() is None
     p = np.array([3.0, 4.0, 0.0])
-    r = np.linalg.norm(ANCHORS - (p + est.params.uwb_tag_offset), axis=1)  # ranges are to the tag
+    r = np.linalg.norm(ANCHORS - (p + VehicleParams().uwb_mount), axis=1)  # ranges are to the tag
     est.on_imu(0.0, [0, 0, 9.80665], [0, 0, 0], 0.0, 0.0, 0.3)
     est.on_uwb(0.0, ANCHOR_IDS[:2], r[:2])  # two ranges are not a fix
     assert not est.initialized
@@ -357,7 +358,7 @@ def test_delayed_slam_pose_in_a_turn_is_compared_at_its_stamp(latency):
     est = Estimator(EstimatorParams())
     est.set_anchors(ANCHOR_IDS, ANCHORS)
     p = np.array([6.0, 4.0, 0.5])
-    ranges = np.linalg.norm(ANCHORS - (p + est.params.uwb_tag_offset), axis=1)  # the tag is on the yaw axis
+    ranges = np.linalg.norm(ANCHORS - (p + VehicleParams().uwb_mount), axis=1)  # the tag is on the yaw axis
     dt, yaw, t = 0.005, 0.3, 0.0
     pending = []  # slam poses in flight: (due, stamp, yaw)
     cov = np.diag([0.01**2, 0.01**2, math.radians(0.05) ** 2])
@@ -389,7 +390,7 @@ def _on_the_ground(est: Estimator, seconds: float, yaw_rate: float = 0.0, bias: 
     10 Hz, the sonar reading 'too close' at 20 Hz. Returns the end time."""
     rng = np.random.default_rng(seed)
     p = np.array([6.0, 4.0, 0.1])
-    ranges = np.linalg.norm(ANCHORS - (p + est.params.uwb_tag_offset), axis=1)
+    ranges = np.linalg.norm(ANCHORS - (p + VehicleParams().uwb_mount), axis=1)
     dt, yaw, ahrs_err, t = 0.005, 0.3, 0.0, t0
     sigma = est.params.gyro_noise_density / math.sqrt(dt)
     for k in range(int(round(seconds / dt))):

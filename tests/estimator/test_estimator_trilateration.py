@@ -83,5 +83,9 @@ def test_outlier_with_one_dof_is_flagged_not_hidden():
     assert fix is not None and not fix.ok
 
 
-def test_warm_up_runs():
-    warm_up()  # compiles / loads both kernels; must not raise
+def test_warm_up_compiles_both_kernels_and_solves_its_geometry():
+    fix2d, fix3d = warm_up()  # compiles / loads both kernels
+    assert fix2d is not None and fix2d.ok and fix2d.cov.shape == (2, 2)
+    assert fix3d is not None and fix3d.ok and fix3d.cov.shape == (3, 3)
+    assert fix2d.position == pytest.approx([2.0, 2.0, 1.0], abs=1e-6)
+    assert fix3d.position == pytest.approx([2.0, 2.0, 1.0], abs=1e-6)

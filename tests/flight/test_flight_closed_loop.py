@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from pointmass import PointMass
 
-from quadscout.services.flight import interface as fi
+from quadscout.common import protocol as fi
+from quadscout.common.protocol import MissionOrder
 from quadscout.services.flight.controller import FlightController
-from quadscout.services.flight.interface import MissionCommand
 from quadscout.services.flight.params import FlightParams, thesis_profile
 
 ANGLES = np.deg2rad(-135.0 + 0.25 * np.arange(1081))
@@ -29,7 +29,7 @@ def fly(params: FlightParams, t_max: float):
     fc = FlightController(params)
     veh = PointMass(x=0.0, y=0.0, z=0.0, yaw=0.3)
     dt, t = 0.02, 0.0
-    fc.on_mission_command(MissionCommand("takeoff", 0))
+    fc.on_mission_command(MissionOrder("takeoff", 0))
     log = {
         "max_z": 0.0,
         "hover_z": None,
@@ -44,10 +44,10 @@ def fly(params: FlightParams, t_max: float):
         cmd, arm, st = fc.step(t)
         if st.state == fi.HOVERING and fc._mission_seq == 0:
             log["hover_z"] = float(veh.pos[2])
-            fc.on_mission_command(MissionCommand("goto", 1, waypoints=PATH))
+            fc.on_mission_command(MissionOrder("goto", 1, waypoints=PATH))
         elif st.state == fi.HOVERING and st.outcome == fi.DESTINATION_REACHED and fc._mission_seq == 1:
             log["reached_at"], log["reached_pos"] = t, veh.pos.copy()
-            fc.on_mission_command(MissionCommand("land", 2))
+            fc.on_mission_command(MissionOrder("land", 2))
         elif st.state == fi.LANDED:
             log["landed_at"] = t
             break

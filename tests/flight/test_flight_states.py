@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from quadscout.services.flight import interface as fi
+from quadscout.common import protocol as fi
+from quadscout.common.protocol import Goal, MissionOrder, VelocityRequest
 from quadscout.services.flight.controller import FlightController
-from quadscout.services.flight.interface import Goal, MissionCommand, VelocityRequest
 from quadscout.services.flight.params import FlightParams
 
 ANGLES = np.deg2rad(-135.0 + 0.25 * np.arange(1081))
@@ -25,7 +25,7 @@ class Rig:
 
     def cmd(self, kind, **kw):
         self.seq += 1
-        self.fc.on_mission_command(MissionCommand(kind, self.seq, **kw))
+        self.fc.on_mission_command(MissionOrder(kind, self.seq, **kw))
 
     def step(self, dt=0.05, pose=True, scan=True):
         self.t += dt
@@ -178,14 +178,14 @@ def test_landing_and_landed_and_takeoff_again():
 
 def test_repeated_mission_command_is_ignored():
     r = Rig()
-    r.fc.on_mission_command(MissionCommand("takeoff", 5))
+    r.fc.on_mission_command(MissionOrder("takeoff", 5))
     r.step()
     r.pose[2] = 0.5
     r.step()
-    r.fc.on_mission_command(MissionCommand("land", 5))  # same seq: a repeat
+    r.fc.on_mission_command(MissionOrder("land", 5))  # same seq: a repeat
     assert r.step()[2].state == fi.HOVERING
     with pytest.raises(ValueError):
-        r.fc.on_mission_command(MissionCommand("jump", 9))
+        r.fc.on_mission_command(MissionOrder("jump", 9))
 
 
 def test_stale_pose_hovers_then_recovers():

@@ -9,14 +9,14 @@ import time
 import numpy as np
 import pytest
 
+from quadscout.datasets import intel_lab
 from quadscout.slam_eval import load_relations, relative_pose_error
 from quadscout.slam_log import run_log
 
-DATA = "/work/shared/data/intel-lab"
+DATA = intel_lab()  # shipped in data/: missing data is an error, not a skip
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.skipif(not os.path.isdir(DATA), reason="intel-lab data not present")
 def test_intel_first_2500_scans():
     t0 = time.perf_counter()
     mapper, poses, times = run_log(f"{DATA}/intel-lab-first5505.clf", max_scans=2500)

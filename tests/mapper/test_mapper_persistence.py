@@ -1,15 +1,9 @@
 import numpy as np
 import pytest
 
+from quadscout.common.mapio import load_map_server, save_map_server
 from quadscout.services.mapper.mapper import Mapper
-from quadscout.services.mapper.persistence import (
-    load_map_server,
-    load_state,
-    save_map_server,
-    save_state,
-    state_arrays,
-    write_state,
-)
+from quadscout.services.mapper.persistence import load_state, save_state, state_arrays, write_state
 
 
 def drive(mapper, room, angles, poses):

@@ -101,7 +101,7 @@ def tilted_ranges(room, pose, angles, roll, pitch, height):
 
 def test_tilted_flight_maps_no_floor(room, room_segments, hokuyo_angles):
     rng = np.random.default_rng(3)
-    m = Mapper(MapperParams(sensor_offset_z=0.0))  # the ray caster puts the LIDAR at the body origin
+    m = Mapper(MapperParams(), lidar_z=0.0)  # the ray caster puts the LIDAR at the body origin
     errs = []
     floor_hits = 0
     for k in range(60):

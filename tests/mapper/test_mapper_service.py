@@ -15,7 +15,6 @@ import math
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -27,19 +26,20 @@ import zenoh
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.bus import zenoh_config
-from quadscout.common.config import load_config
+from quadscout.common.config import VehicleParams, load_config
 from quadscout.common.geometry import rpy_to_quat, wrap_angle
+from quadscout.common.mapio import load_map_server
 from quadscout.common.node import Node
 from quadscout.common.world import load_world
 from quadscout.services.mapper.main import lidar_height, slam_covariance
 from quadscout.services.mapper.mapper import Mapper
 from quadscout.services.mapper.params import MapperParams
-from quadscout.services.mapper.persistence import load_map_server, load_state
+from quadscout.services.mapper.persistence import load_state
 from quadscout.services.sensors.lidar import Lidar
 from quadscout.services.sensors.params import LidarParams
 from quadscout.services.sensors.raycast import Raycaster
 
-from ..conftest import REPO, free_port
+from ..conftest import router_at, stack_config, start_service, stop_process
 
 pytestmark = pytest.mark.integration
 
@@ -67,35 +67,21 @@ def estimate_error(t: float) -> tuple[float, float, float]:
 
 @pytest.fixture
 def stack(tmp_path: Path):
-    port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    cfg_path = tmp_path / "stack.toml"
-    cfg_path.write_text(
+    cfg_path, ep = stack_config(tmp_path, (
         "[stack]\nservices = ['sensors', 'mapper']\nmap = 'map1'\nseed = 5\nlockstep = true\n"
         "producers = { 'state/pose' = 'sensors' }\n"
-        f"[zenoh]\nconnect = ['{ep}']\nrouter_listen = ['{ep}']\n"
-        f"[mapper]\nsnapshot_dir = '{tmp_path / 'snap'}'\nsnapshot_period = 2.0\nmap_start_wait = 0.0\n")
+        f"[mapper]\nsnapshot_dir = '{tmp_path / 'snap'}'\nsnapshot_period = 2.0\nmap_start_wait = 0.0\n"))
     cfg = load_config(cfg_path)
-    router = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=[], listen=[ep]))
     procs: list[subprocess.Popen] = []
 
     def start_mapper() -> subprocess.Popen:
-        log = open(tmp_path / f"mapper{len(procs)}.log", "w")  # noqa: SIM115 (lives as long as the process)
-        p = subprocess.Popen([sys.executable, "-m", "quadscout.services.mapper", "--config", str(cfg_path)], cwd=REPO,
-                             stdout=subprocess.DEVNULL, stderr=log)
-        procs.append(p)
-        return p
+        procs.append(start_service("mapper", cfg_path, tmp_path / f"mapper{len(procs)}.log"))
+        return procs[-1]
 
-    yield cfg, start_mapper, tmp_path
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-            try:
-                p.wait(10.0)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5.0)
-    router.close()
+    with router_at(ep):
+        yield cfg, start_mapper, tmp_path
+        for p in procs:
+            stop_process(p)
 
 
 class Listener:
@@ -285,8 +271,8 @@ def test_pure_helpers() -> None:
     assert (np.linalg.eigvalsh(cov) > 0).all()
     assert lidar_height(1.0, 0.0, 0.0, -0.097) == pytest.approx(0.903)
     assert lidar_height(1.0, 0.3, 0.0, -0.1) == pytest.approx(1.0 - 0.1 * math.cos(0.3))
-    # the mapper's default LIDAR mount must be the sensors' (the floor filter depends on it)
-    assert p.sensor_offset_z == pytest.approx(LidarParams().mount[2])
+    # the mapper's LIDAR mount is the sensors' (the floor filter depends on it): both read [vehicle]
+    assert Mapper(p).lidar_z == pytest.approx(VehicleParams().lidar_mount[2]) == pytest.approx(-0.097)
 
 
 def test_no_map_is_started_from_a_scan_without_usable_beams() -> None:

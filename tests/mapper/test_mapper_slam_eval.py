@@ -1,13 +1,13 @@
 import math
-import os
 
 import numpy as np
 import pytest
 
 from quadscout.common.geometry import compose_se2
+from quadscout.datasets import intel_lab
 from quadscout.slam_eval import load_relations, main, relative_pose_error
 
-DATA = "/work/shared/data/intel-lab"
+DATA = intel_lab()  # shipped in data/: missing data is an error, not a skip
 
 
 def relations_of(stamps, poses, pairs):
@@ -85,7 +85,6 @@ def test_cli(tmp_path, capsys):
     assert main([str(poses), str(rel)]) == 1
 
 
-@pytest.mark.skipif(not os.path.isdir(DATA), reason="intel-lab data not present")
 def test_odometry_alone_on_intel():
     from quadscout.services.mapper.carmen import read_carmen
 

@@ -5,7 +5,7 @@ import pytest
 from matplotlib.image import imread
 from metrics_synthetic import lawnmower, reveal_map, room_truth
 
-from quadscout import figures
+from quadscout.services.metrics import figures
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -39,7 +39,14 @@ def test_trajectory_png(tmp_path, scene):
 def test_trajectory_png_with_an_unknown_map_and_no_path(tmp_path, scene):
     _, _, spec, grid = scene
     out = figures.trajectory_png(tmp_path / "empty.png", np.full_like(grid, -1), spec, None)
-    assert out.stat().st_size > 1000
+    data = out.read_bytes()
+    assert data[:8] == PNG
+    img = imread(out)[..., :3]
+    assert img.shape[1] >= 300 and img.shape[0] >= 200
+    # the map area is all "unknown": its tint is the most common colour of the picture (a free or occupied
+    # drawing would make it white or black)
+    colours, counts = np.unique(img.reshape(-1, 3).round(2), axis=0, return_counts=True)
+    assert colours[np.argmax(counts)] == pytest.approx(np.round(figures.UNKNOWN_RGB, 2), abs=0.02)
 
 
 def test_heatmap_png(tmp_path, scene):

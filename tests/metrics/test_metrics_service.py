@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -20,11 +18,11 @@ from quadscout.common.bus import zenoh_config
 from quadscout.common.config import load_config
 from quadscout.common.geometry import rpy_to_quat
 from quadscout.common.grids import occupancy_to_classes
+from quadscout.common.mapio import load_map_server
 from quadscout.common.node import Node
 from quadscout.common.world import load_world
-from quadscout.services.mapper.persistence import load_map_server
 
-from ..conftest import REPO, drive_sim, free_port
+from ..conftest import drive_sim, router_at, stack_config, start_service
 
 pytestmark = pytest.mark.integration
 
@@ -34,25 +32,18 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 @pytest.fixture
 def stack(tmp_path: Path):
-    port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
     run_dir = tmp_path / "run"
-    cfg_path = tmp_path / "stack.toml"
-    cfg_path.write_text(
+    cfg_path, ep = stack_config(tmp_path, (
         "[stack]\nservices = ['sim', 'metrics']\nmap = 'map1'\nstart = 0\nseed = 7\nlockstep = true\n"
         "lag = { metrics = 1.0 }\n"
-        f"[zenoh]\nconnect = ['{ep}']\nrouter_listen = ['{ep}']\n"
-        f"[metrics]\nout_dir = '{run_dir}'\n")
+        f"[metrics]\nout_dir = '{run_dir}'\n"))
     cfg = load_config(cfg_path)
-    router = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=[], listen=[ep]))
-    with open(tmp_path / "metrics.log", "w") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "quadscout.services.metrics", "--config", str(cfg_path)],
-                                cwd=REPO, stdout=subprocess.DEVNULL, stderr=log)
+    with router_at(ep):
+        proc = start_service("metrics", cfg_path, tmp_path / "metrics.log")
         yield cfg, proc, run_dir, tmp_path / "metrics.log"
         if proc.poll() is None:
             proc.kill()
             proc.wait(5.0)
-    router.close()
 
 
 def flight(t: float, start) -> np.ndarray:

@@ -10,9 +10,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parents[1] / "flight"))
 from pointmass import PointMass  # noqa: E402
 
-from quadscout.services.flight import interface as fi  # noqa: E402
+from quadscout.common import protocol as fi  # noqa: E402
+from quadscout.common.protocol import ControllerStatus  # noqa: E402
 from quadscout.services.flight.controller import FlightController  # noqa: E402
-from quadscout.services.flight.interface import FlightStatus  # noqa: E402
 from quadscout.services.mission.mission import (  # noqa: E402
     EXPLORING,
     IDLE,
@@ -26,7 +26,7 @@ from quadscout.services.mission.params import MissionParams  # noqa: E402
 
 
 def fs(stamp, state=fi.GROUND_AT_REST, pos=(1.0, 2.0, 0.0), seq=-1, outcome=fi.DESTINATION_NOT_REACHED):
-    return FlightStatus(
+    return ControllerStatus(
         stamp=stamp,
         state=state,
         mode=fi.MODE_MISSION,

@@ -50,14 +50,14 @@ def fly_reactive(nav, walls, start, t_max, dt=0.025, nav_every=2, noise=0.0, see
     sys.path.insert(0, str(Path(__file__).parents[1] / "flight"))
     from pointmass import PointMass
 
-    from quadscout.services.flight import interface as fi
+    from quadscout.common import protocol as fi
+    from quadscout.common.protocol import MissionOrder
     from quadscout.services.flight.controller import FlightController
-    from quadscout.services.flight.interface import MissionCommand
 
     rng = np.random.default_rng(seed)
     fc = FlightController()
     veh = PointMass(x=start[0], y=start[1], z=0.0, yaw=start[2])
-    fc.on_mission_command(MissionCommand("takeoff", 1))
+    fc.on_mission_command(MissionOrder("takeoff", 1))
     t, k = 0.0, 0
     traj, status, min_clear, req = [], None, np.inf, None
     while t < t_max:
@@ -68,7 +68,7 @@ def fly_reactive(nav, walls, start, t_max, dt=0.025, nav_every=2, noise=0.0, see
         fc.on_pose(t, *veh.pos, veh.yaw)
         fc.on_scan(scan, ANGLES, stamp=t, range_max=30.0)
         if fc.state == fi.HOVERING and fc.mode == fi.MODE_MISSION:
-            fc.on_mission_command(MissionCommand("navigate", 2))
+            fc.on_mission_command(MissionOrder("navigate", 2))
         if fc.mode == fi.MODE_NAVIGATION and k % nav_every == 0:
             req, status = nav.step(t, pose, scan, ANGLES, 0.1, 30.0)
             if req is not None:

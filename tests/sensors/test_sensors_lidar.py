@@ -117,7 +117,7 @@ def test_tilt_shifts_scan_exactly(room):
 
 
 def test_pitch_forward_beam_to_floor(room):
-    lidar = Lidar(Raycaster(room), LidarParams(sigma=0.0, mount=[0.0, 0.0, 0.0]))
+    lidar = Lidar(Raycaster(room), LidarParams(sigma=0.0), mount=[0.0, 0.0, 0.0])
     h, phi = 1.0, math.radians(10.0)
     pos = np.array([2.0, 4.0, h])
     i_fwd = int(np.argmin(np.abs(lidar.angles)))
@@ -146,7 +146,7 @@ def test_mount_offset_under_the_body(tmp_path):
     pos = np.array([0.0, 0.0, 1.05])
     i = 540
     under = Lidar(Raycaster(w), LidarParams(sigma=0.0)).true_ranges(pos, q)
-    level = Lidar(Raycaster(w), LidarParams(sigma=0.0, mount=[0.0, 0.0, 0.0])).true_ranges(pos, q)
+    level = Lidar(Raycaster(w), LidarParams(sigma=0.0), mount=[0.0, 0.0, 0.0]).true_ranges(pos, q)
     assert under[i] == pytest.approx(2.5) and np.isinf(level[i])
 
 
@@ -160,7 +160,7 @@ def test_same_seed_same_scan(room):
 
 
 def test_too_close_reads_zero(room):
-    lidar = Lidar(Raycaster(room), LidarParams(sigma=0.0, mount=[0.0, 0.0, 0.0]))
+    lidar = Lidar(Raycaster(room), LidarParams(sigma=0.0), mount=[0.0, 0.0, 0.0])
     s = lidar.scan(np.array([9.85, 4.0, 1.0]), rpy_to_quat(0, 0, 0), np.random.default_rng(0))
     assert s.ranges[int(np.argmin(np.abs(lidar.angles)))] == 0.0  # 0.05 m < range_min
 

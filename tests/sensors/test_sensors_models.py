@@ -138,8 +138,8 @@ def test_imu_bias_wanders_slowly():
 
 def test_sonar_floor_obstacle_tilt_and_limits(world):
     rc = Raycaster(world)
-    p = SonarParams(sigma=0.0, resolution=0.0, mount=[0.0, 0.0, 0.0])
-    sonar = Sonar(rc, p)
+    p = SonarParams(sigma=0.0, resolution=0.0)
+    sonar = Sonar(rc, p, mount=[0.0, 0.0, 0.0])
     rng = np.random.default_rng(0)
     assert sonar.measure(np.array([3.5, 4.0, 1.5]), LEVEL, rng).range == pytest.approx(1.5)
     # over the crate (top at 0.6 m)
@@ -159,7 +159,7 @@ def test_sonar_floor_obstacle_tilt_and_limits(world):
 
 
 def test_sonar_noise_and_quantisation(world):
-    sonar = Sonar(Raycaster(world), SonarParams(mount=[0.0, 0.0, 0.0]))
+    sonar = Sonar(Raycaster(world), SonarParams(), mount=[0.0, 0.0, 0.0])
     rng = np.random.default_rng(2)
     r = np.array([sonar.measure(np.array([3.5, 4.0, 1.0]), LEVEL, rng).range for _ in range(300)])
     q = r / 0.0254
@@ -172,7 +172,7 @@ def test_sonar_noise_and_quantisation(world):
 
 def test_uwb_nlos_bias_exactly_when_a_wall_is_in_between(world):
     rc = Raycaster(world)
-    uwb = Uwb(world, rc, UwbParams(sigma_los=0.0, sigma_nlos=0.0, dropout=0.0, mount=[0.0, 0.0, 0.0]))
+    uwb = Uwb(world, rc, UwbParams(sigma_los=0.0, sigma_nlos=0.0, dropout=0.0), mount=[0.0, 0.0, 0.0])
     rng = np.random.default_rng(0)
     ids, pos = anchor_table(world)
     assert list(ids) == [1, 2, 7]

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 from collections import defaultdict
@@ -24,7 +22,7 @@ from quadscout.common.node import Node
 from quadscout.common.world import load_world
 from quadscout.services.sensors.suite import check_truth
 
-from ..conftest import REPO, drive_sim, free_port
+from ..conftest import drive_sim, router_at, stack_config, start_service, stop_process
 
 pytestmark = pytest.mark.integration
 
@@ -34,26 +32,13 @@ SENSOR_TOPICS = (K.SENSOR_IMU, K.SENSOR_SCAN, K.SENSOR_SONAR, K.SENSOR_UWB)
 
 @pytest.fixture
 def stack(tmp_path: Path):
-    port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    cfg_path = tmp_path / "stack.toml"
-    cfg_path.write_text(
-        "[stack]\nservices = ['sim', 'sensors']\nmap = 'map1'\nseed = 3\nlockstep = true\n"
-        f"[zenoh]\nconnect = ['{ep}']\nrouter_listen = ['{ep}']\n")
+    cfg_path, ep = stack_config(
+        tmp_path, "[stack]\nservices = ['sim', 'sensors']\nmap = 'map1'\nseed = 3\nlockstep = true\n")
     cfg = load_config(cfg_path)
-    router = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=[], listen=[ep]))
-    with open(tmp_path / "sensors.log", "w") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "quadscout.services.sensors", "--config", str(cfg_path)],
-                                cwd=REPO, stdout=subprocess.DEVNULL, stderr=log)
+    with router_at(ep):
+        proc = start_service("sensors", cfg_path, tmp_path / "sensors.log")
         yield cfg, proc, tmp_path
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(10.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5.0)
-    router.close()
+        stop_process(proc)
 
 
 class Listener:

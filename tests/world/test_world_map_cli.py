@@ -14,8 +14,8 @@ from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.bus import zenoh_config
 from quadscout.common.config import load_config
+from quadscout.common.mapio import load_map_server
 from quadscout.common.node import Node
-from quadscout.services.mapper.persistence import load_map_server
 
 from ..conftest import free_port, run_quadscout
 

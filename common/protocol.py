@@ -1,4 +1,5 @@
-"""The flight controller's inputs and outputs (plain dataclasses; main.py maps them to bus messages).
+"""The contract between flight, mission and navigation: state names, outcomes, modes, mission phases, and
+the plain dataclasses the pure algorithm modules exchange (each service's main maps them to bus messages).
 
 Frames: world ENU (x east, y north, z up, m); "body" here is the yaw-only body frame of hector_quadrotor's
 cmd_vel (x forward, y left, z up, horizontal: rotated from the world by the yaw alone).
@@ -7,6 +8,15 @@ cmd_vel (x forward, y left, z up, horizontal: rotated from the world by the yaw 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
+# Mission phases (thesis §3.4.3.3, the Mission Controller): mission/status `phase`.
+IDLE = "Idle"
+TAKING_OFF = "TakingOff"
+EXPLORING = "Exploring"  # navigation steers only in this phase
+RETURNING = "Returning"
+PHASE_LANDING = "Landing"
+PHASE_LANDED = "Landed"
+PHASES = (IDLE, TAKING_OFF, EXPLORING, RETURNING, PHASE_LANDING, PHASE_LANDED)
 
 # Flight states (thesis Algorithms 2-3, plus our Landing/Landed for the mission's end and FollowingVelocity
 # for the reactive navigation algorithms' velocity requests).
@@ -41,7 +51,7 @@ MODE_NAVIGATION = "navigation"  # nav/goal and nav/velocity are followed
 class Goal:
     """A destination or a path (nav/goal): waypoints (x, y), world frame, m; the last is the destination.
 
-    `goal_id` is echoed in FlightStatus so navigation knows which goal was reached. An empty path cancels
+    `goal_id` is echoed in ControllerStatus so navigation knows which goal was reached. An empty path cancels
     the current goal (hover). `altitude` (m) overrides OperatingAltitude when given.
     """
 
@@ -68,7 +78,7 @@ class VelocityRequest:
 
 
 @dataclass(frozen=True)
-class MissionCommand:
+class MissionOrder:
     """A command from the mission (mission/command). `seq` increases per new command; repeats are ignored.
 
     kind:
@@ -99,7 +109,7 @@ class VehicleCommand:
 
 
 @dataclass(frozen=True)
-class FlightStatus:
+class ControllerStatus:
     """flight/status."""
 
     stamp: float
