@@ -118,8 +118,10 @@ def test_bad_payloads_and_failing_handlers_are_counted_not_fatal(stack) -> None:
     for payload, e in [(b"\xc1garbage", enc), (msgpack.packb({"range": 1}), enc), (neg, enc), (good, enc),
                        (good, "application/json")]:
         pub.put(key, payload, encoding=zenoh.Encoding(e))
-    end = time.monotonic() + 5.0
-    while time.monotonic() < end and not got:
+    # Wait until all five samples are in (decoded or dropped), not for the first good one: the last, bad,
+    # sample may arrive after it and would not be counted yet.
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end and node.bus.msgs_in[K.SENSOR_SONAR] + node.bus.decode_errors[key] < 5:
         node.spin_once(0.05)
     hb = node.heartbeat()
     pub.close()
