@@ -422,21 +422,12 @@ def load_world(name_or_path: str | Path) -> World:
 
 
 def _load(path: Path, depth: int) -> World:
+    """The world of `path`, on top of the one it extends (at chain depth `depth`). Fields are checked in
+    file order, so the first error a user sees is the first wrong field."""
     r = _Reader(path)
     doc = _read_doc(path, depth)
     r.check_keys(doc, _TOP_KEYS, "")
-
-    base: World | None = None
-    if "extends" in doc:
-        ext = doc["extends"]
-        if not isinstance(ext, str) or not ext:
-            raise r.fail("extends", "the name or path of another world file", ext)
-        ext_path = resolve_world_path(ext)
-        if not ext_path.is_absolute() and ("/" in ext or ext.endswith(".toml")):
-            ext_path = path.parent / ext_path
-        if depth >= 4:
-            raise r.fail("extends", "a chain of at most 4 files")
-        base = _load(ext_path, depth + 1)
+    base = _read_base(r, doc, path, depth)
 
     name = doc.get("name")
     if not isinstance(name, str) or not name.strip():
@@ -450,7 +441,53 @@ def _load(path: Path, depth: int) -> World:
     d_thick = r.number(defaults, "wall_thickness", "defaults", default=DEFAULT_WALL_THICKNESS, positive=True)
     d_height = r.number(defaults, "wall_height", "defaults", default=DEFAULT_WALL_HEIGHT, positive=True)
 
-    walls: list[Wall] = list(base.walls) if base else []
+    # solids add to the base's; anchors and starts, when given, replace them
+    walls = [*(base.walls if base else ()), *_read_walls(r, doc, d_thick, d_height)]
+    boxes = [*(base.boxes if base else ()), *_read_boxes(r, doc)]
+    cylinders = [*(base.cylinders if base else ()), *_read_cylinders(r, doc)]
+    anchors = _read_anchors(r, doc) if "anchors" in doc or base is None else list(base.anchors)
+    starts = _read_starts(r, doc) if "starts" in doc or base is None else list(base.starts)
+
+    if not walls and not boxes and not cylinders:
+        raise r.fail("walls", "at least one wall, box or cylinder")
+    if not starts:
+        raise r.fail("starts", "at least one [[starts]] entry")
+    bounds = _footprint_bounds(walls, boxes, cylinders)
+    for i, s in enumerate(starts):
+        if not (bounds[0] < s.x < bounds[2] and bounds[1] < s.y < bounds[3]):
+            raise r.fail(f"starts[{i}].position", f"a point inside the bounds {bounds}", [s.x, s.y])
+
+    return World(
+        name=name.strip(),
+        floor_area=float(floor_area),
+        walls=tuple(walls),
+        boxes=tuple(boxes),
+        cylinders=tuple(cylinders),
+        anchors=tuple(anchors),
+        starts=tuple(starts),
+        bounds=bounds,
+        path=str(path),
+    )
+
+
+def _read_base(r: _Reader, doc: dict, path: Path, depth: int) -> World | None:
+    """The world named by `extends` (relative to this file when it is a relative path), or None."""
+    if "extends" not in doc:
+        return None
+    ext = doc["extends"]
+    if not isinstance(ext, str) or not ext:
+        raise r.fail("extends", "the name or path of another world file", ext)
+    ext_path = resolve_world_path(ext)
+    if not ext_path.is_absolute() and ("/" in ext or ext.endswith(".toml")):
+        ext_path = path.parent / ext_path
+    if depth >= 4:
+        raise r.fail("extends", "a chain of at most 4 files")
+    return _load(ext_path, depth + 1)
+
+
+def _read_walls(r: _Reader, doc: dict, thickness: float, height: float) -> list[Wall]:
+    """[[walls]]: `thickness` and `height` (m) are the file's defaults."""
+    walls = []
     for i, t in enumerate(r.array(doc, "walls")):
         w = f"walls[{i}]"
         r.check_keys(t, {"from", "to", "thickness", "height", "note"}, w)
@@ -464,12 +501,15 @@ def _load(path: Path, depth: int) -> World:
                 y0,
                 x1,
                 y1,
-                r.number(t, "thickness", w, d_thick, positive=True),
-                r.number(t, "height", w, d_height, positive=True),
+                r.number(t, "thickness", w, thickness, positive=True),
+                r.number(t, "height", w, height, positive=True),
             )
         )
+    return walls
 
-    boxes: list[Box] = list(base.boxes) if base else []
+
+def _read_boxes(r: _Reader, doc: dict) -> list[Box]:
+    boxes = []
     for i, t in enumerate(r.array(doc, "boxes")):
         w = f"boxes[{i}]"
         r.check_keys(t, {"center", "size", "height", "yaw_deg", "z", "note"}, w)
@@ -488,8 +528,11 @@ def _load(path: Path, depth: int) -> World:
                 r.number(t, "z", w, 0.0, minimum=0.0),
             )
         )
+    return boxes
 
-    cylinders: list[Cylinder] = list(base.cylinders) if base else []
+
+def _read_cylinders(r: _Reader, doc: dict) -> list[Cylinder]:
+    cylinders = []
     for i, t in enumerate(r.array(doc, "cylinders")):
         w = f"cylinders[{i}]"
         r.check_keys(t, {"center", "radius", "height", "z", "note"}, w)
@@ -503,71 +546,52 @@ def _load(path: Path, depth: int) -> World:
                 r.number(t, "z", w, 0.0, minimum=0.0),
             )
         )
+    return cylinders
 
-    anchors: list[Anchor]
-    if "anchors" in doc or base is None:
-        anchors = []
-        for i, t in enumerate(r.array(doc, "anchors")):
-            w = f"anchors[{i}]"
-            r.check_keys(t, {"id", "position", "note"}, w)
-            aid = t.get("id")
-            if isinstance(aid, bool) or not isinstance(aid, int) or aid < 0:
-                raise r.fail(f"{w}.id", "an integer >= 0", aid)
-            pos = t.get("position")
-            if not (
-                isinstance(pos, list)
-                and len(pos) == 3
-                and all(
-                    isinstance(e, int | float) and not isinstance(e, bool) and math.isfinite(float(e))
-                    for e in pos
-                )
-            ):
-                raise r.fail(f"{w}.position", "[x, y, z] (three finite numbers, m)", pos)
-            if any(a.id == aid for a in anchors):
-                raise r.fail(f"{w}.id", "an id not used by another anchor", aid)
-            anchors.append(Anchor(aid, float(pos[0]), float(pos[1]), float(pos[2])))
-    else:
-        anchors = list(base.anchors)
 
-    starts: list[StartPose]
-    if "starts" in doc or base is None:
-        starts = []
-        for i, t in enumerate(r.array(doc, "starts")):
-            w = f"starts[{i}]"
-            r.check_keys(t, {"position", "yaw_deg", "note"}, w)
-            x, y = r.point(t, "position", w)
-            starts.append(StartPose(x, y, math.radians(r.number(t, "yaw_deg", w, 0.0))))
-    else:
-        starts = list(base.starts)
+def _read_anchors(r: _Reader, doc: dict) -> list[Anchor]:
+    """[[anchors]]: ids unique integers >= 0, positions [x, y, z] in m."""
+    anchors: list[Anchor] = []
+    for i, t in enumerate(r.array(doc, "anchors")):
+        w = f"anchors[{i}]"
+        r.check_keys(t, {"id", "position", "note"}, w)
+        aid = t.get("id")
+        if isinstance(aid, bool) or not isinstance(aid, int) or aid < 0:
+            raise r.fail(f"{w}.id", "an integer >= 0", aid)
+        pos = t.get("position")
+        if not (
+            isinstance(pos, list)
+            and len(pos) == 3
+            and all(
+                isinstance(e, int | float) and not isinstance(e, bool) and math.isfinite(float(e))
+                for e in pos
+            )
+        ):
+            raise r.fail(f"{w}.position", "[x, y, z] (three finite numbers, m)", pos)
+        if any(a.id == aid for a in anchors):
+            raise r.fail(f"{w}.id", "an id not used by another anchor", aid)
+        anchors.append(Anchor(aid, float(pos[0]), float(pos[1]), float(pos[2])))
+    return anchors
 
-    if not walls and not boxes and not cylinders:
-        raise r.fail("walls", "at least one wall, box or cylinder")
-    if not starts:
-        raise r.fail("starts", "at least one [[starts]] entry")
 
-    # bounds of every solid's footprint
+def _read_starts(r: _Reader, doc: dict) -> list[StartPose]:
+    starts = []
+    for i, t in enumerate(r.array(doc, "starts")):
+        w = f"starts[{i}]"
+        r.check_keys(t, {"position", "yaw_deg", "note"}, w)
+        x, y = r.point(t, "position", w)
+        starts.append(StartPose(x, y, math.radians(r.number(t, "yaw_deg", w, 0.0))))
+    return starts
+
+
+def _footprint_bounds(walls: list[Wall], boxes: list[Box], cylinders: list[Cylinder]) -> tuple[float, float, float, float]:
+    """(xmin, ymin, xmax, ymax) in m of every solid's footprint."""
     pts = [Box.corners(w.as_box()) for w in walls] + [b.corners() for b in boxes]
     pts += [np.array([[c.x - c.radius, c.y - c.radius], [c.x + c.radius, c.y + c.radius]]) for c in cylinders]
     allp = np.vstack(pts)
-    bounds = (
+    return (
         float(allp[:, 0].min()),
         float(allp[:, 1].min()),
         float(allp[:, 0].max()),
         float(allp[:, 1].max()),
-    )
-
-    for i, s in enumerate(starts):
-        if not (bounds[0] < s.x < bounds[2] and bounds[1] < s.y < bounds[3]):
-            raise r.fail(f"starts[{i}].position", f"a point inside the bounds {bounds}", [s.x, s.y])
-
-    return World(
-        name=name.strip(),
-        floor_area=float(floor_area),
-        walls=tuple(walls),
-        boxes=tuple(boxes),
-        cylinders=tuple(cylinders),
-        anchors=tuple(anchors),
-        starts=tuple(starts),
-        bounds=bounds,
-        path=str(path),
     )
