@@ -197,6 +197,23 @@ _REST_SPEED = 1e-3  # m/s and rad/s: below this, disarmed on the floor, the vehi
 _WORLD_FRAME = pb.WORLD_FRAME
 
 
+def _start_pose(world, params: SimParams, start_pose: tuple[float, float, float] | None,
+                start: int) -> tuple[float, float, float]:
+    """(x, y, yaw) in m, m, rad: `start_pose` if given, else params.start_pose if set, else world.starts[start]."""
+    if start_pose is None and len(params.start_pose) == 3:
+        start_pose = tuple(params.start_pose)
+    if start_pose is None:
+        starts = tuple(getattr(world, "starts", ()))
+        if not 0 <= start < len(starts):
+            raise ValueError(
+                f"start: index {start} but the world '{getattr(world, 'name', '?')}' has "
+                f"{len(starts)} start pose(s)"
+            )
+        s = starts[start]
+        start_pose = (float(s.x), float(s.y), float(s.yaw))
+    return tuple(float(v) for v in start_pose)
+
+
 class Simulation:
     """One simulated vehicle in one world. Drive it with arm(), set_command() and step()/step_until()."""
 
@@ -224,20 +241,15 @@ class Simulation:
         self._hz = float(p.physics_hz)
         self.truth_period = 1.0 / p.truth_hz
         self._lag = motor_lag_gain(vehicle, self.dt)
+        self.start_pose = _start_pose(world, p, start_pose, start)
+        self._connect()
+        self._pack_kernel_arrays()
+        self._init_state()
 
-        if start_pose is None and len(p.start_pose) == 3:
-            start_pose = tuple(p.start_pose)
-        if start_pose is None:
-            starts = tuple(getattr(world, "starts", ()))
-            if not 0 <= start < len(starts):
-                raise ValueError(
-                    f"start: index {start} but the world '{getattr(world, 'name', '?')}' has "
-                    f"{len(starts)} start pose(s)"
-                )
-            s = starts[start]
-            start_pose = (float(s.x), float(s.y), float(s.yaw))
-        self.start_pose = tuple(float(v) for v in start_pose)
+    # ---- construction ----------------------------------------------------------------------------------
 
+    def _connect(self) -> None:
+        """A pybullet DIRECT client of our own, with the world and the vehicle in it."""
         self._cid = -1
         self._cid = pb.connect(pb.DIRECT)
         if self._cid < 0:
@@ -249,7 +261,9 @@ class Simulation:
             self._cid = -1  # never disconnect it again: pybullet reuses client ids
             raise
 
-        # packed parameters and state for the compiled step (layouts _P_*, _S_*)
+    def _pack_kernel_arrays(self) -> None:
+        """Packed parameters and state for the compiled step (layouts _P_*, _S_*)."""
+        p, vehicle = self.params, self.vc
         reach = math.sqrt(sum(h * h for h in vehicle.collision_half_extents))  # bounding-sphere radius
         margin = _CONTACT_MARGIN + 0.5 * math.sqrt(2.0) * _CLEARANCE_RES  # + half a cell diagonal
         spec = self._clear_spec
@@ -272,6 +286,10 @@ class Simulation:
         self._sp = self._S[_S_SP:_S_MOTORS]  # controller setpoints: roll_d, pitch_d, p_d, q_d, r_d
         self._motors = self._S[_S_MOTORS:]  # rotor thrusts, N
         self._Rm = np.eye(3)
+
+    def _init_state(self) -> None:
+        """Disarmed, at rest where _build put the vehicle, no command yet (in failsafe), counters at zero."""
+        p = self.params
         self.tracker = ContactTracker(p.separation_time, p.landing_speed)
         self._steps = 0
         self._armed = False
@@ -300,8 +318,6 @@ class Simulation:
         self._timeout = p.cmd_timeout + 1e-9
         self._gust_std = p.gust_std
 
-    # ---- construction ----------------------------------------------------------------------------------
-
     def _build(self) -> None:
         c = self._cid
         p = self.params
@@ -316,7 +332,12 @@ class Simulation:
         )
         floor = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
         self._floor = pb.createMultiBody(0.0, floor, physicsClientId=c)
+        self._build_static_world()
+        self._build_vehicle()
 
+    def _build_static_world(self) -> None:
+        """Every wall, box and cylinder as one static compound body, and the clearance map of them."""
+        c = self._cid
         # the solids, for naming contacts: (name, kind, centre, half extents | (radius, half height), yaw)
         self._solids: list[tuple[str, str, tuple, tuple, float]] = []
         if hasattr(self.world, "static_boxes"):
@@ -366,6 +387,9 @@ class Simulation:
             )
             self._static = pb.createMultiBody(0.0, shape, physicsClientId=c)
 
+    def _build_vehicle(self) -> None:
+        """The vehicle's rigid body, resting on the floor at the start pose."""
+        c = self._cid
         vc = self.vc
         body = pb.createCollisionShape(
             pb.GEOM_BOX, halfExtents=list(vc.collision_half_extents), physicsClientId=c
