@@ -26,7 +26,7 @@ import zenoh
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.bus import open_session
-from quadscout.common.config import ConfigError, add_config_args, load_config
+from quadscout.common.config import Config, ConfigError, add_config_args, load_config
 
 REPORT = "report.json"
 
@@ -113,25 +113,40 @@ def wait_for_report(out: Path, timeout: float) -> dict[str, Any] | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from quadscout.supervisor import StackError, Supervisor
-
     args = build_parser().parse_args(argv)
     try:
-        base = load_config(args.config, args.overrides)
+        cfg, algorithm, out, overrides = prepare_run(args)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    wall0 = time.monotonic()
+    ended, report, reason = fly(args, cfg, algorithm, out, overrides, wall0)
+    if report is None:
+        report = wait_for_report(out, 5.0)
+    return conclude(ended, report, reason, out, time.monotonic() - wall0)
+
+
+def prepare_run(args: argparse.Namespace) -> tuple[Config, str, Path, list[str]]:
+    """The run's config, algorithm, run folder (created) and config overrides. Raises ConfigError."""
+    base = load_config(args.config, args.overrides)
     st = base.stack
     algorithm = args.algorithm or getattr(base.service("navigation"), "algorithm", "target")
     stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     out = Path(args.out or f"runs/{args.map or st.map}-{algorithm}-s{args.start if args.start is not None else st.start}-{stamp}")
     out.mkdir(parents=True, exist_ok=True)
     overrides = run_overrides(args, out)
-    try:
-        cfg = load_config(args.config, overrides)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    return load_config(args.config, overrides), algorithm, out, overrides
+
+
+def fly(args: argparse.Namespace, cfg: Config, algorithm: str, out: Path, overrides: list[str],
+        wall0: float) -> tuple[M.MissionStatus | None, dict[str, Any] | None, str]:
+    """Start the stack, follow the mission until it ends (or fails, times out, is interrupted), stop the stack.
+
+    Returns the mission's end (None if it did not end), the report if one was written, and why it stopped
+    early ('' when the mission ended).
+    """
+    from quadscout.supervisor import StackError, Supervisor
+
     stack_log = open(out / "stack.log", "w")  # noqa: SIM115 - closed in finally
     sup = Supervisor(cfg, config_path=cfg.source, overrides=overrides, log_dir=out / "logs", out=stack_log,
                      color=False)
@@ -140,7 +155,6 @@ def main(argv: list[str] | None = None) -> int:
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     session = None
     recorder = None
-    wall0 = time.monotonic()
     reason = ""
     try:
         print(f"quadscout explore: {cfg.stack.map}, {algorithm}, start {cfg.stack.start}, seed {cfg.stack.seed}, "
@@ -154,26 +168,7 @@ def main(argv: list[str] | None = None) -> int:
             from quadscout.recording import Recorder
 
             recorder = Recorder(out / "run.mcap", [k.all_data()], session, {"vehicle": k.vehicle}).start()
-        tty = sys.stdout.isatty() and not args.quiet
-        last_print = 0.0
-        while not stop.is_set() and progress.ended is None:
-            progress.changed.wait(0.25)
-            if recorder is not None:
-                recorder.drain()
-            if not sup.poll():
-                reason = sup.failure or "the stack stopped"
-                break
-            if time.monotonic() - wall0 > args.timeout:
-                reason = f"wall-clock limit of {args.timeout:.0f} s reached"
-                break
-            now = time.monotonic()
-            if not args.quiet and (tty or now - last_print > 10.0):
-                print(("\r" if tty else "") + progress.line(), end="" if tty else "\n", flush=True)
-                last_print = now
-        if stop.is_set():
-            reason = "interrupted"
-        if tty:
-            print()
+        reason = follow(args, sup, progress, recorder, stop, wall0)
         for s in subs:
             s.undeclare()
         report = wait_for_report(out, 60.0) if progress.ended is not None else None
@@ -190,10 +185,39 @@ def main(argv: list[str] | None = None) -> int:
         stack_log.close()
         for s, h in old.items():
             signal.signal(s, h)
-    if report is None:
-        report = wait_for_report(out, 5.0)
-    ended = progress.ended
-    wall = time.monotonic() - wall0
+    return progress.ended, report, reason
+
+
+def follow(args: argparse.Namespace, sup: Any, progress: Progress, recorder: Any, stop: threading.Event,
+           wall0: float) -> str:
+    """Show progress until the mission ends; returns why it stopped otherwise ('' when it ended)."""
+    tty = sys.stdout.isatty() and not args.quiet
+    last_print = 0.0
+    reason = ""
+    while not stop.is_set() and progress.ended is None:
+        progress.changed.wait(0.25)
+        if recorder is not None:
+            recorder.drain()
+        if not sup.poll():
+            reason = sup.failure or "the stack stopped"
+            break
+        if time.monotonic() - wall0 > args.timeout:
+            reason = f"wall-clock limit of {args.timeout:.0f} s reached"
+            break
+        now = time.monotonic()
+        if not args.quiet and (tty or now - last_print > 10.0):
+            print(("\r" if tty else "") + progress.line(), end="" if tty else "\n", flush=True)
+            last_print = now
+    if stop.is_set():
+        reason = "interrupted"
+    if tty:
+        print()
+    return reason
+
+
+def conclude(ended: M.MissionStatus | None, report: dict[str, Any] | None, reason: str, out: Path,
+             wall: float) -> int:
+    """Say how the mission went; 0 only when it completed and its report is there."""
     if ended is not None and ended.success and report is not None:
         cov = report.get("coverage", {}).get("final")
         print(f"mission complete in {wall:.0f} s wall: {ended.reason}; coverage "
