@@ -1,25 +1,79 @@
-"""The `quadscout` command."""
+"""The `quadscout` command: one registry of subcommands, each a `main(argv) -> int` loaded only when used."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
 import sys
+from dataclasses import dataclass
 
-from quadscout import debug
 from quadscout.common.config import ConfigError, add_config_args, load_config
 
-# Subcommands implemented in their own modules as main(argv) -> int, loaded only when used.
-EXTERNAL = {
-    "explore": ("quadscout.explore", "fly one mission and write its report"),
-    "experiment": ("quadscout.experiment", "run the thesis's experiment matrix"),
-    "slam-log": ("quadscout.slam_log", "run the mapper on a CARMEN log"),
-    "slam-eval": ("quadscout.slam_eval", "relative pose error of a trajectory against benchmark relations"),
-    "map": ("quadscout.map_cli", "render a world file, or save the running stack's map"),
-    "record": ("quadscout.recording", "record messages into an MCAP file"),
-    "replay": ("quadscout.replay", "publish a recorded MCAP file back"),
-    "view": ("quadscout.view", "live Rerun view of the stack"),
-}
+
+@dataclass(frozen=True)
+class Subcommand:
+    """`quadscout NAME ARGS…` calls `main(ARGS)` -> exit code.
+
+    main: "module:function", imported only when NAME runs (so `quadscout echo` does not load pybullet or the
+    figure code); the function builds its own parser (prog "quadscout NAME"). help: the line in `--help`.
+    """
+
+    name: str
+    main: str
+    help: str
+
+    def run(self, argv: list[str]) -> int:
+        module, function = self.main.split(":")
+        return int(getattr(importlib.import_module(module), function)(argv) or 0)
+
+
+SUBCOMMANDS: tuple[Subcommand, ...] = (
+    Subcommand("up", "quadscout.cli:up_main", "start the stack: a Zenoh router and every service of CONFIG"),
+    Subcommand("router", "quadscout.cli:router_main", "run a standalone Zenoh router"),
+    Subcommand("echo", "quadscout.debug:echo_main", "print decoded messages on a key expression"),
+    Subcommand("hz", "quadscout.debug:hz_main", "message rate and jitter per key"),
+    Subcommand("list", "quadscout.debug:list_main", "live services with their heartbeat counters, and the keys seen"),
+    Subcommand("pub", "quadscout.debug:pub_main",
+               "publish one message by hand, e.g. pub cmd/arm '{\"arm\": true}'"),
+    Subcommand("explore", "quadscout.explore:main", "fly one mission and write its report"),
+    Subcommand("experiment", "quadscout.experiment:main", "run the thesis's experiment matrix"),
+    Subcommand("slam-log", "quadscout.slam_log:main", "run the mapper on a CARMEN log"),
+    Subcommand("slam-eval", "quadscout.slam_eval:main",
+               "relative pose error of a trajectory against benchmark relations"),
+    Subcommand("map", "quadscout.map_cli:main", "render a world file, or save the running stack's map"),
+    Subcommand("record", "quadscout.recording:main", "record messages into an MCAP file"),
+    Subcommand("replay", "quadscout.replay:main", "publish a recorded MCAP file back"),
+    Subcommand("view", "quadscout.view:main", "live Rerun view of the stack"),
+)
+_BY_NAME = {c.name: c for c in SUBCOMMANDS}
+
+
+def subcommands() -> list[str]:
+    """The name of every `quadscout` subcommand, in the order `--help` lists them."""
+    return [c.name for c in SUBCOMMANDS]
+
+
+def up_main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="quadscout up")
+    p.add_argument("config_file", nargs="?", default=None, metavar="CONFIG")
+    add_config_args(p)
+    p.add_argument("--log-dir", default=None, help="also write one log file per service here")
+    return _guarded(cmd_up, p.parse_args(argv))
+
+
+def router_main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="quadscout router")
+    add_config_args(p)
+    p.add_argument("--listen", action="append", default=None, metavar="tcp/0.0.0.0:7447")
+    p.add_argument("--connect", action="append", default=None, metavar="tcp/OTHER:7447",
+                   help="another router to join")
+    return _guarded(cmd_router, p.parse_args(argv))
+
+
+def _guarded(func, args: argparse.Namespace) -> int:
+    from quadscout.debug import guard
+
+    return int(guard(func)(args) or 0)
 
 
 def cmd_up(args: argparse.Namespace) -> int:
@@ -56,36 +110,22 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser: it lists the subcommands; each one parses its own arguments (Subcommand.run)."""
     p = argparse.ArgumentParser(prog="quadscout", description="quadrotor exploration and mapping stack")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
-    up = sub.add_parser("up", help="start the stack: a Zenoh router and every service of CONFIG")
-    up.add_argument("config_file", nargs="?", default=None, metavar="CONFIG")
-    add_config_args(up)
-    up.add_argument("--log-dir", default=None, help="also write one log file per service here")
-    up.set_defaults(func=cmd_up)
-    rt = sub.add_parser("router", help="run a standalone Zenoh router")
-    add_config_args(rt)
-    rt.add_argument("--listen", action="append", default=None, metavar="tcp/0.0.0.0:7447")
-    rt.add_argument("--connect", action="append", default=None, metavar="tcp/OTHER:7447",
-                    help="another router to join")
-    rt.set_defaults(func=cmd_router)
-    debug.register(sub)
-    for name, (_, help_text) in EXTERNAL.items():
-        sub.add_parser(name, help=help_text, add_help=False)
+    for c in SUBCOMMANDS:
+        sub.add_parser(c.name, help=c.help, add_help=False)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in EXTERNAL:
-        module = importlib.import_module(EXTERNAL[argv[0]][0])
-        return int(module.main(argv[1:]) or 0)
+    if argv and argv[0] in _BY_NAME:
+        return _BY_NAME[argv[0]].run(argv[1:])
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 0
-    return int(debug.guard(args.func)(args) or 0)
+    parser.parse_args(argv)  # --help, or an error naming the unknown subcommand
+    parser.print_help()
+    return 0
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Debug tools, each a client of the stack's router: echo, hz, list, pub.
+"""Debug tools, each a client of the stack's router: echo, hz, list, pub (`*_main`, registered in cli.py).
 
 A key argument is either a full key expression (`quadscout/uav1/sensor/*`, `quadscout/**`) or a topic of
 the configured vehicle (`sensor/scan`).
@@ -206,33 +206,43 @@ def cmd_pub(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("echo", help="print decoded messages on a key expression")
+def _parser(name: str) -> argparse.ArgumentParser:
+    return argparse.ArgumentParser(prog=f"quadscout {name}")
+
+
+def echo_main(argv: list[str] | None = None) -> int:
+    p = _parser("echo")
     p.add_argument("key")
     p.add_argument("--raw", action="store_true", help="print the bytes, not the decoded message")
     p.add_argument("--once", action="store_true", help="exit after the first message")
     p.add_argument("--json", action="store_true", help="one JSON object per line")
     p.add_argument("--timeout", type=float, default=0.0, help="give up after this many seconds (0: never)")
     add_connection_args(p)
-    p.set_defaults(func=cmd_echo)
+    return guard(cmd_echo)(p.parse_args(argv))
 
-    p = sub.add_parser("hz", help="message rate and jitter per key")
+
+def hz_main(argv: list[str] | None = None) -> int:
+    p = _parser("hz")
     p.add_argument("key")
     p.add_argument("--window", type=int, default=200, help="arrivals per key to average over")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: never)")
     add_connection_args(p)
-    p.set_defaults(func=cmd_hz)
+    return guard(cmd_hz)(p.parse_args(argv))
 
-    p = sub.add_parser("list", help="live services with their heartbeat counters, and the keys seen")
+
+def list_main(argv: list[str] | None = None) -> int:
+    p = _parser("list")
     p.add_argument("--wait", type=float, default=1.5, help="seconds to listen")
     add_connection_args(p)
-    p.set_defaults(func=cmd_list)
+    return guard(cmd_list)(p.parse_args(argv))
 
-    p = sub.add_parser("pub", help="publish one message by hand, e.g. pub cmd/arm '{\"arm\": true}'")
+
+def pub_main(argv: list[str] | None = None) -> int:
+    p = _parser("pub")
     p.add_argument("topic")
     p.add_argument("json")
     add_connection_args(p)
-    p.set_defaults(func=cmd_pub)
+    return guard(cmd_pub)(p.parse_args(argv))
 
 
 def guard(func):
