@@ -578,9 +578,13 @@ class UwbFix:
     residual: float = 0.0  # RMS range residual, m
 
 
-@message("SlamPose")
+@message("SlamPose", version=2)
 class SlamPose:
-    """slam/pose: the scan-matched pose (world, m / rad) and its 3x3 covariance over (x, y, yaw)."""
+    """slam/pose: the scan-matched pose (world, m / rad) and its 3x3 covariance over (x, y, yaw).
+
+    `correction` counts the times the mapper moved its map onto the pose graph's corrected poses (a loop
+    closed, the UWB priors pulled the map): between two poses of different `correction` the map frame
+    jumped, so their difference is that jump and the motion, not the motion alone."""
 
     header: Header = field(default_factory=Header)
     x: float = 0.0
@@ -588,6 +592,7 @@ class SlamPose:
     yaw: float = 0.0
     covariance: np.ndarray = array("<f8", (3, 3))
     score: float = 0.0  # match quality in [0, 1]
+    correction: int = 0  # map corrections so far (a new value: the map frame jumped)
 
 
 @message("OccupancyGrid")

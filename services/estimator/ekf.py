@@ -74,7 +74,7 @@ COUNTER_NAMES = (
     "uwb_reacquired",
     "sonar_used", "sonar_gated", "sonar_bad", "sonar_steps", "sonar_step_pending", "sonar_tilted",
     "sonar_before_init", "sonar_out_of_span",
-    "slam_used", "slam_gated", "slam_bad", "slam_too_old", "slam_before_init",
+    "slam_used", "slam_gated", "slam_bad", "slam_too_old", "slam_before_init", "slam_corrections",
     "ahrs_used", "ahrs_gated", "ahrs_rereferenced",
     "ground_readings", "zaru_used", "zaru_gated",
     "numerical",
@@ -142,6 +142,7 @@ class Estimator:
         self.initialized = False
         self._ekf = _InsEKF(NX, 1)
         self._ekf.x = np.zeros(NX)
+        self._slam_correction: int | None = None  # SlamPose.correction of the last slam/pose (None: none yet)
         self._anchors: dict[int, np.ndarray] = {}
         self._stamp: float | None = None  # last IMU stamp
         self._imu_stamp_rejects = 0
@@ -377,8 +378,13 @@ class Estimator:
         if not self._left_ground:
             self._ground_until = max(self._ground_until, stamp + self.params.ground_hold)
 
-    def on_slam_pose(self, stamp: float, x: float, y: float, yaw: float, cov) -> bool:
-        """Scan-matched pose (world = map frame, m, rad) with its 3x3 covariance, measured at stamp (s)."""
+    def on_slam_pose(self, stamp: float, x: float, y: float, yaw: float, cov, correction: int = 0) -> bool:
+        """Scan-matched pose (world = map frame, m, rad) with its 3x3 covariance, measured at stamp (s).
+
+        correction: the mapper's map-correction count (SlamPose.correction). When it changes, the map frame
+        jumped (a loop closed or the UWB priors moved the map): the jump is not motion, so it is not filtered
+        (the gate would refuse it, or the velocity absorb it): position and yaw are shifted onto the new frame
+        (velocity, biases and covariance untouched; counted in slam_corrections) and filtering goes on."""
         try:
             stamp = float(stamp)
             z = np.array([float(x), float(y), float(yaw)])
@@ -410,6 +416,16 @@ class Estimator:
         H[2, IBG] = -lag * self._dyaw_dbg
         dx, dy, dyaw = self._motion_since(stamp, lag)
         hx = np.array([x_[IP] - dx, x_[IP + 1] - dy, x_[IYAW] - dyaw])
+        if correction != self._slam_correction:
+            first = self._slam_correction is None
+            self._slam_correction = correction
+            if not first:
+                jump = z - hx
+                x_[IP] += jump[0]
+                x_[IP + 1] += jump[1]
+                x_[IYAW] = wrap_angle(float(x_[IYAW] + wrap_angle(float(jump[2]))))
+                self.counters["slam_corrections"] += 1
+                return True
         ok = self._gated_update(z, hx, H, R, angle_row=2)
         if ok:
             self.counters["slam_used"] += 1

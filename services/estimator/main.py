@@ -107,7 +107,7 @@ class EstimatorService:
         self._sync_counters()
 
     def on_slam_pose(self, msg: M.SlamPose) -> None:
-        self.core.on_slam_pose(msg.header.stamp, msg.x, msg.y, msg.yaw, msg.covariance)
+        self.core.on_slam_pose(msg.header.stamp, msg.x, msg.y, msg.yaw, msg.covariance, msg.correction)
         self._sync_counters()
 
     # --- outputs -------------------------------------------------------------------------------------
