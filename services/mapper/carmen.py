@@ -99,17 +99,32 @@ def read_carmen(
     skip_bad: bool = False,
 ) -> Iterator[LaserRecord]:
     """Scans of a CARMEN log, in file order. A malformed FLASER/ROBOTLASER1 line raises CarmenParseError
-    naming the file and line, or, with skip_bad, is skipped with a warning."""
+    naming the file and line, or, with skip_bad, is skipped with a warning. A last line cut short (no newline
+    at its end: the logger was stopped mid-write) is skipped with a warning. A file with binary data (a NUL
+    byte) or without a single laser line is a CarmenParseError."""
+    with open(path, "rb") as fb:
+        head = fb.read(4096)
+    nul = head.find(b"\0")
+    if nul >= 0:
+        raise CarmenParseError(f"{path}: binary data (NUL byte at offset {nul}): not a CARMEN text log")
+    n_laser = 0
     with open(path, encoding="utf-8", errors="replace") as fh:
         for line_no, line in enumerate(fh, 1):
             tok = line.split()
             if not tok or tok[0] not in ("FLASER", "ROBOTLASER1"):
                 continue
             try:
-                yield _parse(tok, line_no, fov_deg, start_deg, no_return)
+                rec = _parse(tok, line_no, fov_deg, start_deg, no_return)
             except (ValueError, IndexError) as e:
                 msg = f"{path}:{line_no}: malformed {tok[0]} line: {e}"
+                if not line.endswith("\n"):
+                    warnings.warn(f"{msg} (the last line, cut short: the log ends there)", stacklevel=2)
+                    break
                 if skip_bad:
                     warnings.warn(msg, stacklevel=2)
                     continue
                 raise CarmenParseError(msg) from None
+            n_laser += 1
+            yield rec
+    if n_laser == 0:
+        raise CarmenParseError(f"{path}: no FLASER or ROBOTLASER1 line: not a CARMEN laser log (or empty)")

@@ -201,3 +201,28 @@ def match(
         for c in cands
     )
     return best[1], best[2], best[3], best[4], ambiguous
+
+
+@numba.njit(cache=True, nogil=True)
+def fit_counts(prob, ox, oy, res, sx, sy, x, y, yaw):
+    """(inside, on_occupied, on_free) end-point counts at pose (x, y, yaw) on one level: end points inside
+    the map, those whose interpolated M is above 0.5 (on a cell seen occupied more often than free) and those
+    below 0.5 (on a cell the map has seen free: a beam ending there contradicts it). Unknown cells (0.5)
+    count as neither."""
+    c = math.cos(yaw)
+    s = math.sin(yaw)
+    n_in = 0
+    n_occ = 0
+    n_free = 0
+    for k in range(sx.shape[0]):
+        px = c * sx[k] - s * sy[k] + x
+        py = s * sx[k] + c * sy[k] + y
+        m, gx, gy, inside = interp_with_gradient(prob, ox, oy, res, px, py)
+        if not inside:
+            continue
+        n_in += 1
+        if m > 0.5 + 1e-3:
+            n_occ += 1
+        elif m < 0.5 - 1e-3:
+            n_free += 1
+    return n_in, n_occ, n_free
