@@ -35,6 +35,7 @@ from quadscout.common.geometry import wrap_angle
 from quadscout.common.grids import GridSpec
 from quadscout.common.mapio import save_map_server
 from quadscout.common.node import Node, run_service
+from quadscout.services.mapper import csm
 from quadscout.services.mapper.mapper import Mapper, extrapolate_pose
 from quadscout.services.mapper.params import MapperParams
 from quadscout.services.mapper.persistence import load_state, read_meta, state_arrays, write_state
@@ -82,13 +83,14 @@ class MapperService:
         self.expected_beams = self.params.expected_beams or None
         self.angle_spec: tuple[float, float] | None = None  # (angle_min, angle_increment) of the first scan
         self.lidar_z = float(node.cfg.vehicle.lidar_mount[2])  # the LIDAR under the body (m)
-        self.mapper = Mapper(self.params, self.expected_beams, self.lidar_z)
+        self.mapper = self._new_mapper()
         self.pending: Mapper | None = None  # a snapshot loaded at start, adopted or dropped at the first scan
         self.pose_stamps: deque[float] = deque()
         # per pose_stamps entry: ((x, y, z, roll, pitch, yaw), (vx, vy, vz) m/s world)
         self.poses: deque[tuple[tuple[float, ...], tuple[float, float, float]]] = deque()
         self.first_pose_stamp: float | None = None
         self.pose_sigma = math.nan  # x/y std of the newest state/pose (NaN: it carries no covariance)
+        self.fix: tuple[float, np.ndarray, np.ndarray] | None = None  # newest unused UWB fix (stamp, xy, cov)
         self.times: deque[float] = deque(maxlen=TIMING_WINDOW)
         self.last_scan_stamp = -math.inf
         self.saved_scans = -1  # mapper.n_scans at the last snapshot
@@ -97,12 +99,21 @@ class MapperService:
         for name in ("scans", "matched", "map_updates", "dropped_no_pose", "dropped_bad", "bad_length",
                      "bad_angles", "bad_values", "stale_prior", "maps_published", "snapshots",
                      "snapshot_errors", "snapshots_deferred", "resumed", "time_backwards", "bad_pose",
-                     "waiting_for_estimator"):
+                     "waiting_for_estimator", "bad_fix", "uwb_fixes", "loops", "loop_tries", "corrections",
+                     "map_shifts", "graph_errors"):
             c[name] = 0
-        for name in ("scan_ms", "scan_ms_median", "scan_ms_max", "snapshot_ms", "snapshot_copy_ms"):
+        for name in ("scan_ms", "scan_ms_median", "scan_ms_max", "snapshot_ms", "snapshot_copy_ms", "graph_ms",
+                     "graph_ms_max", "render_ms", "render_ms_max", "graph_wait_ms_max", "map_offset_x",
+                     "map_offset_y"):
             c[name] = 0.0
         self._warm_up()
         self._load_snapshot()
+
+    def _new_mapper(self) -> Mapper:
+        """The live mapper: the pose graph on its worker thread, in the UWB fixes' frame (state/uwb_fix)."""
+        m = Mapper(self.params, self.expected_beams, self.lidar_z, threaded=True)
+        m.correction_delay = self.params.correction_delay if self.node.cfg.stack.lockstep else None
+        return m
 
     # --- start-up -----------------------------------------------------------------------------------
     def _warm_up(self) -> None:
@@ -119,6 +130,11 @@ class MapperService:
             r = np.minimum(np.abs(tx), np.abs(ty))
             m.process_scan(r, a, (x, 2.0, 0.0), stamp=0.0)
         m.occupancy(0)
+        # the correlative search (a poor fit, a loop search) compiles on its first call: not mid-flight
+        g, lv = m.grid, m.grid.levels[-1]
+        csm.search(lv.prob, g.origin_x, g.origin_y, lv.resolution, np.ascontiguousarray(r * np.cos(a)),
+                   np.ascontiguousarray(r * np.sin(a)), np.array([2.05, 2.0, 0.0]), 0.2, 0.1)
+        m.close()
         log.info("mapper: matcher ready (%.2f s)", time.perf_counter() - t0)
 
     def _load_snapshot(self) -> None:
@@ -148,6 +164,7 @@ class MapperService:
         if m is None:
             return
         if stamp + 1e-9 >= m.last_stamp:
+            self.mapper.close()
             self.mapper = m
             self.node.counters["resumed"] = 1
             log.info("mapper: resumed from the snapshot of t=%.2f at t=%.2f (%d scans, %d map updates)",
@@ -188,6 +205,63 @@ class MapperService:
         while self.pose_stamps and self.pose_stamps[0] < self.pose_stamps[-1] - POSE_HISTORY:
             self.pose_stamps.popleft()
             self.poses.popleft()
+
+    def on_uwb_fix(self, msg: M.UwbFix) -> None:
+        """A UWB fix (world = the anchors' frame): kept until the next scan pairs it with its pose."""
+        p = msg.position
+        cov = np.asarray(msg.covariance, np.float64)[:2, :2]
+        if not (math.isfinite(float(p[0])) and math.isfinite(float(p[1])) and np.isfinite(cov).all()):
+            self.node.counters["bad_fix"] += 1
+            return
+        try:
+            np.linalg.cholesky(0.5 * (cov + cov.T))
+        except np.linalg.LinAlgError:
+            self.node.counters["bad_fix"] += 1
+            return
+        # the RMS range residual of the fix says how well its ranges agree: a blocked anchor's long range
+        # shows there, where the geometric covariance (from the nominal range noise) does not
+        res = float(msg.residual) if math.isfinite(float(msg.residual)) else 0.0
+        self.fix = (float(msg.header.stamp), np.array([float(p[0]), float(p[1])]),
+                    0.5 * (cov + cov.T) + np.eye(2) * res ** 2)
+
+    def _fix_for(self, stamp: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The newest unused UWB fix as the body's position at the scan's stamp (carried by state/pose's
+        velocity over the gap, at most max_prior_age), with its covariance; each fix once."""
+        if self.fix is None or self.mapper.grid is None:
+            return None
+        t, xy, cov = self.fix
+        if t > stamp + 1e-9 or stamp - t > self.params.max_prior_age:
+            return None
+        self.fix = None
+        i = bisect.bisect_right(self.pose_stamps, stamp + 1e-9)
+        v = self.poses[i - 1][1] if i else (0.0, 0.0, 0.0)
+        self.node.counters["uwb_fixes"] += 1
+        return xy + np.array([v[0], v[1]]) * (stamp - t), cov
+
+    def _report_graph(self) -> None:
+        """The back end's figures into the heartbeat, and a log line per loop closed."""
+        m, c = self.mapper, self.node.counters
+        b = m.backend
+        if b is None:
+            return
+        for j, k in m.new_loops:
+            kf = b.graph.keyframes
+            log.info("mapper: loop closed between keyframe %d (t=%.2f) and %d (t=%.2f); map correction %d, "
+                     "keyframes moved up to %.3f m", j, kf[j].stamp, k, kf[k].stamp, m.n_corrections,
+                     m.last_move[0])
+        m.new_loops.clear()
+        c["loops"] = b.n_loops
+        c["loop_tries"] = b.graph.n_loop_tries
+        c["corrections"] = m.n_corrections
+        c["graph_ms"] = round(b.optimise_ms, 2)
+        c["graph_ms_max"] = round(b.optimise_ms_max, 2)
+        c["render_ms"] = round(b.render_ms, 2)
+        c["graph_errors"] = b.errors
+        c["map_shifts"] = b.n_shifts
+        c["render_ms_max"] = round(b.render_ms_max, 2)
+        c["graph_wait_ms_max"] = round(m.wait_ms_max, 2)
+        c["map_offset_x"] = round(float(b.offset[0]), 4)
+        c["map_offset_y"] = round(float(b.offset[1]), 4)
 
     def prior_at(self, stamp: float) -> tuple[float, tuple[float, ...]] | None:
         """(stamp of the pose, (x, y, z, roll, pitch, yaw)) of the newest state/pose at or before `stamp` (s),
@@ -254,7 +328,8 @@ class MapperService:
             c["time_backwards"] += 1
             log.warning("mapper: scan at t=%.3f after one at t=%.3f: sim time went backwards, a new run; "
                         "starting a new map", stamp, self.last_scan_stamp)
-            self.mapper = Mapper(self.params, self.expected_beams, self.lidar_z)
+            self.mapper.close()
+            self.mapper = self._new_mapper()
             self.saved_scans = -1
         if self.pending is not None:
             self._decide_resume(stamp)
@@ -273,13 +348,15 @@ class MapperService:
         angles = msg.angles()
         height = lidar_height(z, roll, pitch, self.lidar_z)
         t0 = time.perf_counter()
+        fix = self._fix_for(stamp)
         try:
             pose, cov = self.mapper.process_scan(ranges, angles, (x, y, yaw), roll=roll, pitch=pitch,
-                                                 stamp=stamp, height=height)
+                                                 stamp=stamp, height=height, position_fix=fix)
         except ValueError as e:
             self._reject("bad_values", str(e), stamp)
             return
         ms = (time.perf_counter() - t0) * 1e3
+        self._report_graph()
         if self.expected_beams is None:
             self.expected_beams = n
             self.mapper.expected_beams = n
@@ -295,7 +372,7 @@ class MapperService:
         c["scan_ms_max"] = round(max(float(c["scan_ms_max"]), ms), 3)
         node.publish(K.SLAM_POSE, M.SlamPose(node.header("world", stamp=stamp), float(pose[0]), float(pose[1]),
                                              float(pose[2]), slam_covariance(cov, self.params),
-                                             float(self.mapper.last_score)))
+                                             float(self.mapper.last_score), int(self.mapper.n_corrections)))
 
     # --- timers ---------------------------------------------------------------------------------------
     def on_map_tick(self, stamp: float) -> None:
@@ -349,6 +426,7 @@ class MapperService:
         c["snapshot_ms"] = round((time.perf_counter() - t0) * 1e3, 2)
 
     def on_shutdown(self) -> None:
+        self.mapper.close()
         self.snapshot(wait=True)
         if self.mapper.grid is not None:
             log.info("mapper: %d scans, %d map updates; snapshot in %s", self.mapper.n_scans,
@@ -360,6 +438,7 @@ def setup(node: Node) -> MapperService:
     # state/pose first: at equal stamps the runtime handles subscriptions in this order, so a scan's prior
     # includes the pose of its own stamp
     node.subscribe(K.STATE_POSE, svc.on_pose)
+    node.subscribe(K.STATE_UWB_FIX, svc.on_uwb_fix)
     node.subscribe(K.SENSOR_SCAN, svc.on_scan, queue="latest")
     node.timer(svc.params.map_period, svc.on_map_tick)
     node.timer(svc.params.snapshot_period, svc.on_snapshot_tick)

@@ -133,6 +133,120 @@ class MapperParams:
         },
     )
 
+    # --- a prior you don't have to trust (docs/mapper.md, "Robust prior") ---
+    max_speed: float = field(
+        default=3.0,
+        metadata={"doc": "an odometry step faster than this is a jump, not motion (an indoor vehicle "
+                         "carrying a laser scanner: a fast walk is 2 m/s)", "unit": "m/s", "min": 0.01,
+                  "max": 100.0},
+    )
+    max_yaw_rate: float = field(
+        default=3.14159,
+        metadata={"doc": "a heading step faster than this (half a turn per second) is a jump",
+                  "unit": "rad/s", "min": 0.01, "max": 100.0},
+    )
+    min_fit: float = field(
+        default=0.5,
+        metadata={"doc": "a match is poor when at most this fraction of the end points that land on cells the "
+                         "map knows land on occupied ones (the majority rule); then the window is searched, and "
+                         "a scan that still fits no better is not written into the map", "min": 0.0,
+                  "max": 1.0},
+    )
+    min_fit_points: int = field(
+        default=20,
+        metadata={"doc": "the fit is judged only when at least this many end points land on known cells",
+                  "min": 1, "max": 100000},
+    )
+    search_window_xy: float = field(
+        default=1.0,
+        metadata={"doc": "half-width of the correlative search's translation window", "unit": "m",
+                  "min": 0.0, "max": 20.0},
+    )
+    search_window_yaw: float = field(
+        default=1.5707963267948966,
+        metadata={"doc": "half-width of the correlative search's yaw window (90 deg)", "unit": "rad",
+                  "min": 0.0, "max": 3.1416},
+    )
+
+    trusted_window_xy: float = field(
+        default=0.25,
+        metadata={"doc": "the search window's translation half-width when the prior passed the stall/jump "
+                         "checks: such odometry is off by what wheel slip gives in a scan, a few cm; a wider "
+                         "window only adds wrong basins", "unit": "m", "min": 0.0, "max": 20.0},
+    )
+    trusted_window_yaw: float = field(
+        default=0.2617993877991494,
+        metadata={"doc": "... and its yaw half-width (15 deg)", "unit": "rad", "min": 0.0, "max": 3.1416},
+    )
+
+    # --- pose graph and loop closure (docs/mapper.md, "Loop closure") ---
+    loop_closure: bool = field(
+        default=True,
+        metadata={"doc": "keep a pose graph over the map's keyframes (GTSAM iSAM2), close loops, rebuild the "
+                         "map from the corrected poses"},
+    )
+    edge_sigma_xy: float = field(
+        default=0.025,
+        metadata={"doc": "std of a keyframe-to-keyframe (and loop) constraint's translation: half a cell of the "
+                         "finest level, what a scan-to-map match is good to", "unit": "m", "min": 1e-4,
+                  "max": 10.0},
+    )
+    edge_sigma_yaw: float = field(
+        default=0.005,
+        metadata={"doc": "std of a constraint's yaw: the turn that moves an end point 5 m out by half a cell",
+                  "unit": "rad", "min": 1e-5, "max": 3.0},
+    )
+    loop_min_separation: float = field(
+        default=10.0,
+        metadata={"doc": "a loop is searched only between keyframes at least this far apart along the path "
+                         "(closer ones are in the front end's map already)", "unit": "m", "min": 0.0,
+                  "max": 1e4},
+    )
+    loop_search_radius: float = field(
+        default=1.0,
+        metadata={"doc": "old keyframes within this distance of the current estimate are loop candidates (the "
+                         "loop window's half-width: a farther one's place is outside what the search covers)",
+                  "unit": "m", "min": 0.0, "max": 100.0},
+    )
+    loop_submap_path: float = field(
+        default=4.0,
+        metadata={"doc": "the candidate's submap: the keyframes within this path length of it",
+                  "unit": "m", "min": 0.0, "max": 1000.0},
+    )
+    loop_window_xy: float = field(
+        default=1.0,
+        metadata={"doc": "half-width of the loop search's translation window (the drift it can close)",
+                  "unit": "m", "min": 0.0, "max": 20.0},
+    )
+    loop_window_yaw: float = field(
+        default=0.5235987755982988,
+        metadata={"doc": "half-width of the loop search's yaw window (30 deg)", "unit": "rad", "min": 0.0,
+                  "max": 3.1416},
+    )
+    loop_min_fit: float = field(
+        default=0.75,
+        metadata={"doc": "a loop is accepted when this fraction of the end points on known cells of the "
+                         "submap land on occupied ones: stricter than the front end's majority, since a false "
+                         "loop bends the whole map", "min": 0.0, "max": 1.0},
+    )
+    loop_min_overlap: float = field(
+        default=0.5,
+        metadata={"doc": "... and at least this fraction of the scan's end points land on known cells of the "
+                         "submap (less overlap verifies nothing)", "min": 0.0, "max": 1.0},
+    )
+    loop_min_conditioning: float = field(
+        default=0.03,
+        metadata={"doc": "... and its Hessian pins both horizontal directions: smallest over largest eigenvalue "
+                         "of its x-y block at least this (a bare corridor's is ~0.01: the match slides along "
+                         "it; a room's 0.3-1)",
+                  "min": 0.0, "max": 1.0},
+    )
+    loop_every: int = field(
+        default=2,
+        metadata={"doc": "a loop search at every this many keyframes (each costs a submap and a wide search)",
+                  "min": 1, "max": 1000},
+    )
+
     # --- scan filter ---
     range_min: float = field(
         default=0.1, metadata={"doc": "shorter readings are dropped", "unit": "m", "min": 0.0, "max": 10.0}
@@ -207,6 +321,12 @@ class MapperParams:
         default=0.1,
         metadata={"doc": "a state/pose older than this at a scan's stamp is used but counted (stale_prior)",
                   "unit": "s", "min": 0.0, "max": 100.0},
+    )
+    correction_delay: float = field(
+        default=5.0,
+        metadata={"doc": "in lockstep, a pose-graph correction is applied this much sim time after its keyframe "
+                         "(waiting for the worker if it is late), so a run repeats; free-running: as soon as "
+                         "it is ready", "unit": "s", "min": 0.0, "max": 60.0},
     )
     map_start_sigma: float = field(
         default=0.05,

@@ -70,13 +70,15 @@ def read_meta(path: str) -> dict:
 
 
 def load_state(path: str, expected_beams: int | None = None) -> Mapper:
-    """A Mapper restored from a snapshot written by save_state."""
+    """A Mapper restored from a snapshot written by save_state (front end only: no pose graph)."""
     with np.load(path, allow_pickle=False) as z:
         if int(z["version"]) != SNAPSHOT_VERSION:
             raise ValueError(f"{path}: snapshot version {int(z['version'])}, expected {SNAPSHOT_VERSION}")
         known = {f.name for f in dataclasses.fields(MapperParams)}
         params = MapperParams(**{k: v for k, v in json.loads(str(z["params"])).items() if k in known})
-        m = Mapper(params, expected_beams)
+        # the pose graph's keyframes are not in a snapshot: a restored map goes on with the front end alone (a
+        # correction would rebuild the map from the keyframes since the restart and lose the restored part)
+        m = Mapper(dataclasses.replace(params, loop_closure=False), expected_beams)
         m.n_scans, m.n_updates, m.n_ambiguous = (int(v) for v in z["counters"])
         m.last_stamp = float(z["last_stamp"])
         if bool(z["has_grid"]):
