@@ -1,8 +1,9 @@
-"""Mapper benchmark: per-scan time on 1081-beam synthetic scans (the live Hokuyo case) and on the Intel log,
-scans
-per second offline, the relative pose error on Intel, and the numba JIT cost.
+"""Mapper benchmark: per-scan time on 1081-beam synthetic scans (the live Hokuyo case), the numba JIT cost, and
+on the Intel log, in one go on the same machine: our mapper with and without loop closure and karto's scan
+matcher (PyPI karto-scanmatcher, the test extra) on the clean log and on its corrupted variants
+(services/mapper/corrupt.py): relative pose error, ms per scan, CPU seconds.
 
-    python benchmarks/mapper.py [--intel DIR] [--repeats N]
+    python benchmarks/mapper.py [--intel DIR] [--repeats N] [--scans N] [--seeds 0 1] [--no-karto] [--intel-only]
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -96,7 +98,7 @@ def synthetic(n_scans=1200, seed=0):
 def jit_cost():
     """Seconds to the first scans in a fresh process: cold (empty numba cache), warm (cache on disk)."""
     code = (
-        "import time,numpy as np;t=time.perf_counter();from services.mapper.mapper import Mapper;"
+        "import time,numpy as np;t=time.perf_counter();from quadscout.services.mapper.mapper import Mapper;"
         "a=np.linspace(-2,2,100);m=Mapper();m.process_scan(np.full(100,3.0),a,[0,0,0]);"
         "m.process_scan(np.full(100,3.0),a,[0,0,0]);print(time.perf_counter()-t)"
     )
@@ -117,12 +119,119 @@ def jit_cost():
     return out
 
 
+def karto_run(records, max_buffer: int = 70, buffer_distance: float = 20.0, min_travel: float = 0.2,
+               min_heading: float = 0.1745) -> tuple[list[tuple[float, np.ndarray]], list[float]]:
+    """OpenKarto's scan matcher (PyPI karto-scanmatcher) as karto's sequential front end: each scan matched
+    against the running buffer (the last `max_buffer` scans that moved `min_travel` m or `min_heading` rad,
+    within `buffer_distance` m of path), prior = the last match composed with the odometry step (OpenKarto's
+    defaults; ScanMatcherConfig's defaults: 1 cm grid, 0.3 m / 20 deg search). Returns poses and per-scan
+    seconds."""
+    import karto_scanmatcher as K
+
+    from quadscout.common.geometry import compose_se2
+
+    r0 = records[0]
+    cfg = K.LaserScanConfig(float(r0.angles[0]), float(r0.angles[-1]), float(r0.angles[1] - r0.angles[0]), 0.0,
+                            80.0, 40.0, "laser")
+    w = K.Wrapper(K.ScanMatcherConfig())
+    buf: list = []
+    path: list[float] = []
+    out, times = [], []
+    pose = prev_odom = last_kept = None
+    travelled = 0.0
+    for i, r in enumerate(records):
+        rng = [float(x) if np.isfinite(x) else 81.0 for x in r.ranges]
+        prior = r.odom.copy() if prev_odom is None else compose_se2(pose, relative_se2(prev_odom, r.odom))
+        p2 = K.Pose2(*map(float, prior))
+        t0 = time.perf_counter()
+        sc = K.LocalizedRangeScan(cfg, rng, p2, p2, i, float(r.timestamp))
+        if buf:
+            bp = w.match_scan(sc, buf, True, True).best_pose
+            pose = np.array([bp.x, bp.y, bp.yaw])
+        else:
+            pose = prior
+        sc.corrected_pose = K.Pose2(*map(float, pose))
+        if last_kept is None or (np.hypot(*(pose[:2] - last_kept[:2])) >= min_travel
+                                 or abs(wrap_angle(float(pose[2] - last_kept[2]))) >= min_heading):
+            if last_kept is not None:
+                travelled += float(np.hypot(*(pose[:2] - last_kept[:2])))
+            buf.append(sc)
+            path.append(travelled)
+            last_kept = pose.copy()
+            while len(buf) > max_buffer or (path and travelled - path[0] > buffer_distance):
+                buf.pop(0)
+                path.pop(0)
+        times.append(time.perf_counter() - t0)
+        prev_odom = r.odom
+        out.append((r.timestamp, pose.copy()))
+    return out, times
+
+
+def intel_table(args) -> None:
+    from quadscout.services.mapper.carmen import read_carmen
+    from quadscout.services.mapper.corrupt import corrupt
+    from quadscout.slam_eval import load_relations, relative_pose_error
+    from quadscout.slam_log import run_log
+
+    d = Path(args.intel)
+    records = list(read_carmen(str(d / "intel-lab-first5505.clf")))[: args.scans]
+    rel = load_relations(str(d / "intel.relations"))
+
+    def rpe(poses):
+        r = relative_pose_error(np.array([p[0] for p in poses]), np.array([p[1] for p in poses]), rel)
+        return r
+
+    print(f"\nIntel Research Lab, first {len(records)} scans (180 beams), default parameters; RPE over the "
+          "benchmark's relations (m / deg), per-scan wall ms (median, mean), CPU s of the whole run")
+    print(f"{'input':<22} {'mapper':<18} {'RPE m':>8} {'RPE deg':>8} {'median':>7} {'mean':>7} {'CPU s':>6} "
+          f"{'loops':>6} {'searched':>8} {'rejected':>8}")
+    ref = run_log(records, loop_closure=False).mapper.trajectory()
+    inputs = [("clean", records)]
+    for name in ("stalls", "heading_jumps", "drop"):
+        for seed in args.seeds:
+            inputs.append((f"{name} s{seed}", corrupt(records, name, seed)))
+    inputs += [("noise x10", corrupt(records, "noise", 0, ref)), ("no odometry", corrupt(records, "no_odometry", 0))]
+    for label, recs in inputs:
+        for lc in (True, False):
+            c0 = time.process_time()
+            run = run_log(recs, loop_closure=lc)
+            cpu = time.process_time() - c0
+            r = rpe(run.poses)
+            t = np.array(run.times) * 1e3
+            m = run.mapper
+            loops = m.backend.n_loops if m.backend is not None else 0
+            print(f"{label:<22} {'ours, loop closure' if lc else 'ours, front end':<18} {r.trans_mean:8.4f} "
+                  f"{r.rot_mean_deg:8.3f} {np.median(t):7.2f} {t.mean():7.2f} {cpu:6.1f} {loops:6d} "
+                  f"{m.n_searched:8d} {m.n_rejected:8d}", flush=True)
+        if args.karto and (label in ("clean", "noise x10", "no odometry") or label.endswith(f"s{args.seeds[0]}")):
+            c0 = time.process_time()
+            poses, times = karto_run(recs)
+            cpu = time.process_time() - c0
+            r = rpe(poses)
+            t = np.array(times) * 1e3
+            print(f"{label:<22} {'karto matcher':<18} {r.trans_mean:8.4f} {r.rot_mean_deg:8.3f} "
+                  f"{np.median(t):7.2f} {t.mean():7.2f} {cpu:6.1f} {'':>6} {'':>8} {'':>8}", flush=True)
+    print(f"(RPE over the relations with both ends among the scans: {rpe([(r.timestamp, r.odom) for r in records]).n}"
+          " for the whole input; odometry alone: "
+          f"{rpe([(r.timestamp, r.odom) for r in records]).trans_mean:.3f} m)")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--intel", default=str(intel_lab()), help="folder of the Intel lab log and relations")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--scans", type=int, default=None, help="only the first N scans of Intel")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--no-karto", dest="karto", action="store_false", help="leave out karto's matcher")
+    ap.add_argument("--intel-only", action="store_true", help="only the Intel table")
     args = ap.parse_args()
+    if not args.intel_only:
+        synthetic_section(args)
+    intel_table(args)
+    return 0
 
+
+def synthetic_section(args) -> None:
     jc = jit_cost()
     print(
         f"numba first call (import + first two scans): cold cache {jc['cold']:.1f} s, "
@@ -143,34 +252,6 @@ def main() -> int:
             f"{np.median(t[~was_update]):10.2f} {np.median(t[was_update]):12.2f} "
             f"{err[:, 0].mean():10.4f} {err[:, 1].mean():12.3f}"
         )
-
-    clf = os.path.join(args.intel, "intel-lab-first5505.clf")
-    if os.path.exists(clf):
-        from quadscout.slam_eval import load_relations, relative_pose_error
-        from quadscout.slam_log import run_log
-
-        print("\nIntel Research Lab, first 5505 scans (180 beams), default parameters, per scan, ms")
-        print(
-            f"{'run':>4} {'median':>7} {'p95':>7} {'mean':>7} {'scans/s':>8} "
-            f"{'wall s':>7} {'RPE m':>8} {'RPE deg':>8}"
-        )
-        rel = load_relations(os.path.join(args.intel, "intel.relations"))
-        for rep in range(args.repeats):
-            t0 = time.perf_counter()
-            mapper, poses, times = run_log(clf)
-            wall = time.perf_counter() - t0
-            t = np.array(times) * 1e3
-            r = relative_pose_error(np.array([p[0] for p in poses]), np.array([p[1] for p in poses]), rel)
-            print(
-                f"{rep:>4} {np.median(t):7.2f} {np.percentile(t, 95):7.2f} {t.mean():7.2f} "
-                f"{len(t) / t.sum() * 1e3:8.0f} "
-                f"{wall:7.1f} {r.trans_mean:8.4f} {r.rot_mean_deg:8.3f}"
-            )
-        print(
-            f"RPE over {r.n} relations: {r.trans_mean:.4f} +- {r.trans_std:.4f} m, "
-            f"{r.rot_mean_deg:.3f} +- {r.rot_std_deg:.3f} deg"
-        )
-    return 0
 
 
 if __name__ == "__main__":

@@ -69,8 +69,9 @@ def estimate_error(t: float) -> tuple[float, float, float]:
 def stack(tmp_path: Path):
     cfg_path, ep = stack_config(tmp_path, (
         "[stack]\nservices = ['sensors', 'mapper']\nmap = 'map1'\nseed = 5\nlockstep = true\n"
-        "producers = { 'state/pose' = 'sensors' }\n"
-        f"[mapper]\nsnapshot_dir = '{tmp_path / 'snap'}'\nsnapshot_period = 2.0\nmap_start_wait = 0.0\n"))
+        "producers = { 'state/pose' = 'sensors', 'state/uwb_fix' = 'sensors' }\n"
+        f"[mapper]\nsnapshot_dir = '{tmp_path / 'snap'}'\nsnapshot_period = 2.0\nmap_start_wait = 0.0\n"
+        "correction_delay = 1.0\n"))
     cfg = load_config(cfg_path)
     procs: list[subprocess.Popen] = []
 
@@ -197,6 +198,7 @@ class Feeder:
             if self.k % SCAN_EVERY == 0:
                 node.publish(K.SENSOR_SCAN, self.scan(t))
                 self.scan_stamps.append(t)
+            self.extra(t)
             node.report_progress(t)
             if bad_at is not None and abs(t - bad_at) < 1e-9:
                 for m in self.bad_scans(t):
@@ -205,8 +207,36 @@ class Feeder:
             self.k += 1
         node.report_progress(round(self.k * DT, 9))
 
+    def extra(self, t: float) -> None:
+        """More messages of step t (a subclass's)."""
+
     def close(self) -> None:
         self.node.close()
+
+
+START_ERROR = (0.22, -0.15)  # the estimator's position error at the first scan (m): the map's offset without UWB
+
+
+class UwbFeeder(Feeder):
+    """An estimator 0.26 m off at the start that converges over a few seconds (as the real one does), and UWB
+    fixes at 10 Hz (truth + 0.1 m noise, a fifth of them 0.4 m off with a larger range residual: a blocked
+    anchor)."""
+
+    def pose(self, t: float) -> M.PoseEstimate:
+        msg = super().pose(t)
+        decay = math.exp(-t / 2.0)
+        msg.position = msg.position + np.array([START_ERROR[0] * decay, START_ERROR[1] * decay, 0.0])
+        return msg
+
+    def extra(self, t: float) -> None:
+        if self.k % 20:
+            return
+        x, y, z, *_ = truth(t)
+        blocked = self.rng.random() < 0.2
+        e = self.rng.normal(0.0, 0.1, 2) + (np.array([0.4, 0.0]) if blocked else 0.0)
+        # a blocked anchor's long range leaves a larger range residual in the fix
+        self.node.publish(K.STATE_UWB_FIX, M.UwbFix(M.Header(t, 0, "world"), np.array([x + e[0], y + e[1], z]),
+                                                    np.diag([0.01, 0.01, 0.01]), 6, 0.3 if blocked else 0.05))
 
 
 def pose_errors(poses: list[M.SlamPose]) -> tuple[np.ndarray, np.ndarray]:
@@ -329,6 +359,42 @@ def test_service_tracks_the_path_and_serves_the_map(stack) -> None:
     assert c["matched"] == len(feeder.scan_stamps) and c["dropped_bad"] == 0 and c.get("handler_errors", 0) == 0
     assert c["map_updates"] >= 2 and c["resumed"] == 0
     assert 0 < c["scan_ms_median"] < 50.0
+
+
+def test_the_map_is_in_the_uwb_frame_not_the_first_scans(stack) -> None:
+    """The map starts where the estimator was at the first scan, 0.27 m off; the UWB fixes move it (one
+    correction, counted in slam/pose.correction) into the anchors' frame while the flight goes on."""
+    cfg, start_mapper, tmp = stack
+    listener = Listener(cfg)
+    feeder = UwbFeeder(cfg)
+    proc = start_mapper()
+    try:
+        assert feeder.node.wait_alive(["mapper"], 60.0) == [], "mapper did not come up"
+        feeder.run_until(18.0)
+        listener.wait_poses(feeder.scan_stamps[-1])
+        hb = listener.beat_after(feeder.scan_stamps[-1])
+        grid = get_latched_grid(cfg)
+    finally:
+        feeder.close()
+    assert proc.poll() is None, "mapper died"
+    with listener.lock:
+        poses = list(listener.poses)
+    listener.close()
+    c = hb.counters
+    exy, _ = pose_errors(poses)
+    late = np.array([p.header.stamp for p in poses]) > 14.0
+    ts = np.array([p.header.stamp for p in poses])
+    print("error by second:", [round(float(exy[(ts >= t) & (ts < t + 1)].mean()), 3) for t in range(0, 18, 2)],
+          [p.correction for p in poses[::40]])
+    print(f"slam/pose error first {exy[0]:.3f} m, after 14 s RMSE {rmse(exy[late]):.4f} m; offset "
+          f"({c['map_offset_x']}, {c['map_offset_y']}), corrections {c['corrections']}, uwb fixes "
+          f"{c['uwb_fixes']}")
+    assert exy[0] > 0.2  # the map did start off
+    assert rmse(exy[late]) <= 0.05
+    assert math.hypot(c["map_offset_x"] + START_ERROR[0], c["map_offset_y"] + START_ERROR[1]) <= 0.05
+    assert c["corrections"] >= 1 and c["uwb_fixes"] >= 100 and c["graph_errors"] == 0
+    assert poses[-1].correction == c["corrections"] and poses[0].correction == 0
+    assert occupied_near_walls(grid) >= 0.95
 
 
 def test_bad_scans_are_counted_and_survived(stack) -> None:
