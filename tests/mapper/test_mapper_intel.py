@@ -63,8 +63,11 @@ def check_variant(name: str, seed: int, n: int | None, loop_closure: bool) -> No
 
 
 @pytest.mark.timeout(240)
-@pytest.mark.parametrize("loop_closure", [True, False], ids=["loop-closure", "no-loop-closure"])
+@pytest.mark.parametrize("loop_closure", [pytest.param(True, marks=pytest.mark.matrix), False],
+                         ids=["loop-closure", "no-loop-closure"])
 def test_intel_first_2500_scans(loop_closure):
+    """(with loop closure: 1-3 min of map rebuilds on a loaded machine, so in the matrix; the prefix tests
+    below run loop closure in the default suite)"""
     t0 = time.process_time()
     run, r = clean(2500, loop_closure)
     assert len(run.poses) == 2500 and time.process_time() - t0 < 120
