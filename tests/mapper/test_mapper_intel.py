@@ -20,7 +20,7 @@ from quadscout.services.mapper.corrupt import VARIANTS, corrupt
 from quadscout.slam_eval import RPEResult, load_relations, relative_pose_error
 from quadscout.slam_log import run_log
 
-PREFIX = 1200  # scans of the default suite's runs (a few minutes for both modes on a loaded 2-core machine)
+PREFIX = 1000  # scans of the default suite's runs (both modes, every variant: ~2-3 min on the 2-core machine)
 
 
 @cache
