@@ -1,274 +1,333 @@
-"""`quadscout experiment`: the thesis's matrix — maps × algorithms × start poses × seeds — and its tables.
+"""`quadscout experiment`: fly a sweep of missions and tabulate them.
 
-    quadscout experiment [--out DIR] [--jobs N] [--seeds 0 1] [--maps ...] [--algorithms ...] [--quick] [--resume]
+    quadscout experiment [--sweep FILE] [--out DIR] [--backend local|ray] [--jobs N] [--address ADDR]
+                         [--resume] [--maps M ...] [--algorithms A ...] [--starts N ...] [--seeds S ...]
+                         [--set section.key=value] [--timeout S] [--retries N] [--list]
 
-Each run is a `quadscout explore` of its own (its own router port and vehicle name, so runs in parallel
-never see each other). Writes DIR/results.csv (one row per run), DIR/results.md (Tables 5.1–5.4 with our
-numbers beside the thesis's, repeatability per algorithm) and DIR/repeatability-<map>-<algorithm>.png
-(Figs. 5.5–5.24 as small multiples). The tables are rewritten after every run, so an interrupted experiment
-keeps what it has; `--resume` then flies only the runs that have not completed.
+The sweep file (default sweeps/thesis.toml, the thesis's matrix; docs/experiments.md) names the maps,
+algorithms, start poses, seeds and a grid of config overrides; every combination is one mission, flown as a
+`quadscout explore` of its own (quadscout/backends.py) on the local process pool or on Ray. DIR gets one run
+folder per mission (runs/NAME: report.json, figures, map, logs, mission.json), results.csv, results.md
+and the repeatability figures; the tables are rewritten after every mission, so an interrupted sweep keeps
+what it has, and `--resume` flies only the missions that have no result yet.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
+import contextlib
 import json
-import math
 import os
-import socket
-import subprocess
+import shlex
+import shutil
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass
+import uuid
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from quadscout.common.world import load_world
+from quadscout import results as R
+from quadscout.backends import LocalBackend, MissionSpec, Outcome, RayBackend, commit, machine
+from quadscout.common.config import REPO_ROOT
+from quadscout.sweep import Mission, Sweep, SweepError, load_sweep
 
-# The thesis's Tables 5.1–5.4 (its "exploration algorithm" is our `opening`).
-THESIS = {
-    "map1": {"opening": {"d": 37.62, "P_d": 0.133743, "t": 253, "H": 0.23142},
-             "target": {"d": 36.32, "P_d": 0.12912, "t": 247, "H": 0.22915},
-             "wall": {"d": 45, "P_d": 0.16, "t": 312, "H": 0.21645}},
-    "map1_obstacles": {"opening": {"d": 32.91, "P_d": 0.117026, "t": 220, "H": 0.20136},
-                       "target": {"d": 31.22, "P_d": 0.110993, "t": 214, "H": 0.20544},
-                       "wall": {"d": 40, "P_d": 0.142222, "t": 277, "H": 0.19384}},
-    "map2": {"target": {"d": 157.66, "P_d": 0.186859, "t": 1239, "H": 0.18724},
-             "wall": {"d": 181.5, "P_d": 0.215111, "t": 1393, "H": 0.23961}},
-    "map2_obstacles": {"target": {"d": 103.3, "P_d": 0.122436, "t": 812, "H": 0.15011},
-                       "wall": {"d": 181.5, "P_d": 0.215111, "t": 1393, "H": 0.23923}},
-}
-TABLE = {"map1": "5.1", "map1_obstacles": "5.2", "map2": "5.3", "map2_obstacles": "5.4"}
-ALGORITHMS = {"map1": ["opening", "target", "wall", "frontier"],
-              "map1_obstacles": ["opening", "target", "wall", "frontier"],
-              "map2": ["target", "wall", "opening", "frontier"],
-              "map2_obstacles": ["target", "wall", "opening", "frontier"]}
-METRICS = ("d", "P_d", "t", "H")
-EXTRA = ("coverage", "collisions", "wall_s")
+MISSION_JSON = "mission.json"
 
 
-@dataclass(frozen=True)
-class Run:
-    map: str
-    algorithm: str
-    start: int
-    seed: int
-
-    @property
-    def name(self) -> str:
-        return f"{self.map}-{self.algorithm}-s{self.start}-seed{self.seed}"
+def specs_of(sweep: Sweep) -> list[MissionSpec]:
+    config_text = sweep.config_text()
+    nice = os.getpriority(os.PRIO_PROCESS, 0)
+    return [MissionSpec(m, tuple(sweep.overrides), config_text, sweep.timeout, nice) for m in sweep.missions()]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _now() -> str:
+    return datetime.now(UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
 
 
-def plan(maps: list[str], algorithms: list[str] | None, seeds: list[int], quick: bool) -> list[Run]:
-    if quick:
-        return [Run("map1", "target", 0, seeds[0])]
-    runs = []
-    for m in maps:
-        starts = range(len(load_world(m).starts))
-        for a in algorithms or ALGORITHMS.get(m, ["target"]):
-            runs += [Run(m, a, s, seed) for s in starts for seed in seeds]
-    return runs
+def shown_path(path: str | Path) -> str:
+    """A path as the results show it: relative to the repository when inside it."""
+    p = Path(path).resolve()
+    with contextlib.suppress(ValueError):
+        return str(p.relative_to(REPO_ROOT))
+    return str(path)
 
 
-def _read_report(path: Path) -> dict[str, Any]:
+# --- run folders ---------------------------------------------------------------------------------------
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def write_run(out: Path, outcome: Outcome, session: str) -> Path:
+    """The mission's run folder, from the files its worker sent back; mission.json goes last. An older folder
+    of the same mission is replaced whole (a reader sees the old one or the new one)."""
+    runs = out / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    name = outcome.spec.mission.name
+    tmp = runs / f".{name}.{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    for rel, data in outcome.files.items():
+        p = tmp / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(data)
+    record = {"mission": outcome.spec.identity(), "name": name, "status": outcome.status, "reason": outcome.reason,
+              "attempts": outcome.attempts, "driver_wall_s": round(outcome.wall_s, 3), "session": session}
+    (tmp / MISSION_JSON).write_text(json.dumps(record, indent=1))
+    folder = runs / name
+    if folder.exists():
+        old = runs / f".{name}.old-{uuid.uuid4().hex[:8]}"
+        os.replace(folder, old)
+        os.replace(tmp, folder)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, folder)
+    return folder
+
+
+def flown_before(out: Path, spec: MissionSpec) -> Outcome | None:
+    """The mission's result from an earlier sweep into `out` (for --resume), or None.
+
+    It counts when its mission.json names the same mission (map, algorithm, start, seed, grid values,
+    overrides, config) and the mission ended with a report; a failed or interrupted one flies again."""
+    folder = out / "runs" / spec.mission.name
     try:
-        return json.loads(path.read_text()) if path.exists() else {}
-    except (OSError, json.JSONDecodeError):
-        return {}
-
-
-def flown_before(run: Run, out: Path) -> dict[str, Any] | None:
-    """The result of `run` from an earlier experiment into `out` (for --resume), or None.
-
-    Only a run that completed its mission, with the same map, start and seed, counts: the rest fly again.
-    Runs are reproducible (the same seed flies the same way), so a stored one is the one we would fly.
-    """
-    folder = out / "runs" / run.name
-    report = _read_report(folder / "report.json")
-    info, cfg = report.get("run") or {}, (report.get("config") or {})
-    nav = cfg.get("navigation") or {}
-    if not (report.get("mission_success") and info.get("map") == run.map and info.get("start") == run.start
-            and info.get("seed") == run.seed and nav.get("algorithm", run.algorithm) == run.algorithm):
+        record = json.loads((folder / MISSION_JSON).read_text())
+        report = json.loads((folder / "report.json").read_text())
+    except (OSError, ValueError):
         return None
-    return {"run": run, "folder": folder, "exit": 0, "wall_s": float(info.get("wall_time_s") or 0.0),
-            "report": report, "stderr": [], "resumed": True}
+    if not isinstance(record, dict) or record.get("mission") != spec.identity():
+        return None
+    if record.get("status") not in ("completed", "ended") or not isinstance(report, dict):
+        return None
+    return Outcome(spec, record["status"], str(record.get("reason", "")), {}, list(record.get("attempts") or []),
+                   float(record.get("driver_wall_s") or 0.0), resumed=True)
 
 
-def fly(run: Run, out: Path, args: argparse.Namespace) -> dict[str, Any]:
-    if args.resume:
-        earlier = flown_before(run, out)
-        if earlier is not None:
-            return earlier
-    port = free_port()
-    ep = f'["tcp/127.0.0.1:{port}"]'
-    folder = out / "runs" / run.name
-    cmd = [sys.executable, "-m", "quadscout.cli", "explore", "--map", run.map, "--algorithm", run.algorithm,
-           "--start", str(run.start), "--seed", str(run.seed), "--rtf", "max", "--out", str(folder), "--quiet",
-           "--timeout", str(args.timeout), "--set", f"zenoh.router_listen={ep}", "--set", f"zenoh.connect={ep}",
-           "--set", f'stack.vehicle="x{port}"']
-    if args.config:
-        cmd += ["--config", args.config]
-    for o in args.overrides:
-        cmd += ["--set", o]
-    t0 = time.monotonic()
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout + 120)
-    wall = time.monotonic() - t0
-    report = _read_report(folder / "report.json")
-    return {"run": run, "folder": folder, "exit": proc.returncode, "wall_s": wall, "report": report,
-            "stderr": proc.stderr.strip().splitlines()[-1:] if proc.stderr else []}
+def _report_of(out: Path, outcome: Outcome) -> dict[str, Any]:
+    data = outcome.files.get("report.json")
+    try:
+        if data is None:
+            path = out / "runs" / outcome.spec.mission.name / "report.json"
+            data = path.read_bytes() if outcome.status != "failed" and path.exists() else None
+        report = json.loads(data) if data else {}
+    except (OSError, ValueError):
+        report = {}
+    return report if isinstance(report, dict) else {}
 
 
-def row_of(result: dict[str, Any]) -> dict[str, Any]:
-    r, rep = result["run"], result["report"]
-    cov = rep.get("coverage", {})
-    return {"map": r.map, "algorithm": r.algorithm, "start": r.start, "seed": r.seed,
-            "completed": result["exit"] == 0, "end_reason": rep.get("end_reason", ""),
-            "d": rep.get("d"), "P_d": rep.get("P_d"), "t": rep.get("t"), "H": rep.get("H"),
-            "coverage": cov.get("final") if isinstance(cov, dict) else None,
-            "collisions": (rep.get("collisions") or {}).get("count"),
-            "min_clearance_m": rep.get("min_clearance_m"), "wall_s": round(result["wall_s"], 1),
-            "folder": str(result["folder"])}
+# --- progress ------------------------------------------------------------------------------------------
 
 
-def _stats(values: list[float]) -> tuple[float, float, float]:
-    v = [x for x in values if isinstance(x, int | float) and math.isfinite(x)]
-    if not v:
-        return math.nan, math.nan, math.nan
-    mean = sum(v) / len(v)
-    std = math.sqrt(sum((x - mean) ** 2 for x in v) / (len(v) - 1)) if len(v) > 1 else 0.0
-    return mean, std, (std / mean if mean else math.nan)
+def _hms(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
-def _fmt(x: float, nd: int = 3) -> str:
-    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}g}"
+class ProgressLine:
+    """missions done / running / failed, elapsed and the estimated time left; one line, redrawn on a tty,
+    else printed on every change and at least once a minute."""
+
+    def __init__(self, total: int, resumed: int, stream: Any = None) -> None:
+        self.total, self.resumed = total, resumed
+        self.stream = stream or sys.stdout
+        self.tty = self.stream.isatty()
+        self.t0 = time.monotonic()
+        self.last_text, self.last_print = "", 0.0
+
+    def text(self, done: int, failed: int, running: int, queued: int) -> str:
+        elapsed = time.monotonic() - self.t0
+        flown = done + failed - self.resumed
+        left = self.total - done - failed
+        eta = "—" if flown <= 0 or left == 0 else "~" + _hms(elapsed / flown * left)
+        return (f"[{done + failed}/{self.total}] {done} done, {running} running, {failed} failed, {queued} queued"
+                f"  elapsed {_hms(elapsed)}, left {eta if left else '0m00s'}")
+
+    def show(self, done: int, failed: int, running: int, queued: int, force: bool = False) -> None:
+        text = self.text(done, failed, running, queued)
+        now = time.monotonic()
+        if self.tty:
+            self.stream.write("\r\033[K" + text)
+            self.stream.flush()
+        elif force or now - self.last_print > 60 or text.split("  ")[0] != self.last_text.split("  ")[0]:
+            print(text, file=self.stream, flush=True)
+            self.last_print = now
+        self.last_text = text
+
+    def say(self, line: str) -> None:
+        if self.tty:
+            self.stream.write("\r\033[K")
+        print(line, file=self.stream, flush=True)
+        if self.tty and self.last_text:
+            self.stream.write(self.last_text)
+            self.stream.flush()
 
 
-def results_markdown(rows: list[dict[str, Any]]) -> str:
-    lines = ["# Experiment results", "",
-             "Ours: mean ± standard deviation over the start poses (and seeds) of the runs that completed; "
-             "the thesis's value in brackets. d in m, P_d = d / A in 1/m, t in sim s, H the thesis's "
-             "entropy (docs/metrics.md). Coverage: of the reachable free space.", ""]
-    for m in list(THESIS) + sorted({r["map"] for r in rows} - set(THESIS)):
-        mine = [r for r in rows if r["map"] == m]
-        if not mine:
-            continue
-        algs = [a for a in ALGORITHMS.get(m, []) if any(r["algorithm"] == a for r in mine)]
-        lines += [f"## Table {TABLE.get(m, '')}: {m}", "",
-                  "| | " + " | ".join(algs) + " |", "|---|" + "---|" * len(algs)]
-        for metric in (*METRICS, "coverage", "collisions"):
-            cells = []
-            for a in algs:
-                runs = [r for r in mine if r["algorithm"] == a and r["completed"]]
-                mean, std, _ = _stats([r[metric] for r in runs])
-                thesis = THESIS.get(m, {}).get(a, {}).get(metric)
-                cell = f"{_fmt(mean)} ± {_fmt(std, 2)}" if runs else "—"
-                cells.append(cell + (f" [{thesis}]" if thesis is not None else ""))
-            lines.append(f"| {metric} | " + " | ".join(cells) + " |")
-        done = {a: f"{sum(r['completed'] for r in mine if r['algorithm'] == a)}/"
-                   f"{sum(1 for r in mine if r['algorithm'] == a)}" for a in algs}
-        lines.append("| completed | " + " | ".join(done[a] for a in algs) + " |")
-        lines += ["", "Repeatability over the start poses (coefficient of variation):", ""]
-        for a in algs:
-            runs = [r for r in mine if r["algorithm"] == a and r["completed"]]
-            cvs = ", ".join(f"{k} {_fmt(_stats([r[k] for r in runs])[2], 2)}" for k in METRICS)
-            lines.append(f"- {a}: {cvs}")
-        lines.append("")
-        failed = [r for r in mine if not r["completed"]]
-        if failed:
-            lines += ["Runs that did not complete:", ""]
-            lines += [f"- {r['algorithm']} start {r['start']} seed {r['seed']}: {r['end_reason'] or 'no report'}"
-                      for r in failed]
-            lines.append("")
-    return "\n".join(lines)
+# --- the driver ----------------------------------------------------------------------------------------
 
 
-def repeatability_figures(rows: list[dict[str, Any]], out: Path) -> list[Path]:
-    from quadscout.common.mapio import load_map_server
-    from quadscout.services.metrics.figures import repeatability_png
+class Results:
+    """The rows so far, and results.md/results.csv rewritten from them."""
 
-    made = []
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for r in rows:
-        groups.setdefault((r["map"], r["algorithm"]), []).append(r)
-    for (m, a), runs in sorted(groups.items()):
-        panels = []
-        for r in sorted(runs, key=lambda r: (r["start"], r["seed"])):
-            folder = Path(r["folder"])
-            if not (folder / "map.yaml").exists():
-                continue
-            spec, occ = load_map_server(str(folder / "map.yaml"))
-            traj = None
-            if (folder / "trajectory.csv").exists():
-                import numpy as np
+    def __init__(self, out: Path, sweep: Sweep, prov: R.Provenance, total: int) -> None:
+        self.out, self.sweep, self.prov, self.total = out, sweep, prov, total
+        self.rows: dict[str, dict[str, Any]] = {}
 
-                data = np.loadtxt(folder / "trajectory.csv", delimiter=",", skiprows=1, ndmin=2)
-                traj = data[:, 1:3] if len(data) else None
-            panels.append({"title": f"start {r['start']}, seed {r['seed']}", "occupancy": occ, "spec": spec,
-                           "trajectory": traj, "metrics": {k: r[k] for k in METRICS if r[k] is not None}})
-        if panels:
-            made.append(repeatability_png(out / f"repeatability-{m}-{a}.png", panels, title=f"{a} on {m}"))
-    return made
+    def add(self, outcome: Outcome) -> dict[str, Any]:
+        m = outcome.spec.mission
+        row = R.row_of(m, outcome.status, outcome.reason, outcome.attempts, _report_of(self.out, outcome),
+                       f"runs/{m.name}", self.sweep)
+        self.rows[m.name] = row
+        return row
+
+    def write(self) -> None:
+        rows = list(self.rows.values())
+        self.prov.written = _now()
+        _atomic_write(self.out / "results.csv", R.results_csv(rows, self.sweep, self.prov, self.total).encode())
+        _atomic_write(self.out / "results.md",
+                      R.results_markdown(rows, self.sweep, self.prov, self.total).encode())
 
 
-def write_results(results: list[dict[str, Any]], out: Path) -> list[dict[str, Any]]:
-    """results.csv and results.md of the runs so far; returns their rows, sorted."""
-    rows = sorted((row_of(r) for r in results), key=lambda r: (r["map"], r["algorithm"], r["start"], r["seed"]))
-    if not rows:
-        return rows
-    with open(out / "results.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    (out / "results.md").write_text(results_markdown(rows))
-    return rows
+def _line(outcome: Outcome, row: dict[str, Any], sweep: Sweep) -> str:
+    word = {"completed": "completed", "ended": "ended without success", "failed": "FAILED"}[outcome.status]
+    shown = ", ".join(f"{m.label} {R.fmt(row[m.label]) if not isinstance(row[m.label], str) else row[m.label]}"
+                      for m in sweep.metrics[:4])
+    extra = " (from an earlier sweep)" if outcome.resumed else (
+        f" after {len(outcome.attempts)} attempts" if len(outcome.attempts) > 1 else "")
+    wall = row.get("wall_s")
+    return (f"{outcome.spec.mission.name}: {word}{extra}: {outcome.reason or '—'}; {shown}"
+            + (f" ({wall:.0f} s)" if isinstance(wall, int | float) and not outcome.resumed else ""))
+
+
+def run_sweep(sweep: Sweep, out: Path, backend: Any, *, resume: bool, command: str,
+              progress_stream: Any = None, figures: bool = True) -> int:
+    """Fly every mission of `sweep` on `backend` into `out`; returns the exit code (0: every mission has a
+    result and the statistics count all of them, 1: some did not or failed, 130: interrupted)."""
+    out.mkdir(parents=True, exist_ok=True)
+    sweep_copy = out / "sweep.toml"
+    sweep_copy.write_text(sweep.text)
+    specs = specs_of(sweep)
+    started = _now()
+    prov = R.Provenance(sweep=shown_path(sweep.source), digest=sweep.digest, description=sweep.description, command=command,
+                        commit=commit(), started=started, written=started, backend=backend.describe())
+    res = Results(out, sweep, prov, len(specs))
+    session = f"{started} {uuid.uuid4().hex[:8]}"
+    todo, earlier = [], []
+    for spec in specs:
+        before = flown_before(out, spec) if resume else None
+        (earlier if before is not None else todo).append(before or spec)
+    counts = {"done": 0, "failed": 0}
+    progress = ProgressLine(len(specs), len(earlier), progress_stream)
+    say = progress.say
+    say(f"{len(specs)} missions ({len(earlier)} from an earlier sweep, {len(todo)} to fly) on "
+        f"{backend.describe()} → {out}")
+    for o in earlier:
+        say(_line(o, res.add(o), sweep))
+        counts["done"] += 1
+    if earlier:
+        res.write()
+    for spec in todo:
+        backend.submit(spec)
+    interrupted = False
+    try:
+        remaining = len(todo)
+        while remaining:
+            for outcome in backend.wait(1.0):
+                remaining -= 1
+                if outcome.status == "interrupted":
+                    continue
+                write_run(out, outcome, session)
+                row = res.add(outcome)
+                counts["failed" if outcome.status == "failed" else "done"] += 1
+                res.write()  # after every mission: an interrupted sweep keeps its tables
+                say(_line(outcome, row, sweep))
+            running, queued = backend.counts()
+            progress.show(counts["done"], counts["failed"], running, queued)
+    except KeyboardInterrupt:
+        interrupted = True
+        say("interrupted: stopping the missions in flight")
+        backend.stop()
+    finally:
+        if not interrupted:
+            backend.close()
+    if progress.tty:
+        print(file=progress.stream)
+    rows = list(res.rows.values())
+    if rows:
+        res.write()
+    if interrupted:
+        left = len(specs) - len(rows)
+        say(f"interrupted with {len(rows)} of {len(specs)} missions done; {left} left: run the same command with "
+            f"--resume to fly only those")
+        return 130
+    figs = R.repeatability_figures(rows, sweep, out) if figures else []
+    say(f"wrote {out / 'results.md'}, {out / 'results.csv'} and {len(figs)} figures")
+    return 0 if all(R.included(r, sweep) for r in rows) and len(rows) == len(specs) else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="quadscout experiment", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog="\n\n".join(__doc__.split("\n\n")[2:]))
+    ap.add_argument("--sweep", default=None, help="sweep file, or a name in sweeps/ (default: thesis)")
+    ap.add_argument("--out", default=None, help="output folder (default runs/<sweep name>)")
+    ap.add_argument("--backend", choices=("local", "ray"), default="local")
+    ap.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2) // 2),
+                    help="local: missions at a time (each one is a whole stack); default: half the CPUs")
+    ap.add_argument("--address", default=None,
+                    help="ray: the cluster (auto, or ray://HOST:PORT); default: a Ray started here")
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the missions in --out that have a result; fly only the others")
+    ap.add_argument("--maps", nargs="+", default=None, help='replace the sweep\'s maps ("*": every world)')
+    ap.add_argument("--algorithms", nargs="+", default=None, help="replace the sweep's algorithms")
+    ap.add_argument("--starts", nargs="+", type=int, default=None, help="replace the sweep's start poses")
+    ap.add_argument("--seeds", nargs="+", type=int, default=None, help="replace the sweep's seeds")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="one more override for every mission (after the sweep's [set])")
+    ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit of one mission, s")
+    ap.add_argument("--retries", type=int, default=None, help="flights again of a mission whose process died")
+    ap.add_argument("--work-dir", default=None,
+                    help="where each mission's working folder is made (on the worker; default: its temp dir)")
+    ap.add_argument("--list", action="store_true", help="print the missions and stop")
+    return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="quadscout experiment", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", default="runs/experiment")
-    ap.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2) // 2),
-                    help="runs in parallel (each run is a whole stack)")
-    ap.add_argument("--maps", nargs="+", default=list(THESIS))
-    ap.add_argument("--algorithms", nargs="+", default=None)
-    ap.add_argument("--seeds", nargs="+", type=int, default=[0])
-    ap.add_argument("--timeout", type=float, default=3600.0, help="wall-clock limit per run, s")
-    ap.add_argument("--quick", action="store_true", help="one short run (map1, target, start 0), for CI")
-    ap.add_argument("--resume", action="store_true",
-                    help="reuse the runs in --out that completed before (same map, algorithm, start, seed)")
-    ap.add_argument("--config", default=None)
-    ap.add_argument("--set", dest="overrides", action="append", default=[])
-    args = ap.parse_args(argv)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    runs = plan(args.maps, args.algorithms, args.seeds, args.quick)
-    print(f"{len(runs)} runs, {args.jobs} at a time → {out}", flush=True)
-    results = []
-    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        futures = {pool.submit(fly, r, out, args): r for r in runs}
-        for k, fut in enumerate(as_completed(futures), 1):
-            res = fut.result()
-            results.append(res)
-            row = row_of(res)
-            cov = row["coverage"]
-            write_results(results, out)  # after every run: an interrupted experiment keeps its tables
-            print(f"[{k}/{len(runs)}] {res['run'].name}: {'ok' if row['completed'] else 'NOT completed'}"
-                  + (" (from an earlier experiment)" if res.get("resumed") else "")
-                  + f"  coverage {_fmt(100 * cov if cov is not None else None)}%  d {_fmt(row['d'])} m"
-                  f"  t {_fmt(row['t'])} s  collisions {row['collisions']}  ({row['wall_s']:.0f} s wall)"
-                  + ("" if row["completed"] else f"  {row['end_reason'] or ' '.join(res['stderr'])}"), flush=True)
-    rows = write_results(results, out)
-    figs = repeatability_figures(rows, out)
-    print(f"wrote {out / 'results.csv'}, {out / 'results.md'} and {len(figs)} figures", flush=True)
-    return 0 if all(r["completed"] for r in rows) else 1
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    try:
+        sweep = load_sweep(args.sweep, maps=args.maps, algorithms=args.algorithms, starts=args.starts,
+                           seeds=args.seeds, overrides=args.overrides, timeout=args.timeout, retries=args.retries)
+    except SweepError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    missions = sweep.missions()
+    if args.list:
+        for m in missions:
+            print(m.name)
+        print(f"{len(missions)} missions", file=sys.stderr)
+        return 0
+    if args.jobs < 1:
+        print("error: --jobs: expected an integer ≥ 1", file=sys.stderr)
+        return 2
+    out = Path(args.out or f"runs/{Path(sweep.source).stem}")
+    command = shlex.join(["quadscout", "experiment", *argv])
+    if args.backend == "ray":
+        try:
+            backend: Any = RayBackend(sweep.retries, sweep.num_cpus, args.address, args.work_dir, sweep.runtime_env)
+        except RuntimeError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    else:
+        backend = LocalBackend(args.jobs, sweep.retries, args.work_dir)
+    return run_sweep(sweep, out, backend, resume=args.resume, command=command)
 
+
+__all__ = ["Mission", "flown_before", "machine", "main", "run_sweep", "specs_of", "write_run"]
 
 if __name__ == "__main__":
-    sys.exit(main())
+    with contextlib.suppress(KeyboardInterrupt):
+        sys.exit(main())
