@@ -52,11 +52,12 @@ class MissionSpec:
     config_text: str | None = None  # the stack config's text; None: the worker's configs/default.toml
     timeout: float = 3600.0  # wall-clock limit of the mission, s
     nice: int | None = None  # the mission's niceness (the driver's): the same priority on every backend
+    config_digest: str = ""  # sha256 of the mission's whole config (every value, defaults filled in)
 
     def identity(self) -> dict[str, Any]:
-        """What makes two missions the same one (what --resume compares)."""
-        return {**self.mission.as_dict(), "overrides": list(self.overrides),
-                "config": None if self.config_text is None else _sha(self.config_text)}
+        """What makes two missions the same one (what --resume compares): the mission, the overrides, and
+        every value of the config it flies with (a changed default or config file is another mission)."""
+        return {**self.mission.as_dict(), "overrides": list(self.overrides), "config": self.config_digest}
 
 
 @dataclass
@@ -85,12 +86,6 @@ class MissionFailedError(RuntimeError):
 
     def __reduce__(self) -> tuple:
         return MissionFailedError, (self.result,)
-
-
-def _sha(text: str) -> str:
-    import hashlib
-
-    return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
 def free_port() -> int:
@@ -165,9 +160,14 @@ _running: dict[int, subprocess.Popen] = {}  # pid → explore, for stop_all()
 _running_lock = threading.Lock()
 
 
+_stopping = threading.Event()
+
+
 def stop_all() -> None:
-    """Kill every mission this process is flying (Ctrl-C): explore at once; its stack dies with it."""
+    """Kill every mission this process is flying (Ctrl-C): explore at once; its stack dies with it. A mission
+    that starts after this is killed as it starts."""
     with _running_lock:
+        _stopping.set()
         procs = list(_running.values())
     for p in procs:
         with contextlib.suppress(ProcessLookupError, PermissionError):
@@ -202,6 +202,8 @@ def run_mission(spec: MissionSpec, work_root: str | None = None) -> dict[str, An
                                 start_new_session=True, preexec_fn=_child_setup(spec.nice))
     with _running_lock:
         _running[proc.pid] = proc
+        if _stopping.is_set():
+            os.killpg(proc.pid, signal.SIGKILL)
     (work / "explore.pid").write_text(str(proc.pid))  # for an operator (and the tests) to find it
     cpu_s = 0.0
     try:

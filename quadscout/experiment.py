@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import json
 import os
 import shlex
@@ -29,16 +30,25 @@ from typing import Any
 
 from quadscout import results as R
 from quadscout.backends import LocalBackend, MissionSpec, Outcome, RayBackend, commit, machine
-from quadscout.common.config import REPO_ROOT
-from quadscout.sweep import Mission, Sweep, SweepError, load_sweep
+from quadscout.common.config import REPO_ROOT, load_config
+from quadscout.sweep import Mission, Sweep, SweepError, load_sweep, toml_value
 
 MISSION_JSON = "mission.json"
 
 
 def specs_of(sweep: Sweep) -> list[MissionSpec]:
+    """The missions as the workers get them: the config's text travels with each (every machine flies the
+    driver's config), and the digest of the whole config each one flies with (for --resume)."""
     config_text = sweep.config_text()
     nice = os.getpriority(os.PRIO_PROCESS, 0)
-    return [MissionSpec(m, tuple(sweep.overrides), config_text, sweep.timeout, nice) for m in sweep.missions()]
+    specs = []
+    for m in sweep.missions():
+        axes = [f"stack.map={toml_value(m.map)}", f"stack.start={m.start}", f"stack.seed={m.seed}",
+                f"navigation.algorithm={toml_value(m.algorithm)}"]
+        cfg = load_config(sweep.config, [*sweep.overrides, *m.overrides(), *axes]).to_dict()
+        digest = hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()[:16]
+        specs.append(MissionSpec(m, tuple(sweep.overrides), config_text, sweep.timeout, nice, digest))
+    return specs
 
 
 def _now() -> str:

@@ -33,7 +33,14 @@ from typing import Any
 
 import tomli_w
 
-from quadscout.common.config import CONFIG_DIR, REPO_ROOT, ConfigError, load_config, parse_override
+from quadscout.common.config import (
+    CONFIG_DIR,
+    DEFAULT_CONFIG,
+    REPO_ROOT,
+    ConfigError,
+    load_config,
+    parse_override,
+)
 from quadscout.common.world import MAPS_DIR, WorldError, load_world, resolve_world_path
 
 SWEEPS_DIR = REPO_ROOT / "sweeps"
@@ -116,7 +123,7 @@ class Sweep:
     algorithms: list[str]
     starts: dict[str, list[int]]  # per map
     seeds: list[int]
-    config: str | None  # a config file's path, None: configs/default.toml
+    config: str  # the stack config file's path
     overrides: list[str]  # the [set] table (then --set), as section.key=value
     grid: dict[str, list[Any]]
     metrics: list[Metric]
@@ -133,8 +140,8 @@ class Sweep:
         """sha256 of the file as read (the first 12 hex digits), for the results' header."""
         return hashlib.sha256(self.text.encode()).hexdigest()[:12]
 
-    def config_text(self) -> str | None:
-        return None if self.config is None else Path(self.config).read_text()
+    def config_text(self) -> str:
+        return Path(self.config).read_text()
 
     def missions(self) -> list[Mission]:
         """maps × algorithms × starts × seeds × the grid's combinations, in that order."""
@@ -383,6 +390,8 @@ def load_sweep(path: str | Path | None = None, *, maps: list[str] | None = None,
                 break
         else:
             raise ck.fail("config", f"expected a stack config file; {config!r} does not exist")
+    else:
+        config = str(DEFAULT_CONFIG)
     _config_check(ck, config, [], "config", "expected a valid stack config")
 
     # fixed overrides: the file's [set], then the command line's --set
@@ -475,6 +484,12 @@ def load_sweep(path: str | Path | None = None, *, maps: list[str] | None = None,
                           f"expected a value the stack's config accepts, got {v!r}")
         grid[k] = values
 
+    names: dict[str, Mission] = {}
+    for m in Sweep(source, "", map_names, algs, per_map, seed_list, config, [], grid, []).missions():
+        if m.name in names:
+            raise ck.fail("grid", f"expected values that name distinct run folders; {names[m.name].params} and "
+                          f"{m.params} are both {m.name!r}")
+        names[m.name] = m
     metrics = _metrics(ck, doc)
     include = doc.get("include", "completed")
     if include not in INCLUDE:

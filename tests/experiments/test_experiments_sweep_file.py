@@ -150,3 +150,9 @@ def test_a_report_path_may_hold_keys_with_dots() -> None:
     assert lookup(report, "coverage.distance_to.0.99") is None
     assert lookup(report, "stops.0.x") == 1.0 and lookup(report, "stops.3.x") is None
     assert lookup(report, "d") == 3.0 and lookup(report, "d_explore") is None
+
+
+def test_grid_values_must_name_distinct_run_folders(tmp_path: Path) -> None:
+    e = error(tmp_path, GOOD.replace("min_discover_distance = [3.0, 4.0, 5.0]",
+                                     'min_discover_distance = [3.0]\n[grid.mapper]\nsnapshot_dir = ["a/b", "a_b"]'))
+    assert e.key == "grid" and "both 'map1-target-s0-seed0-min_discover_distance=3.0-snapshot_dir=a_b'" in e.expected

@@ -196,3 +196,21 @@ def test_the_mission_command_sets_its_own_port_and_the_sweeps_overrides(sweep) -
     assert sets[3:] == ["mission.time_limit=100"]
     assert cmd[cmd.index("--start") + 1] == "1" and cmd[cmd.index("--map") + 1] == "map1"
     assert isinstance(Mission("map1", "target", 0, 0).name, str)
+
+
+def test_resume_flies_again_a_mission_whose_config_changed(tmp_path: Path) -> None:
+    config = tmp_path / "stack.toml"
+    default = (Path(experiment.REPO_ROOT) / "configs" / "default.toml").read_text()
+    config.write_text(default)
+    p = tmp_path / "s.toml"
+    p.write_text(f'config = "{config}"\n' + SWEEP)
+    spec = experiment.specs_of(load_sweep(p))[0]
+    out = tmp_path / "out"
+    experiment.write_run(out, Outcome(spec, "completed", "done", {"report.json": json.dumps(report(1.0)).encode()},
+                                      [attempt()], 1.0), "s1")
+    assert experiment.flown_before(out, experiment.specs_of(load_sweep(p))[0]) is not None
+    config.write_text(default + "\n# a comment changes no value\n")
+    assert experiment.flown_before(out, experiment.specs_of(load_sweep(p))[0]) is not None
+    config.write_text(default.replace("[mapper]", "[mapper]\nresolution = 0.1", 1))
+    assert "resolution = 0.1" in config.read_text()
+    assert experiment.flown_before(out, experiment.specs_of(load_sweep(p))[0]) is None
