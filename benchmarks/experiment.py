@@ -52,7 +52,7 @@ def fly(backend_name: str, sweep_path: Path, out: Path) -> dict:
 
         os.environ.setdefault("RAY_worker_niceness", "0")  # Ray's 15 would fly slower than the local pool
         t0 = time.monotonic()
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
         init_s = time.monotonic() - t0
         backend = RayBackend(sweep.retries, 2.0)
     else:

@@ -293,7 +293,11 @@ class LocalBackend:
         for _ in range(1 + self.retries):
             if self.stopping.is_set():
                 break
-            result = self.fn(spec, self.work_root)
+            try:
+                result = self.fn(spec, self.work_root)
+            except Exception as e:  # the mission could not even start (a working folder, the process)
+                result = {"ok": False, "status": "failed", "reason": f"{type(e).__name__}: {e}", "files": {},
+                          **machine()}
             attempts.append(_attempt(result))
             if result["ok"] or self.stopping.is_set():
                 break
@@ -357,7 +361,8 @@ class RayBackend:
                 os.environ.setdefault("RAY_worker_niceness", "0")
             if runtime_env:
                 kwargs["runtime_env"] = runtime_env
-            ray.init(address=address, **kwargs)
+            # no address: a Ray of its own on this machine ("local"), never one that happens to be running
+            ray.init(address=address or "local", **kwargs)
             self.started_ray = True
         self.init_s = time.monotonic() - t0
         self.retries, self.num_cpus, self.work_root = retries, num_cpus, work_root

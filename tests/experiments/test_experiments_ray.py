@@ -25,7 +25,7 @@ DETERMINISTIC = ("map", "algorithm", "start", "seed", "status", "reason", "attem
 @pytest.fixture
 def local_ray(monkeypatch):
     monkeypatch.setenv("RAY_worker_niceness", "0")  # Ray's default 15 would fly slower beside other work
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         yield ray
     finally:

@@ -214,3 +214,19 @@ def test_resume_flies_again_a_mission_whose_config_changed(tmp_path: Path) -> No
     config.write_text(default.replace("[mapper]", "[mapper]\nresolution = 0.1", 1))
     assert "resolution = 0.1" in config.read_text()
     assert experiment.flown_before(out, experiment.specs_of(load_sweep(p))[0]) is None
+
+
+def test_a_mission_that_cannot_start_is_failed_with_why(sweep, tmp_path: Path) -> None:
+    blocked = tmp_path / "not-a-folder"
+    blocked.write_text("a file where the working folders should go")
+    spec = experiment.specs_of(sweep)[0]
+    backend = LocalBackend(1, 1, work_root=str(blocked))
+    backend.submit(spec)
+    outcome = []
+    for _ in range(100):
+        outcome += backend.wait(0.1)
+        if outcome:
+            break
+    backend.close()
+    assert outcome[0].status == "failed" and len(outcome[0].attempts) == 2
+    assert outcome[0].reason.startswith("FileExistsError") or outcome[0].reason.startswith("NotADirectoryError")
