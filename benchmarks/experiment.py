@@ -70,8 +70,13 @@ def fly(backend_name: str, sweep_path: Path, out: Path) -> dict:
     rows = read_csv(out / "results.csv")
     own = [float(r["wall_s"]) for r in rows if r["wall_s"]]
     cpu = [float(r["cpu_s"]) for r in rows if r["cpu_s"]]
+    # a run the stack itself says it could not keep reproducible (its lockstep runtime logs it) is no test
+    # of the backend: the same seed may fly differently on the same backend too
+    flagged = {r["seed"] for r in rows if "no longer reproducible" in
+               (out / r["folder"] / "stack.log").read_text(errors="replace")}
     return {"backend": backend_name, "rc": rc, "wall": wall, "init": init_s, "own": own, "cpu": cpu,
-            "flights": {r["seed"]: (r["d"], r["t"], r["status"]) for r in rows}, "n": len(rows)}
+            "flights": {r["seed"]: (r["d"], r["t"], r["status"]) for r in rows}, "n": len(rows),
+            "flagged": flagged}
 
 
 def main() -> int:
@@ -122,9 +127,15 @@ def main() -> int:
     ok = True
     if {"local", "ray"} <= set(results):
         loc, ray_r = results["local"], results["ray"]
-        same = loc["flights"] == ray_r["flights"]
+        flagged = loc["flagged"] | ray_r["flagged"]
+        kept = sorted(set(loc["flights"]) - flagged, key=int)
+        same = all(loc["flights"][s] == ray_r["flights"].get(s) for s in kept)
+        differ = sorted((s for s in loc["flights"] if loc["flights"][s] != ray_r["flights"].get(s)), key=int)
         ok &= same
-        print(f"the same flights on both backends (d, t, status of every seed identical): {'yes' if same else 'NO'}")
+        print(f"the same flights on both backends (d, t, status identical) for every seed the stack kept "
+              f"reproducible ({len(kept)} of {len(loc['flights'])}): {'yes' if same else 'NO'}; seeds the stack "
+              f"logged as no longer reproducible: {', '.join(sorted(flagged, key=int)) or 'none'}; seeds that "
+              f"flew differently: {', '.join(differ) or 'none'}")
         mission = statistics.mean(loc["own"])
         ratio = ray_r["overhead"] / mission
         met = ratio <= 0.05

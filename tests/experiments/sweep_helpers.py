@@ -56,3 +56,11 @@ def flight_of(report: dict) -> dict:
             return node
         return {k: strip(v, (*path, k)) for k, v in node.items() if (*path, k) not in VOLATILE}
     return strip(report)
+
+
+def reproducible(folder: Path) -> None:
+    """Fails, saying so, when the stack itself logged that it could not keep the run reproducible (a message
+    handled after its node passed its release): then no comparison of two flights means anything."""
+    log = (folder / "stack.log").read_text(errors="replace")
+    bad = [ln for ln in log.splitlines() if "no longer reproducible" in ln]
+    assert not bad, f"{folder.name}: the stack logged that this run is not reproducible: {bad[0]}"

@@ -15,7 +15,7 @@ import pytest
 from quadscout import experiment
 from quadscout.results import read_csv
 
-from .sweep_helpers import SMOKE, SMOKE_RUNS, flight_of, load_json, mission_processes
+from .sweep_helpers import SMOKE, SMOKE_RUNS, flight_of, load_json, mission_processes, reproducible
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -99,6 +99,8 @@ def test_a_killed_mission_is_retried_and_one_that_keeps_dying_is_listed_as_faile
     assert "| target | 1/2 |" in md  # the failed one is not in the statistics
     assert f"{SMOKE_RUNS[1]}: FAILED after 2 attempts: explore was killed by SIGKILL" in printed
     # the retried mission flew the same flight as the one nobody killed
+    reproducible(out / "runs" / SMOKE_RUNS[0])
+    reproducible(smoke_local.out / "runs" / SMOKE_RUNS[0])
     retried = load_json(out / "runs" / SMOKE_RUNS[0] / "report.json")
     reference = load_json(smoke_local.out / "runs" / SMOKE_RUNS[0] / "report.json")
     assert flight_of(retried) == flight_of(reference)

@@ -12,7 +12,7 @@ ray = pytest.importorskip("ray", reason='Ray is not installed (pip install -e ".
 from quadscout import experiment  # noqa: E402
 from quadscout.results import read_csv  # noqa: E402
 
-from .sweep_helpers import SMOKE, SMOKE_RUNS, flight_of, load_json  # noqa: E402
+from .sweep_helpers import SMOKE, SMOKE_RUNS, flight_of, load_json, reproducible  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -47,6 +47,8 @@ def test_ray_flies_the_same_missions_as_the_local_pool(tmp_path: Path, smoke_loc
     local = smoke_local.out
     for name in SMOKE_RUNS:
         a, b = local / "runs" / name, out / "runs" / name
+        reproducible(a)
+        reproducible(b)
         assert files_of(a) == files_of(b), name
         for f in SAME_BYTES:
             assert (a / f).read_bytes() == (b / f).read_bytes(), f"{name}/{f} differs between the backends"
