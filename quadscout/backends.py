@@ -362,7 +362,12 @@ class RayBackend:
             if runtime_env:
                 kwargs["runtime_env"] = runtime_env
             # no address: a Ray of its own on this machine ("local"), never one that happens to be running
-            ray.init(address=address or "local", **kwargs)
+            try:
+                ray.init(address=address or "local", **kwargs)
+            except Exception as e:  # no cluster at that address, or Ray could not start here
+                ray.shutdown()
+                raise RuntimeError(f"could not {'join Ray at ' + address if address else 'start Ray'}: "
+                                   f"{str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__}") from None
             self.started_ray = True
         self.init_s = time.monotonic() - t0
         self.retries, self.num_cpus, self.work_root = retries, num_cpus, work_root

@@ -25,7 +25,15 @@ DETERMINISTIC = ("map", "algorithm", "start", "seed", "status", "reason", "attem
 @pytest.fixture
 def local_ray(monkeypatch):
     monkeypatch.setenv("RAY_worker_niceness", "0")  # Ray's default 15 would fly slower beside other work
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+    for attempt in range(2):
+        try:
+            ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+            break
+        except Exception as e:
+            # Ray gives its raylet a fixed 30 s to register: on an overloaded machine a second start succeeds
+            ray.shutdown()
+            if attempt or "timed out during startup" not in str(e):
+                raise
     try:
         yield ray
     finally:
