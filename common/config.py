@@ -255,11 +255,20 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 
 @dataclass
 class Config:
-    """A validated stack config. `sections` holds one dataclass instance per section."""
+    """A validated stack config. `sections` holds one dataclass instance per section.
+
+    origins: dotted key → the override that set it (`--set stack.start=7`, or the label a command gave it,
+    `--start 7`); every other value comes from `source` or the defaults.
+    """
 
     source: str
     sections: dict[str, Any]
     raw: dict[str, Any]
+    origins: dict[str, str] = field(default_factory=dict)
+
+    def source_of(self, key: str) -> str:
+        """Where the value of dotted `key` was set: the override that set it, else the config file."""
+        return _override_for(key, self.origins) or self.source
 
     @property
     def stack(self) -> StackParams:
@@ -291,12 +300,23 @@ class Config:
         return {k: dataclasses.asdict(v) for k, v in self.sections.items()}
 
 
+def _override_for(key: str, origins: dict[str, str]) -> str | None:
+    """The override behind an error on dotted `key`: one that set the key, a table above it, or a key inside
+    it (an error on a whole section, from its validate()); the last such override wins. None: from the file."""
+    found = None
+    for path, label in origins.items():
+        if key == path or key.startswith((path + ".", path + "[")) or path.startswith(key + "."):
+            found = label
+    return found
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = (), *,
-                check_services: bool = True) -> Config:
+                check_services: bool = True, labels: dict[str, str] | None = None) -> Config:
     """Load and validate a stack config (default: configs/default.toml), then apply `--set` overrides.
 
     `check_services=False` skips checking that every listed service exists (for tools that only need the
-    vehicle name and endpoints)."""
+    vehicle name and endpoints). An error in a value an override set names the override, not the file:
+    `--set TEXT` by default, or `labels[TEXT]` (a command's own option, e.g. explore's `--start 7`)."""
     p = Path(path) if path is not None else DEFAULT_CONFIG
     if not p.exists() and not p.suffix and (CONFIG_DIR / f"{p}.toml").exists():
         p = CONFIG_DIR / f"{p}.toml"
@@ -307,14 +327,27 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
         raise ConfigError(source, "<file>", "no such file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(source, "<file>", f"not valid TOML ({e})") from None
+    origins: dict[str, str] = {}
     for text in overrides:
+        label = (labels or {}).get(text, f"--set {text}")
         path_parts, value = parse_override(text)
+        origins[".".join(path_parts)] = label
         node: dict = {}
         cur = node
         for part in path_parts[:-1]:
             cur = cur.setdefault(part, {})
         cur[path_parts[-1]] = value
         raw = _merge(raw, node)
+    try:
+        return _validated(source, raw, origins, check_services)
+    except ConfigError as e:
+        by = _override_for(e.key, origins)
+        if by is None or e.source != source:
+            raise
+        raise ConfigError(by, e.key, e.expected) from None
+
+
+def _validated(source: str, raw: dict, origins: dict[str, str], check_services: bool) -> Config:
     known = {**BASE_SECTIONS}
     sections: dict[str, Any] = {}
     for name, table in raw.items():
@@ -325,7 +358,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
         sections[name] = build(cls, table, source, name)
     for name, cls in BASE_SECTIONS.items():
         sections.setdefault(name, cls())
-    cfg = Config(source, sections, raw)
+    cfg = Config(source, sections, raw, origins)
     _check_stack(cfg, check_services)
     return cfg
 

@@ -77,10 +77,12 @@ def _guarded(func, args: argparse.Namespace) -> int:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
+    from quadscout.preflight import check_world
     from quadscout.supervisor import Supervisor
 
     try:
         cfg = load_config(args.config_file or args.config, args.overrides)
+        check_world(cfg)  # before any process starts: a bad map or start is said here, not in sim's log
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -32,11 +32,18 @@ REPORT = "report.json"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="quadscout explore", description=__doc__.split("\n\n")[0])
-    p.add_argument("--map", default=None, help="world (maps/NAME.toml or a path); default: the config's")
+    from quadscout.preflight import map_names
+
+    p = argparse.ArgumentParser(prog="quadscout explore", description=__doc__.split("\n\n")[0].split(": ", 1)[1],
+                                epilog=f"maps in maps/: {', '.join(map_names())}")
+    p.add_argument("--map", default=None, metavar="MAP",
+                   help="world: a name in maps/ (listed below) or a path to a world TOML file; default: the "
+                        "config's stack.map")
     p.add_argument("--algorithm", default=None, help="navigation algorithm: target, wall, opening, ...")
-    p.add_argument("--start", type=int, default=None, help="start pose index of the map")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--start", type=int, default=None, metavar="N",
+                   help="start pose of the map, counted from 0 (as in the map renders); default: the config's")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of every random generator in the stack (the same seed flies the same way)")
     p.add_argument("--rtf", default=None, help="real-time factor: max or a number")
     p.add_argument("--out", default=None, help="run folder (default runs/<map>-<algorithm>-s<start>-<time>)")
     p.add_argument("--timeout", type=float, default=3600.0, help="wall-clock limit, s")
@@ -46,20 +53,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def run_overrides(args: argparse.Namespace, out: Path) -> list[str]:
-    o = list(args.overrides)
+def option_overrides(args: argparse.Namespace) -> dict[str, str]:
+    """The config overrides explore's own options stand for, each with the option it came from (so an error
+    in one names `--start 7`, not the override)."""
+    o = {}
     if args.map is not None:
-        o.append(f"stack.map={json.dumps(args.map)}")
+        o[f"stack.map={json.dumps(args.map)}"] = f"--map {args.map}"
     if args.start is not None:
-        o.append(f"stack.start={args.start}")
+        o[f"stack.start={args.start}"] = f"--start {args.start}"
     if args.seed is not None:
-        o.append(f"stack.seed={args.seed}")
+        o[f"stack.seed={args.seed}"] = f"--seed {args.seed}"
     if args.rtf is not None:
-        o.append(f"stack.rtf={json.dumps(str(args.rtf))}")
+        o[f"stack.rtf={json.dumps(str(args.rtf))}"] = f"--rtf {args.rtf}"
     if args.algorithm is not None:
-        o.append(f"navigation.algorithm={json.dumps(args.algorithm)}")
-    o.append(f"metrics.out_dir={json.dumps(str(out.resolve()))}")
+        o[f"navigation.algorithm={json.dumps(args.algorithm)}"] = f"--algorithm {args.algorithm}"
     return o
+
+
+def run_overrides(args: argparse.Namespace, out: Path) -> list[str]:
+    return [*args.overrides, *option_overrides(args), f"metrics.out_dir={json.dumps(str(out.resolve()))}"]
 
 
 class Progress:
@@ -127,15 +139,24 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def prepare_run(args: argparse.Namespace) -> tuple[Config, str, Path, list[str]]:
-    """The run's config, algorithm, run folder (created) and config overrides. Raises ConfigError."""
-    base = load_config(args.config, args.overrides)
+    """The run's config, algorithm, run folder and config overrides. Raises ConfigError.
+
+    Everything is checked (the config with every override, the world file, the start pose) before the run
+    folder is created, so a rejected run leaves no folder behind and no process is started.
+    """
+    from quadscout.preflight import check_world
+
+    labels = option_overrides(args)
+    base = load_config(args.config, [*args.overrides, *labels], labels=labels)
+    check_world(base)
     st = base.stack
-    algorithm = args.algorithm or getattr(base.service("navigation"), "algorithm", "target")
+    algorithm = getattr(base.service("navigation"), "algorithm", "target")
     stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
-    out = Path(args.out or f"runs/{args.map or st.map}-{algorithm}-s{args.start if args.start is not None else st.start}-{stamp}")
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(args.out or f"runs/{Path(st.map).stem}-{algorithm}-s{st.start}-{stamp}")
     overrides = run_overrides(args, out)
-    return load_config(args.config, overrides), algorithm, out, overrides
+    cfg = load_config(args.config, overrides, labels=labels)
+    out.mkdir(parents=True, exist_ok=True)
+    return cfg, algorithm, out, overrides
 
 
 def fly(args: argparse.Namespace, cfg: Config, algorithm: str, out: Path, overrides: list[str],
