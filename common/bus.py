@@ -12,6 +12,7 @@ import contextlib
 import json
 import logging
 import os
+import re
 import threading
 from collections import defaultdict
 from collections.abc import Callable
@@ -66,11 +67,34 @@ def open_session(params: ZenohParams, *, connect: list[str] | None = None, tool:
     A tool (echo, view, record, a benchmark's observer) may connect from another machine, where the peers
     could not reach a peer listening on 127.0.0.1; through the router it sees the same keys.
     """
+    endpoints = ", ".join(connect or params.connect)
     try:
         return zenoh.open(zenoh_config(params, mode="client" if tool else None, connect=connect))
     except zenoh.ZError as e:
-        endpoints = ", ".join(connect or params.connect)
-        raise ConnectionError(f"cannot open a Zenoh session to {endpoints}: {e}") from None
+        reason = zenoh_reason(e)
+        if reason.startswith("Unable to connect to any of"):
+            raise NoRouterError(endpoints, tool) from None
+        raise ConnectionError(f"cannot open a Zenoh session to {endpoints}: {reason}") from None
+
+
+class NoRouterError(ConnectionError):
+    """Nothing answered at the router endpoints; a tool's message says what to check."""
+
+    HINT = "is `quadscout up` (or explore) running? use --connect for another machine"
+
+    def __init__(self, endpoints: str, tool: bool = True) -> None:
+        self.endpoints = endpoints
+        super().__init__(f"no router at {endpoints}" + (f" — {self.HINT}" if tool else ""))
+
+
+def zenoh_reason(e: Exception) -> str:
+    """Zenoh's error message without the Rust source locations it carries (" at /…/orchestrator.rs:447.")
+    and, for a config value it refused, without the JSON5 parser's wrapping."""
+    text = str(e)
+    inner = re.search(r'Json5Err\(Message \{ msg: "(.*?)", location', text)
+    if inner:
+        text = inner.group(1)
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", text).strip()
 
 
 class Bus:

@@ -358,22 +358,37 @@ def summarize(msg: Any) -> dict:
     return out
 
 
-def from_json(cls: type, obj: dict, key: str = "<json>") -> Any:
-    """Build a message from JSON-like input (lists for arrays, header optional), validated like the wire."""
+def from_json(cls: type, obj: Any, key: str = "<json>", *, fill_defaults: bool = False) -> Any:
+    """Build a message from JSON-like input (lists for arrays, header optional), validated like the wire.
+
+    A field left out is an error, except the header (the type's own default frame, stamp 0) and the fields
+    whose default means "absent" (NaN, an empty list). With `fill_defaults` (`quadscout pub`) every field
+    left out takes its schema default, as `ros2 topic pub` does. Every missing and unknown field is named in
+    one DecodeError, not the first only.
+    """
+    if not isinstance(obj, dict):
+        raise DecodeError(key, cls.TYPE, "<json>", f"expected a JSON object of fields, got {type(obj).__name__}")
+    defaults = schema_defaults(cls)
+    names = [n for n, _, _ in cls._FIELDS]
+    missing = [n for n, kind, spec in cls._FIELDS if n not in obj and not (
+        kind in (_HEADER, _FLOAT_ANY) or (kind == _ARRAY and None in spec.shape)
+        or (fill_defaults and n in defaults))]
+    unknown = sorted(str(k) for k in set(obj) - set(names))
+    if missing or unknown:
+        bad = missing + unknown
+        both = bool(missing and unknown)
+        reasons = []
+        if missing:
+            reasons.append("missing" + (f" {', '.join(missing)}" if both else " field" + "s" * (len(missing) > 1))
+                           + f" (every field: `quadscout show {cls.TYPE}`)")
+        if unknown:
+            reasons.append("unknown" + (f" {', '.join(unknown)}" if both else " field" + "s" * (len(unknown) > 1))
+                           + f" (fields: {', '.join(names)})")
+        raise DecodeError(key, cls.TYPE, bad[0] if len(bad) == 1 else "{" + ", ".join(bad) + "}",
+                          "; ".join(reasons))
     d: dict[str, Any] = {}
     for name, kind, spec in cls._FIELDS:
-        if name not in obj:
-            if kind == _HEADER:
-                h = cls().header  # the type's own default frame
-                d[name] = {"stamp": h.stamp, "seq": h.seq, "frame": h.frame}
-                continue
-            if kind == _FLOAT_ANY or (kind == _ARRAY and None in spec.shape):
-                # fields whose default means "absent" (NaN, an empty list) may be left out by hand
-                default = getattr(cls(), name)
-                d[name] = _encode_array(default, spec) if kind == _ARRAY else default
-                continue
-            raise DecodeError(key, cls.TYPE, name, "missing field")
-        v = obj[name]
+        v = obj[name] if name in obj else defaults[name]
         if kind == _ARRAY:
             try:
                 a = np.asarray(v, dtype=spec.dtype)
@@ -381,15 +396,134 @@ def from_json(cls: type, obj: dict, key: str = "<json>") -> Any:
                 raise DecodeError(key, cls.TYPE, name, f"not an array of {spec.dtype} ({e})") from None
             d[name] = _encode_array(a, spec)
         elif kind == _HEADER:
-            h = cls().header
-            d[name] = {"stamp": float(v.get("stamp", h.stamp)), "seq": int(v.get("seq", h.seq)),
-                       "frame": str(v.get("frame", h.frame))}
+            h = defaults[name]
+            given = v if name in obj else {}
+            if not isinstance(given, dict) or set(given) - {"stamp", "seq", "frame"}:
+                raise DecodeError(key, cls.TYPE, name, "expected an object with stamp, seq and frame (each optional)")
+            d[name] = {"stamp": given.get("stamp", h.stamp), "seq": given.get("seq", h.seq),
+                       "frame": given.get("frame", h.frame)}
         else:
             d[name] = v
-    unknown = sorted(set(obj) - {n for n, _, _ in cls._FIELDS})
-    if unknown:
-        raise DecodeError(key, cls.TYPE, unknown[0], "unknown field")
     return from_dict(cls, d, key)
+
+
+def schema_defaults(cls: type) -> dict[str, Any]:
+    """field → the value a message of type `cls` has when the field is not given (its dataclass default)."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            out[f.name] = f.default_factory()
+    return out
+
+
+def field_notes(cls: type) -> dict[str, str]:
+    """field → the comment that documents it in the class body (unit, frame, meaning): the comment at the end
+    of its line, after any comment lines right above it. '' where there is none. Read from the source, so the
+    schema's one description of a field is its comment."""
+    import inspect
+    import io
+    import tokenize
+
+    try:
+        src = inspect.getsource(cls)
+    except (OSError, TypeError):  # no source (a frozen build): the notes are not essential
+        return {}
+    fields = {n for n, _, _ in cls._FIELDS}
+    notes: dict[str, str] = {}
+    above: list[str] = []  # comment lines right above the current line
+    trailing: list[str] = []  # comments inside the current logical line
+    line: list[tokenize.TokenInfo] = []  # its code tokens
+    prev = None
+    for tok in tokenize.generate_tokens(io.StringIO(src).readline):
+        if tok.type == tokenize.COMMENT:
+            (trailing if line else above).append(tok.string.lstrip("#").strip())
+        elif tok.type == tokenize.NL and not line and prev is not None and prev.type != tokenize.COMMENT:
+            above = []  # a blank line: the comments above belong to nothing below
+        elif tok.type == tokenize.NEWLINE:
+            if len(line) > 1 and line[0].type == tokenize.NAME and line[0].string in fields and line[1].string == ":":
+                notes[line[0].string] = " ".join(above + trailing)
+            above, trailing, line = [], [], []
+        elif tok.type not in (tokenize.NL, tokenize.INDENT, tokenize.DEDENT):
+            line.append(tok)
+        prev = tok
+    return {n: notes.get(n, "") for n, _, _ in cls._FIELDS}
+
+
+def peek_header(payload: bytes) -> Header | None:
+    """The header of a payload without decoding the rest (its arrays are skipped, not copied); None when the
+    payload is not a map with a well-formed header (for tools that only need stamps, like `quadscout hz`)."""
+    u = msgpack.Unpacker(raw=False)
+    u.feed(payload)
+    try:
+        for _ in range(u.read_map_header()):
+            if u.unpack() == "header":
+                h = u.unpack()
+                return Header(float(h["stamp"]), int(h["seq"]), str(h["frame"]))
+            u.skip()
+    except Exception:  # anything not shaped like our messages (msgpack raises several unrelated classes)
+        return None
+    return None
+
+
+def topics_of(cls: type) -> list[str]:
+    """The topics (and `group/<name>` families) that carry type `cls`."""
+    return [t for t, c in TOPIC_TYPES.items() if c is cls] + [f"{g}/<name>" for g, c in GROUP_TYPES.items()
+                                                            if c is cls]
+
+
+def _type_text(kind: int, spec: Any) -> str:
+    if kind == _ARRAY:
+        shape = "×".join("N" if n is None else str(n) for n in spec.shape)
+        return f"array {spec.dtype} [{shape}]" + ("" if spec.finite else ", NaN allowed") + (
+            ", zlib" if spec.compress else "")
+    return {_FLOAT: "float", _FLOAT_ANY: "float (NaN/inf allowed)", _INT: "int", _BOOL: "bool", _STR: "str",
+            _HEADER: "Header", _DICT: "map", _STRLIST: "list[str]"}[kind]
+
+
+def default_text(v: Any) -> str:
+    """A field's value as `quadscout show` and docs/messages.md write it (JSON-like; zero arrays shortened)."""
+    if isinstance(v, np.ndarray):
+        if v.size == 0:
+            return "[]"
+        if not v.any():
+            return f"zeros {list(v.shape)}" if v.ndim > 1 else str([0.0] * v.size if v.dtype.kind == "f" else [0] * v.size)
+        return str(v.tolist())
+    if isinstance(v, str):
+        return json_text(v)
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return str(v)
+
+
+def json_text(v: Any) -> str:
+    import json
+
+    return json.dumps(v, ensure_ascii=False)
+
+
+def describe(cls: type) -> str:
+    """What `quadscout show TYPE` prints: the type, its topics, its docstring, and per field the type, the
+    default (what `quadscout pub` fills in) and the note (unit, frame, meaning) from the schema."""
+    doc = " ".join((cls.__doc__ or "").split())
+    defaults, notes = schema_defaults(cls), field_notes(cls)
+    rows: list[tuple[str, str, str, str]] = []
+    for name, kind, spec in cls._FIELDS:
+        if kind == _HEADER:
+            h = defaults[name]
+            rows += [(f"{name}.stamp", "float", default_text(h.stamp), "sim time, s"),
+                     (f"{name}.seq", "int", str(h.seq), "set by the publisher, per topic"),
+                     (f"{name}.frame", "str", default_text(h.frame), notes.get(name, ""))]
+            continue
+        rows.append((name, _type_text(kind, spec), default_text(defaults.get(name, "—")), notes.get(name, "")))
+    head = ("field", "type", "default", "unit, frame, meaning")
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(3)]
+    out = [f"{cls.TYPE} (version {cls.VERSION}), encoding {cls.ENCODING}",
+           f"topics: {', '.join(topics_of(cls)) or '—'}", "", doc, ""]
+    for r in [head, *rows]:
+        out.append("  ".join(c.ljust(w) for c, w in zip(r[:3], widths, strict=True)) + "  " + r[3])
+    return "\n".join(line.rstrip() for line in out)
 
 
 # --- the message types ------------------------------------------------------------------------------
@@ -404,9 +538,7 @@ class Clock:
     """sim/clock: sim time (header.stamp) and the real-time factor achieved over the last second."""
 
     header: Header = field(default_factory=Header)
-    real_time_factor: float = 0.0
-
-
+    real_time_factor: float = 0.0  # sim s per wall s over the last second
 @message("Progress")
 class Progress:
     """sync/<service>: the service has finished every input stamped ≤ header.stamp (lockstep)."""
@@ -423,9 +555,7 @@ class ArmCommand:
     """cmd/arm: motors on (true) or off."""
 
     header: Header = field(default_factory=Header)
-    arm: bool = False
-
-
+    arm: bool = False  # true: motors on
 @message("VelocityCommand")
 class VelocityCommand:
     """cmd/vel and nav/velocity: linear velocity (m/s) and yaw rate (rad/s).
@@ -435,10 +565,10 @@ class VelocityCommand:
     """
 
     header: Header = field(default_factory=lambda: Header(frame="body"))
-    vx: float = 0.0
-    vy: float = 0.0
-    vz: float = 0.0
-    yaw_rate: float = 0.0
+    vx: float = 0.0  # m/s, in header.frame
+    vy: float = 0.0  # m/s, in header.frame
+    vz: float = 0.0  # m/s, up
+    yaw_rate: float = 0.0  # rad/s, counter-clockwise
     heading: float = nonfinite()  # nav/velocity only: a heading to turn to (rad, world), NaN = use yaw_rate
     altitude: float = nonfinite()  # nav/velocity only: an altitude to hold (m), NaN = the operating altitude
 
@@ -457,9 +587,7 @@ class Truth:
     velocity: np.ndarray = _vec(3)  # world, m/s
     acceleration: np.ndarray = _vec(3)  # world, m/s² (true linear acceleration, gravity not included)
     angular_rate: np.ndarray = _vec(3)  # body FLU, rad/s
-    armed: bool = False
-
-
+    armed: bool = False  # motors on
 @message("Collision")
 class Collision:
     """sim/collision: one contact of the vehicle with the world."""
@@ -476,10 +604,10 @@ class Imu:
     """sensor/imu: specific force (m/s², body FLU) and angular rate (rad/s, body FLU), plus AHRS attitude (rad)."""
 
     header: Header = field(default_factory=lambda: Header(frame="body"))
-    specific_force: np.ndarray = _vec(3)
-    angular_rate: np.ndarray = _vec(3)
-    roll: float = 0.0
-    pitch: float = 0.0
+    specific_force: np.ndarray = _vec(3)  # body FLU, m/s² (gravity included: ≈ +9.81 z at rest)
+    angular_rate: np.ndarray = _vec(3)  # body FLU, rad/s
+    roll: float = 0.0  # AHRS attitude, rad
+    pitch: float = 0.0  # AHRS attitude, rad
     yaw: float = 0.0  # AHRS yaw: drifts
 
 
@@ -491,12 +619,11 @@ class LaserScan:
     """
 
     header: Header = field(default_factory=lambda: Header(frame="laser"))
-    angle_min: float = 0.0
-    angle_increment: float = 0.0
-    range_min: float = 0.0
-    range_max: float = 0.0
-    ranges: np.ndarray = array("<f4", (None,))
-
+    angle_min: float = 0.0  # rad, the first beam's angle
+    angle_increment: float = 0.0  # rad between beams
+    range_min: float = 0.0  # m
+    range_max: float = 0.0  # m; a beam with no return reads this
+    ranges: np.ndarray = array("<f4", (None,))  # m, one per beam
     def check(self) -> None:
         if not self.range_max > self.range_min >= 0.0:
             raise ValueError(f"range_max: {self.range_max} must exceed range_min {self.range_min} ≥ 0")
@@ -513,9 +640,9 @@ class Range:
     """sensor/sonar: one range (m) along the sensor axis (down), with the sensor's limits."""
 
     header: Header = field(default_factory=lambda: Header(frame="sonar"))
-    range: float = 0.0
-    min_range: float = 0.0
-    max_range: float = 0.0
+    range: float = 0.0  # m, along the sensor axis (down)
+    min_range: float = 0.0  # m
+    max_range: float = 0.0  # m
     field_of_view: float = 0.0  # rad, full cone angle
 
 
@@ -524,9 +651,8 @@ class UwbRanges:
     """sensor/uwb: two-way ranges (m) to the anchors heard this cycle."""
 
     header: Header = field(default_factory=Header)
-    anchor_ids: np.ndarray = array("<i4", (None,))
-    ranges: np.ndarray = array("<f8", (None,))
-
+    anchor_ids: np.ndarray = array("<i4", (None,))  # ids of the anchors heard
+    ranges: np.ndarray = array("<f8", (None,))  # m, one per anchor id
     def check(self) -> None:
         if self.anchor_ids.shape != self.ranges.shape:
             raise ValueError(f"ranges: {len(self.ranges)} ranges for {len(self.anchor_ids)} anchor ids")
@@ -537,9 +663,8 @@ class UwbAnchors:
     """sensor/uwb_anchors (latched): anchor ids and positions (world, m)."""
 
     header: Header = field(default_factory=Header)
-    anchor_ids: np.ndarray = array("<i4", (None,))
-    positions: np.ndarray = array("<f8", (None, 3))
-
+    anchor_ids: np.ndarray = array("<i4", (None,))  # anchor ids
+    positions: np.ndarray = array("<f8", (None, 3))  # world, m, one row per id
     def check(self) -> None:
         if len(self.anchor_ids) != len(self.positions):
             raise ValueError(f"positions: {len(self.positions)} positions for {len(self.anchor_ids)} ids")
@@ -553,14 +678,13 @@ class PoseEstimate:
     """
 
     header: Header = field(default_factory=Header)
-    position: np.ndarray = _vec(3)
-    velocity: np.ndarray = _vec(3)
-    roll: float = 0.0
-    pitch: float = 0.0
-    yaw: float = 0.0
-    covariance: np.ndarray = array("<f8", (None, None))
-    state_names: list[str] = field(default_factory=list)
-
+    position: np.ndarray = _vec(3)  # world, m
+    velocity: np.ndarray = _vec(3)  # world, m/s
+    roll: float = 0.0  # rad
+    pitch: float = 0.0  # rad
+    yaw: float = 0.0  # rad, world, counter-clockwise from +x
+    covariance: np.ndarray = array("<f8", (None, None))  # the filter's state covariance, rows as state_names
+    state_names: list[str] = field(default_factory=list)  # the state's components, e.g. "x", "vx", "yaw"
     def check(self) -> None:
         n = len(self.state_names)
         if self.covariance.shape != (n, n):
@@ -572,9 +696,9 @@ class UwbFix:
     """state/uwb_fix: the trilateration position fix (world, m) with its covariance, for debugging."""
 
     header: Header = field(default_factory=Header)
-    position: np.ndarray = _vec(3)
-    covariance: np.ndarray = array("<f8", (3, 3))
-    n_ranges: int = 0
+    position: np.ndarray = _vec(3)  # world, m
+    covariance: np.ndarray = array("<f8", (3, 3))  # m²
+    n_ranges: int = 0  # ranges used
     residual: float = 0.0  # RMS range residual, m
 
 
@@ -587,10 +711,10 @@ class SlamPose:
     jumped, so their difference is that jump and the motion, not the motion alone."""
 
     header: Header = field(default_factory=Header)
-    x: float = 0.0
-    y: float = 0.0
-    yaw: float = 0.0
-    covariance: np.ndarray = array("<f8", (3, 3))
+    x: float = 0.0  # world, m
+    y: float = 0.0  # world, m
+    yaw: float = 0.0  # rad, world
+    covariance: np.ndarray = array("<f8", (3, 3))  # over (x, y, yaw): m², rad²
     score: float = 0.0  # match quality in [0, 1]
     correction: int = 0  # map corrections so far (a new value: the map frame jumped)
 
@@ -602,9 +726,8 @@ class OccupancyGrid:
     header: Header = field(default_factory=Header)
     resolution: float = 0.05  # m per cell
     origin_x: float = 0.0  # world x of cell (0, 0)'s corner, m
-    origin_y: float = 0.0
-    data: np.ndarray = array("<i1", (None, None), compress=True)
-
+    origin_y: float = 0.0  # world y of cell (0, 0)'s corner, m
+    data: np.ndarray = array("<i1", (None, None), compress=True)  # (height, width): −1 unknown, 0–100 %
     def check(self) -> None:
         if self.resolution <= 0:
             raise ValueError("resolution: must be positive")
@@ -616,7 +739,7 @@ class NavGoal:
 
     header: Header = field(default_factory=Header)
     goal_id: int = 0
-    waypoints: np.ndarray = array("<f8", (None, 2))
+    waypoints: np.ndarray = array("<f8", (None, 2))  # world x, y, m; the last is the destination
     altitude: float = nonfinite()  # m; NaN = the vehicle's operating altitude
     final_yaw: float = nonfinite()  # rad; NaN = any heading
 
@@ -757,14 +880,14 @@ def json_schema(cls: type) -> dict:
 
 def markdown_reference() -> str:
     """docs/messages.md: every topic and type, generated from the schemas above."""
-    kinds = {_FLOAT: "float", _FLOAT_ANY: "float (NaN/inf allowed)", _INT: "int", _BOOL: "bool", _STR: "str",
-             _HEADER: "Header", _DICT: "map", _STRLIST: "list[str]"}
     out = ["# Messages", "",
-           "Generated from `common/messages.py` by `markdown_reference()` (a test keeps this page equal to it).",
+           "Generated from `common/messages.py` by `markdown_reference()` (a test keeps this page equal to it;",
+           "`quadscout show TYPE|TOPIC` prints one type's table).",
            "Every message is a msgpack map of its fields with a `header` {stamp (sim s), seq, frame}; arrays",
            "are {dtype, shape, data} with little-endian `data` (zlib-compressed where marked). The Zenoh",
            "encoding is `application/msgpack;quadscout.<Type>/<version>`. Floats and arrays must be finite",
-           "unless marked. Units SI, angles rad, frames as in common/geometry.py.", "",
+           "unless marked. Units SI, angles rad, frames as in common/geometry.py. The default is the value a",
+           "field takes when `quadscout pub` is not given it.", "",
            "| topic | type | producer |", "|---|---|---|"]
     out += [f"| `{t}` | {c.TYPE} | {keys.PRODUCERS.get(t, '—')} |" for t, c in TOPIC_TYPES.items()]
     out += [f"| `{g}/<name>` | {c.TYPE} | {'every service' if g in ('status', 'sync') else 'metrics'} |"
@@ -772,14 +895,13 @@ def markdown_reference() -> str:
     out.append("")
     for name, cls in sorted(REGISTRY.items()):
         doc = (cls.__doc__ or "").strip()
-        out += [f"## {name} (version {cls.VERSION})", "", " ".join(doc.split()), "", "| field | type |", "|---|---|"]
+        defaults, notes = schema_defaults(cls), field_notes(cls)
+        out += [f"## {name} (version {cls.VERSION})", "", " ".join(doc.split()), "",
+                "| field | type | default | unit, frame, meaning |", "|---|---|---|---|"]
         for fname, k, spec in cls._FIELDS:
-            if k == _ARRAY:
-                shape = "×".join("N" if n is None else str(n) for n in spec.shape)
-                ty = f"array {spec.dtype} [{shape}]" + ("" if spec.finite else ", NaN allowed") + (
-                    ", zlib" if spec.compress else "")
-            else:
-                ty = kinds[k]
-            out.append(f"| `{fname}` | {ty} |")
+            default = (f"frame {default_text(defaults[fname].frame)}" if k == _HEADER
+                       else default_text(defaults.get(fname, "—")))
+            note = notes.get(fname, "").replace("|", "\\|")
+            out.append(f"| `{fname}` | {_type_text(k, spec)} | `{default}` | {note} |")
         out.append("")
     return "\n".join(out)

@@ -35,6 +35,8 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
     Subcommand("list", "quadscout.debug:list_main", "live services with their heartbeat counters, and the keys seen"),
     Subcommand("pub", "quadscout.debug:pub_main",
                "publish one message by hand, e.g. pub cmd/arm '{\"arm\": true}'"),
+    Subcommand("show", "quadscout.debug:show_main",
+               "a message type's fields, types, units and defaults (TYPE or TOPIC), like ros2 interface show"),
     Subcommand("explore", "quadscout.explore:main", "fly one mission and write its report"),
     Subcommand("experiment", "quadscout.experiment:main", "run the thesis's experiment matrix"),
     Subcommand("slam-log", "quadscout.slam_log:main", "run the mapper on a CARMEN log"),
@@ -54,17 +56,22 @@ def subcommands() -> list[str]:
 
 
 def up_main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="quadscout up")
-    p.add_argument("config_file", nargs="?", default=None, metavar="CONFIG")
+    p = argparse.ArgumentParser(prog="quadscout up", description="Start a Zenoh router and every service of the "
+                                "stack config, restart those that die, stop them all on Ctrl-C.")
+    p.add_argument("config_file", nargs="?", default=None, metavar="CONFIG",
+                   help="stack config: a file, or a name in configs/ (demo); default configs/default.toml")
     add_config_args(p)
     p.add_argument("--log-dir", default=None, help="also write one log file per service here")
     return _guarded(cmd_up, p.parse_args(argv))
 
 
 def router_main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="quadscout router")
+    p = argparse.ArgumentParser(prog="quadscout router", description="A standalone Zenoh router, for a stack "
+                                "split over machines or containers.")
     add_config_args(p)
-    p.add_argument("--listen", action="append", default=None, metavar="tcp/0.0.0.0:7447")
+    p.add_argument("--listen", action="append", default=None, metavar="tcp/HOST:PORT",
+                   help="endpoint to listen on (repeatable; default: the config's zenoh.router_listen, "
+                        "tcp/127.0.0.1:7447; tcp/0.0.0.0:7447 for every interface)")
     p.add_argument("--connect", action="append", default=None, metavar="tcp/OTHER:7447",
                    help="another router to join")
     return _guarded(cmd_router, p.parse_args(argv))

@@ -1,13 +1,17 @@
-"""Debug tools, each a client of the stack's router: echo, hz, list, pub (`*_main`, registered in cli.py).
+"""Debug tools, each a client of the stack's router: echo, hz, list, pub, and `show`, which needs no stack
+(`*_main`, registered in cli.py).
 
 A key argument is either a full key expression (`quadscout/uav1/sensor/*`, `quadscout/**`) or a topic of
-the configured vehicle (`sensor/scan`).
+the configured vehicle (`sensor/scan`). With no router at the configured endpoint, each says so and how to
+point it at one (`--connect`); an echo that receives nothing says, after a few seconds, that its key does
+not appear to be published and lists the published keys that look close (as `ros2 topic echo` does).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import difflib
 import json
 import math
 import sys
@@ -89,21 +93,28 @@ def cmd_echo(args: argparse.Namespace) -> int:
         got.set()
 
     sub = session.declare_subscriber(expr, on_sample)
-    deadline = time.monotonic() + args.timeout if args.timeout else math.inf
-    code = 0
+    t0 = time.monotonic()
+    deadline = t0 + args.timeout if args.timeout else math.inf
+    warn_at = t0 + args.warn_after if args.warn_after > 0 else math.inf
+    received = 0
     try:
         while True:
             got.wait(0.1)
             got.clear()
             while lines:
                 print(lines.popleft(), flush=True)
+                received += 1
                 if args.once:
                     return 0
-            if time.monotonic() > deadline:
-                if args.once:
-                    print(f"no message on {expr} within {args.timeout} s", file=sys.stderr)
-                    code = 1
-                return code
+            now = time.monotonic()
+            if not received and now > warn_at:
+                warn_at = math.inf
+                print(not_published(session, expr, k, now - t0), file=sys.stderr, flush=True)
+            if now > deadline:
+                if not received:
+                    print(f"no message on {expr} within {args.timeout:g} s", file=sys.stderr)
+                    return 1
+                return 0
     except KeyboardInterrupt:
         return 0
     finally:
@@ -111,15 +122,64 @@ def cmd_echo(args: argparse.Namespace) -> int:
         session.close()
 
 
-def cmd_hz(args: argparse.Namespace) -> int:
-    session, _, k = _session(args)
-    expr = resolve_key(k, args.key)
-    arrivals: dict[str, deque] = defaultdict(lambda: deque(maxlen=args.window))
+def published_keys(session: zenoh.Session, listen: float = 1.5) -> set[str]:
+    """The keys under quadscout/** that something publishes: what arrives within `listen` s, plus what the
+    latched topics' queryables answer (a latched key may be published only once)."""
+    seen: set[str] = set()
     lock = threading.Lock()
 
     def on_sample(sample: zenoh.Sample) -> None:
         with lock:
-            arrivals[str(sample.key_expr)].append(time.monotonic())
+            seen.add(str(sample.key_expr))
+
+    sub = session.declare_subscriber(f"{K.ROOT}/**", on_sample)
+    try:
+        for reply in session.get(f"{K.ROOT}/**", timeout=listen):
+            if reply.ok is not None:
+                on_sample(reply.ok)
+        time.sleep(max(0.0, listen - 0.1))
+    finally:
+        sub.undeclare()
+    with lock:
+        return set(seen)
+
+
+def not_published(session: zenoh.Session, expr: str, k: K.Keys, waited: float) -> str:
+    """What echo says when nothing arrived on `expr`: that it does not appear to be published, the published
+    keys that look close, and whether the topic is one of the schemas' at all."""
+    keys = sorted(published_keys(session))
+    out = [f"WARNING: {expr} does not appear to be published yet (nothing in {waited:.0f} s); still listening"]
+    close = difflib.get_close_matches(expr, keys, n=5, cutoff=0.75)
+    if not keys:
+        out.append(f"  nothing at all is being published under {K.ROOT}/**: is the stack running (or still "
+                   "starting)? `quadscout list` shows what is alive")
+    elif close:
+        out.append("  published keys that look close: " + ", ".join(close))
+    else:
+        out.append(f"  {len(keys)} keys are being published; `quadscout list` lists them")
+    try:
+        _, topic = K.split_key(expr)
+    except ValueError:
+        topic = None
+    if topic is not None and "*" not in topic and M.expected_type(topic) is None:
+        known = sorted(M.TOPIC_TYPES)
+        near = difflib.get_close_matches(topic, known, n=3, cutoff=0.6)
+        out.append(f"  {topic} is not a topic of any message schema"
+                   + (f" (did you mean {', '.join(near)}?)" if near else "") + "; `quadscout show` lists them")
+    return "\n".join(out)
+
+
+def cmd_hz(args: argparse.Namespace) -> int:
+    session, _, k = _session(args)
+    expr = resolve_key(k, args.key)
+    # per key: (wall arrival time, header stamp or NaN) of the last `window` messages
+    arrivals: dict[str, deque] = defaultdict(lambda: deque(maxlen=args.window))
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        h = M.peek_header(sample.payload.to_bytes())
+        with lock:
+            arrivals[str(sample.key_expr)].append((time.monotonic(), h.stamp if h is not None else math.nan))
 
     sub = session.declare_subscriber(expr, on_sample)
     end = time.monotonic() + args.duration if args.duration else math.inf
@@ -127,10 +187,9 @@ def cmd_hz(args: argparse.Namespace) -> int:
         while time.monotonic() < end:
             time.sleep(1.0)
             with lock:
-                rows = {key: np.diff(np.asarray(ts)) for key, ts in arrivals.items() if len(ts) > 2}
-            for key, dt in sorted(rows.items()):
-                print(f"{key}: {1.0 / dt.mean():8.2f} Hz  jitter {dt.std() * 1e3:7.3f} ms  "
-                      f"min {dt.min() * 1e3:7.3f} ms  max {dt.max() * 1e3:7.3f} ms  (n={len(dt) + 1})", flush=True)
+                rows = {key: np.asarray(ts) for key, ts in arrivals.items() if len(ts) > 2}
+            for key, ts in sorted(rows.items()):
+                print(rate_line(key, ts[:, 0], ts[:, 1]), flush=True)
             if not rows:
                 print(f"(no messages on {expr} yet)", flush=True)
     except KeyboardInterrupt:
@@ -139,6 +198,16 @@ def cmd_hz(args: argparse.Namespace) -> int:
         sub.undeclare()
         session.close()
     return 0
+
+
+def rate_line(key: str, wall: np.ndarray, stamps: np.ndarray) -> str:
+    """One line of `hz`: the rate in sim time (from the header stamps: what the sensor's rate means, whatever
+    the real-time factor) beside the rate of arrival in wall-clock time, with the wall-clock jitter."""
+    dt = np.diff(wall)
+    span = stamps[-1] - stamps[0] if len(stamps) and np.isfinite(stamps).all() else math.nan
+    sim = f"{(len(stamps) - 1) / span:8.2f} Hz sim" if span > 0 else "       — Hz sim"
+    return (f"{key}: {sim}  {1.0 / dt.mean():8.2f} Hz wall  jitter {dt.std() * 1e3:7.3f} ms  "
+            f"min {dt.min() * 1e3:7.3f} ms  max {dt.max() * 1e3:7.3f} ms  (n={len(wall)})")
 
 
 def cmd_list(args: argparse.Namespace) -> int:
@@ -186,11 +255,13 @@ def cmd_pub(args: argparse.Namespace) -> int:
     topic = args.topic
     cls = M.expected_type(topic)
     if cls is None:
-        print(f"no message type is defined for topic {topic!r}", file=sys.stderr)
+        near = difflib.get_close_matches(topic, sorted(M.TOPIC_TYPES), n=3, cutoff=0.6)
+        print(f"no message type is defined for topic {topic!r}" + (f" (did you mean {', '.join(near)}?)" if near
+              else "") + "; `quadscout show` lists the topics", file=sys.stderr)
         return 2
     try:
         obj = json.loads(args.json)
-        msg = M.from_json(cls, obj, key=topic)
+        msg = M.from_json(cls, obj, key=topic, fill_defaults=not args.strict)
     except json.JSONDecodeError as e:
         print(f"not valid JSON: {e}", file=sys.stderr)
         return 2
@@ -202,8 +273,51 @@ def cmd_pub(args: argparse.Namespace) -> int:
     session.put(k.data(topic), payload, encoding=zenoh.Encoding(enc))
     time.sleep(0.3)  # let the router forward it before the session closes
     session.close()
-    print(f"published {cls.TYPE} on {k.data(topic)}")
+    filled = [n for n, _, _ in cls._FIELDS if n not in obj and n != "header"]
+    print(f"published {cls.TYPE} on {k.data(topic)}"
+          + (f" (defaults for {', '.join(f'{n}={_default(msg, n)}' for n in filled)})" if filled else ""))
     return 0
+
+
+def _default(msg: Any, name: str) -> str:
+    return M.default_text(getattr(msg, name))
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    """`quadscout show [TYPE|TOPIC]`: a message type's fields (types, defaults, units), or every topic."""
+    if args.name is None:
+        width = max(len(t) for t in M.TOPIC_TYPES)
+        print("topics (quadscout/<vehicle>/TOPIC) and their types; `quadscout show TYPE|TOPIC` for the fields")
+        for t, c in M.TOPIC_TYPES.items():
+            print(f"  {t:<{width}}  {c.TYPE}")
+        for g, c in M.GROUP_TYPES.items():
+            print(f"  {g + '/<name>':<{width}}  {c.TYPE}")
+        return 0
+    cls = message_type(args.name)
+    if cls is None:
+        names = sorted(M.REGISTRY) + sorted(M.TOPIC_TYPES)
+        near = difflib.get_close_matches(args.name, names, n=3, cutoff=0.5)
+        print(f"error: {args.name!r} is neither a message type nor a topic"
+              + (f" (did you mean {', '.join(near)}?)" if near else "")
+              + "; `quadscout show` lists the topics and types", file=sys.stderr)
+        return 2
+    print(json.dumps(M.json_schema(cls), indent=2) if args.json else M.describe(cls))
+    return 0
+
+
+def message_type(name: str) -> type | None:
+    """The message type a name means: a type (VelocityCommand, any case), a topic (cmd/vel, status/mapper)
+    or a full key (quadscout/uav1/cmd/vel)."""
+    by_type = {t.lower(): c for t, c in M.REGISTRY.items()}
+    if name.lower() in by_type:
+        return by_type[name.lower()]
+    topic = name
+    if name.startswith(K.ROOT + "/"):
+        try:
+            _, topic = K.split_key(name)
+        except ValueError:
+            return None
+    return M.expected_type(topic.strip("/"))
 
 
 def _parser(name: str) -> argparse.ArgumentParser:
@@ -212,18 +326,22 @@ def _parser(name: str) -> argparse.ArgumentParser:
 
 def echo_main(argv: list[str] | None = None) -> int:
     p = _parser("echo")
-    p.add_argument("key")
+    p.add_argument("key", help="a topic of the vehicle (sensor/scan) or a key expression (quadscout/uav1/**)")
     p.add_argument("--raw", action="store_true", help="print the bytes, not the decoded message")
     p.add_argument("--once", action="store_true", help="exit after the first message")
     p.add_argument("--json", action="store_true", help="one JSON object per line")
-    p.add_argument("--timeout", type=float, default=0.0, help="give up after this many seconds (0: never)")
+    p.add_argument("--timeout", type=float, default=0.0,
+                   help="stop after this many seconds (0: never); exit code 1 if nothing arrived")
+    p.add_argument("--warn-after", type=float, default=3.0, metavar="S",
+                   help="with nothing received after S seconds, say so and list the published keys that look "
+                        "close (0: never; default 3)")
     add_connection_args(p)
     return guard(cmd_echo)(p.parse_args(argv))
 
 
 def hz_main(argv: list[str] | None = None) -> int:
     p = _parser("hz")
-    p.add_argument("key")
+    p.add_argument("key", help="a topic of the vehicle (sensor/imu) or a key expression (quadscout/uav1/sensor/*)")
     p.add_argument("--window", type=int, default=200, help="arrivals per key to average over")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: never)")
     add_connection_args(p)
@@ -239,10 +357,24 @@ def list_main(argv: list[str] | None = None) -> int:
 
 def pub_main(argv: list[str] | None = None) -> int:
     p = _parser("pub")
-    p.add_argument("topic")
-    p.add_argument("json")
+    p.description = ("Publish one message on a topic of the vehicle. Fields left out take their schema "
+                     "defaults (`quadscout show TOPIC` lists them).")
+    p.add_argument("topic", help="a topic of the vehicle, e.g. cmd/vel")
+    p.add_argument("json", help='the message\'s fields as a JSON object, e.g. \'{"vx": 0.1}\'')
+    p.add_argument("--strict", action="store_true",
+                   help="every field without an 'absent' default must be given (no defaults filled in)")
     add_connection_args(p)
     return guard(cmd_pub)(p.parse_args(argv))
+
+
+def show_main(argv: list[str] | None = None) -> int:
+    p = _parser("show")
+    p.description = ("The fields of a message type, like `ros2 interface show`: type, default and unit of each, "
+                     "from common/messages.py. No stack needed.")
+    p.add_argument("name", nargs="?", default=None, metavar="TYPE|TOPIC",
+                   help="a message type (VelocityCommand) or a topic (cmd/vel); none: list every topic")
+    p.add_argument("--json", action="store_true", help="print the type's JSON Schema of its wire map instead")
+    return cmd_show(p.parse_args(argv))
 
 
 def guard(func):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import msgpack
 import numpy as np
@@ -192,3 +193,36 @@ def test_from_json_validates_like_the_wire() -> None:
         M.from_json(M.ArmCommand, {})
     with pytest.raises(M.DecodeError, match="NaN"):
         M.from_json(M.VelocityCommand, {"vx": float("nan"), "vy": 0, "vz": 0, "yaw_rate": 0})
+
+
+def test_from_json_fills_the_schema_defaults_or_names_every_missing_field() -> None:
+    msg = M.from_json(M.VelocityCommand, {"vx": 0.1}, fill_defaults=True)
+    assert (msg.vx, msg.vy, msg.vz, msg.yaw_rate, msg.header.frame) == (0.1, 0.0, 0.0, 0.0, "body")
+    assert math.isnan(msg.heading)
+    scan = M.from_json(M.LaserScan, {"range_min": 0.1, "range_max": 30.0, "ranges": [1.0]}, fill_defaults=True)
+    assert scan.ranges.dtype == np.float32 and scan.header.frame == "laser"
+    with pytest.raises(M.DecodeError) as e:
+        M.from_json(M.VelocityCommand, {"vx": 0.1})
+    assert e.value.field_name == "{vy, vz, yaw_rate}" and "missing fields" in e.value.reason
+    with pytest.raises(M.DecodeError) as e:
+        M.from_json(M.VelocityCommand, {"vx": 0.1, "vy": 0, "speed": 3, "vz": 0, "yaw_rate": 0, "x": 1})
+    assert e.value.field_name == "{speed, x}" and "unknown fields" in e.value.reason
+    with pytest.raises(M.DecodeError, match="missing yaw_rate .*; unknown speed"):
+        M.from_json(M.VelocityCommand, {"vx": 0.1, "vy": 0, "vz": 0, "speed": 3})
+    for bad in ([1, 2], {"header": 3}, {"header": {"stamp": "soon"}}, {"vx": "fast"}):
+        with pytest.raises(M.DecodeError):
+            M.from_json(M.VelocityCommand, bad, fill_defaults=True)
+
+
+def test_field_notes_and_describe_come_from_the_schema() -> None:
+    notes = M.field_notes(M.OccupancyGrid)
+    assert notes["resolution"] == "m per cell" and list(notes) == [n for n, _, _ in M.OccupancyGrid._FIELDS]
+    assert M.field_notes(M.Progress)["seqs"].startswith("topic → header.seq")  # the comment lines above it
+    text = M.describe(M.SlamPose)
+    assert "topics: slam/pose" in text and "zeros [3, 3]" in text and "world, m" in text
+    # every field of every type says its unit or meaning, in the schema itself
+    for name, cls in M.REGISTRY.items():
+        notes = M.field_notes(cls)
+        undocumented = [f for f, k, _ in cls._FIELDS if not notes[f] and f != "header"
+                        and k in (M._FLOAT, M._FLOAT_ANY, M._ARRAY)]
+        assert not undocumented, f"{name}: {undocumented} have no unit comment"
