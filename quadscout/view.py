@@ -14,18 +14,29 @@ world space (ENU, z up, m), entity paths:
     world/goal                 the current destination               world/path              its waypoints (the A* path)
     metrics/coverage, metrics/distance   time series from metrics/summary
 
-Without --save it spawns a Rerun viewer; with --save it writes an .rrd file and needs no screen.
+Without --save it starts a Rerun viewer (its gRPC server bound to 127.0.0.1 on a free port: nothing on the
+network can feed or read it) and streams to it; with --save it writes an .rrd file and needs no screen. With
+no display (DISPLAY and WAYLAND_DISPLAY unset) it says so and suggests --save before connecting to anything;
+a viewer that dies (no X server, window closed) ends the view with the viewer's own last words.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import os
+import re
+import shutil
 import signal
+import socket
+import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import deque
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -189,9 +200,112 @@ def blueprint() -> Any:
                                         column_shares=[3, 1]))
 
 
+VIEWER_BIND = "127.0.0.1"  # the viewer's gRPC server: this machine only (rerun's own default is 0.0.0.0)
+SAVE_HINT = ("record to a file instead: `quadscout view --save view.rrd`, then open it where there is a "
+             "screen: `rerun view.rrd`")
+
+
+class ViewerError(RuntimeError):
+    """The Rerun viewer could not be started or died; the message says why and what to do instead."""
+
+
+def display_problem(env: dict[str, str] | None = None, platform: str = sys.platform) -> str | None:
+    """Why no viewer window can open here, or None. Only X11/Wayland systems need a display variable."""
+    env = os.environ if env is None else env
+    if platform.startswith(("win", "darwin")):
+        return None
+    if not (env.get("DISPLAY") or env.get("WAYLAND_DISPLAY") or env.get("WAYLAND_SOCKET")):
+        return "no display: DISPLAY and WAYLAND_DISPLAY are unset, so the Rerun viewer cannot open a window"
+    return None
+
+
+def viewer_executable() -> str:
+    """The `rerun` command of this environment (rerun-sdk installs it beside the Python executable)."""
+    beside = Path(sys.executable).with_name("rerun")
+    found = str(beside) if beside.exists() else shutil.which("rerun")
+    if not found:
+        raise ViewerError(f"no `rerun` executable (the rerun-sdk package installs it); {SAVE_HINT}")
+    return found
+
+
+def viewer_command(executable: str, port: int) -> list[str]:
+    """The viewer's command line: its gRPC server on VIEWER_BIND:port only."""
+    return [executable, "--bind", VIEWER_BIND, "--port", str(port), "--memory-limit", "75%", "--expect-data-soon"]
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind((VIEWER_BIND, 0))
+        return sock.getsockname()[1]
+
+
+def last_lines(path: Path, n: int = 3) -> str:
+    """The last n lines of a log, without terminal colour codes."""
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return ""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", text)
+    return "\n".join("    " + line for line in text.strip().splitlines()[-n:])
+
+
+class Viewer:
+    """A Rerun viewer process of our own, listening on VIEWER_BIND:port, its output in a temporary log.
+
+    It runs in its own session, so it stays open (with what it was sent) after `quadscout view` ends.
+    """
+
+    def __init__(self, executable: str, port: int | None = None, start_timeout: float = 30.0,
+                 window_grace: float = 1.5) -> None:
+        self.port = port or free_port()
+        self.log_path = Path(tempfile.gettempdir()) / f"quadscout-view-{os.getpid()}-{self.port}.log"
+        with open(self.log_path, "w") as log:  # the child keeps its own descriptor
+            self.proc = subprocess.Popen(viewer_command(executable, self.port), stdin=subprocess.DEVNULL,
+                                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        end = time.monotonic() + start_timeout
+        while not self._listening():
+            self.check()
+            if time.monotonic() > end:
+                self.close(kill=True)
+                raise ViewerError(f"the Rerun viewer did not listen on {VIEWER_BIND}:{self.port} within "
+                                  f"{start_timeout:g} s; {SAVE_HINT}")
+            time.sleep(0.1)
+        # it listens before it opens its window: one that cannot open (no X server) exits a few ms later,
+        # and is best caught before anything is streamed to it
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.proc.wait(window_grace)
+        self.check()
+
+    @property
+    def url(self) -> str:
+        return f"rerun+http://{VIEWER_BIND}:{self.port}/proxy"
+
+    def _listening(self) -> bool:
+        with socket.socket() as sock:
+            sock.settimeout(0.5)
+            return sock.connect_ex((VIEWER_BIND, self.port)) == 0
+
+    def check(self) -> None:
+        """Raise ViewerError (with the viewer's last log lines) if the viewer has exited."""
+        code = self.proc.poll()
+        if code is not None:
+            words = last_lines(self.log_path)
+            self.close()
+            raise ViewerError(f"the Rerun viewer exited with code {code}:\n{words}\n  {SAVE_HINT}")
+
+    def close(self, kill: bool = False) -> None:
+        """Remove the log (a viewer still running keeps writing to it unseen); with `kill`, end the viewer."""
+        if kill and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5.0)
+        with contextlib.suppress(OSError):
+            self.log_path.unlink()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="quadscout view", description="live Rerun view of the stack")
-    p.add_argument("--save", default=None, metavar="view.rrd", help="write an .rrd recording (no viewer, no screen)")
+    p.add_argument("--save", default=None, metavar="FILE.rrd",
+                   help="write an .rrd recording instead of opening a viewer (no screen needed)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: on Ctrl-C)")
     p.add_argument("--scan-period", type=float, default=0.1, help="log at most one scan per this many sim s")
     add_connection_args(p)
@@ -200,6 +314,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if not args.save and (why := display_problem()):
+        print(f"error: {why}; {SAVE_HINT}", file=sys.stderr)
+        return 2
     import rerun as rr
 
     try:
@@ -210,10 +327,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     rec = rr.RecordingStream("quadscout_view")
-    if args.save:
-        rec.save(args.save, default_blueprint=blueprint())
-    else:
-        rec.spawn(default_blueprint=blueprint())
+    viewer = None
+    try:
+        if args.save:
+            rec.save(args.save, default_blueprint=blueprint())
+        else:
+            viewer = Viewer(viewer_executable())
+            rec.connect_grpc(viewer.url, default_blueprint=blueprint())
+    except ViewerError as e:
+        session.close()
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return follow(args, session, keys, rec, viewer)
+
+
+def follow(args: argparse.Namespace, session: Any, keys: K.Keys, rec: Any, viewer: Viewer | None) -> int:
+    """Log the stack's messages into `rec` until the duration ends, Ctrl-C, or the viewer goes away."""
     view = ViewLogger(rec, scan_period=args.scan_period)
     inbox: deque = deque()
     wake = threading.Event()
@@ -230,12 +359,16 @@ def main(argv: list[str] | None = None) -> int:
         if reply.ok is not None:
             on_sample(reply.ok)
     bad = 0
+    code = 0
     end = time.monotonic() + args.duration if args.duration > 0 else math.inf
-    print(f"viewing {keys.vehicle}" + (f", saving to {args.save}" if args.save else ""), file=sys.stderr, flush=True)
+    where = f", saving to {args.save}" if args.save else f", Rerun viewer on {viewer.url}" if viewer else ""
+    print(f"viewing {keys.vehicle}{where}", file=sys.stderr, flush=True)
     try:
         while not stop.is_set() and time.monotonic() < end:
             wake.wait(min(0.1, max(0.0, end - time.monotonic())))
             wake.clear()
+            if viewer is not None:
+                viewer.check()
             while inbox:
                 key, payload, enc = inbox.popleft()
                 try:
@@ -244,16 +377,22 @@ def main(argv: list[str] | None = None) -> int:
                     bad += 1
                     continue
                 view.handle(keys.topic_of(key), msg)
+    except ViewerError as e:
+        print(f"error: {e}", file=sys.stderr)
+        code = 2
     finally:
         for s in subs:
             s.undeclare()
         session.close()
-        rec.flush()
-        rec.disconnect()
+        if code == 0:
+            rec.flush()
+            rec.disconnect()
+        if viewer is not None:
+            viewer.close()  # the viewer itself stays open, showing what it was sent
     total = sum(view.counts.values())
     print(f"logged {total} messages ({bad} undecodable)" + (f" to {args.save}" if args.save else ""),
           file=sys.stderr)
-    return 0
+    return code
 
 
 if __name__ == "__main__":
