@@ -1,7 +1,10 @@
 """`quadscout map`: draw a world file, or save the running stack's map.
 
-    quadscout map render MAP [-o map.png] [--dpi N] [--clearance M]     (quadscout/map_render.py)
+    quadscout map render MAP [-o map.png] [--dpi N] [--clearance M]
     quadscout map save OUT [--connect tcp/HOST:PORT] [--timeout S]       → OUT.pgm + OUT.yaml
+
+`render` draws the world's walls, obstacles, UWB anchors and start poses (numbered from 0, as `--start`
+counts them) into a PNG (quadscout/map_render.py).
 
 `save` asks the stack for the newest map/grid (the mapper publishes it latched, so a Zenoh get on the key is
 answered with the latest one) and writes it in ROS map_server format (trinary PGM + YAML,
@@ -91,21 +94,46 @@ def cmd_save(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in ("-h", "--help"):
-        print(__doc__.split("\n\n")[1])
-        return 0 if argv else 2
-    if argv[0] != "save":
-        from quadscout import map_render
+def build_parser() -> argparse.ArgumentParser:
+    """`quadscout map render …` and `quadscout map save …`: one parser, a sub-parser each."""
+    p = argparse.ArgumentParser(prog="quadscout map",
+                                description="Draw a world file, or save the running stack's map.")
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="{render,save}")
+    r = sub.add_parser("render", help="draw a world file into a PNG",
+                       description="Draw a world file's walls, obstacles (labelled with their top height, m), UWB "
+                                   "anchors and start poses (numbered from 0, as `quadscout explore --start` "
+                                   "counts them) into a PNG.")
+    r.add_argument("map", metavar="MAP", help="a map name in maps/ (map1) or a path to a world .toml")
+    r.add_argument("-o", "--output", default=None, help="PNG path (default <name>.png)")
+    r.add_argument("--dpi", type=int, default=120, help="resolution of the PNG, dots per inch (default 120)")
+    r.add_argument("--clearance", type=float, default=None, metavar="M",
+                   help="shade the free space reachable from start 0 with this clearance (m)")
+    s = sub.add_parser("save", help="save the running stack's map as ROS map_server PGM + YAML",
+                       description="Save the running stack's map as ROS map_server PGM + YAML.")
+    s.add_argument("out", metavar="OUT", help="writes OUT.pgm and OUT.yaml")
+    s.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for a map (default 5)")
+    add_connection_args(s)
+    return p
 
-        return int(map_render.main(argv) or 0)
-    p = argparse.ArgumentParser(prog="quadscout map save",
-                                description="Save the running stack's map as ROS map_server PGM + YAML.")
-    p.add_argument("out", metavar="OUT", help="writes OUT.pgm and OUT.yaml")
-    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for a map (default 5)")
-    add_connection_args(p)
-    return cmd_save(p.parse_args(argv[1:]))
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from quadscout import map_render
+    from quadscout.common.world import WorldError, load_world
+
+    try:
+        world = load_world(args.map)
+    except WorldError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = args.output or f"{world.name}.png"
+    map_render.render_map(world, out, dpi=args.dpi, show_clearance=args.clearance)
+    print(out)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return cmd_render(args) if args.cmd == "render" else cmd_save(args)
 
 
 if __name__ == "__main__":

@@ -2,28 +2,35 @@
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 
-import matplotlib
+from matplotlib import colormaps
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Polygon
 
-matplotlib.use("Agg")
+from quadscout.common.world import World
 
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.patches import Circle, Polygon  # noqa: E402
-
-from quadscout.common.world import World, WorldError, load_world  # noqa: E402
+START_LABEL_GID = "start-label"  # the gid of each start pose's number (tests find them by it)
 
 
 def render_map(world: World, out_png: str, dpi: int = 120, show_clearance: float | None = None) -> None:
-    """Write a PNG of `world`: walls dark grey, boxes and cylinders coloured by height (label = height in m),
-    anchors as red triangles with their id, starts as numbered arrows. Optionally shade the free space
-    reachable from start 1 with `show_clearance` m of clearance at 0.25 m cells."""
+    """Write map_figure(world, show_clearance) to a PNG."""
+    map_figure(world, show_clearance).savefig(out_png, dpi=dpi)
+
+
+def map_figure(world: World, show_clearance: float | None = None) -> Figure:
+    """The figure of `world`: walls dark grey, boxes and cylinders coloured by height (label = height in m),
+    anchors as red triangles with their id, starts as arrows numbered from 0 (as `--start` and `stack.start`
+    count them). Optionally shade the free space reachable from start 0 with `show_clearance` m of clearance
+    at 0.25 m cells."""
     xmin, ymin, xmax, ymax = world.bounds
     w_in = 10.0
     h_in = max(3.0, w_in * (ymax - ymin) / max(xmax - xmin, 1e-6)) + 0.8
-    fig, ax = plt.subplots(figsize=(w_in, h_in))
+    fig = Figure(figsize=(w_in, h_in))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
     if show_clearance is not None and world.starts:
         spec, reach = world.reachable_free((world.starts[0].x, world.starts[0].y), 0.25, show_clearance)
         ext = (
@@ -35,7 +42,7 @@ def render_map(world: World, out_png: str, dpi: int = 120, show_clearance: float
         ax.imshow(reach, origin="lower", extent=ext, cmap="Greens", alpha=0.25, vmin=0, vmax=1)
     for wall in world.walls:
         ax.add_patch(Polygon(wall.as_box().corners(), closed=True, fc="0.25", ec="0.1", lw=0.5))
-    cmap = plt.get_cmap("viridis")
+    cmap = colormaps["viridis"]
     for b in world.boxes:
         col = cmap(min((b.z + b.height) / 2.5, 1.0))
         ax.add_patch(Polygon(b.corners(), closed=True, fc=col, ec="k", lw=0.6, alpha=0.85))
@@ -63,13 +70,14 @@ def render_map(world: World, out_png: str, dpi: int = 120, show_clearance: float
         )
         ax.plot(s.x, s.y, "o", color="tab:blue", ms=5)
         ax.annotate(
-            str(i + 1),
+            str(i),
             (s.x, s.y),
             xytext=(-10, -12),
             textcoords="offset points",
             fontsize=9,
             color="tab:blue",
             weight="bold",
+            gid=START_LABEL_GID,
         )
     ax.set_xlim(xmin - 0.5, xmax + 0.5)
     ax.set_ylim(ymin - 0.5, ymax + 0.5)
@@ -79,38 +87,23 @@ def render_map(world: World, out_png: str, dpi: int = 120, show_clearance: float
     ax.set_ylabel("y [m] (north)")
     ax.set_title(
         f"{world.name}: {world.floor_area:g} m² floor, {len(world.anchors)} UWB anchors (▲), "
-        f"{len(world.starts)} starts (→); obstacle labels = top height [m]",
+        f"starts {_numbers(len(world.starts))} (→, as --start counts them); obstacle labels = top height [m]",
         fontsize=9,
     )
     fig.tight_layout()
-    fig.savefig(out_png, dpi=dpi)
-    plt.close(fig)
+    return fig
+
+
+def _numbers(n: int) -> str:
+    return "none" if n == 0 else "0" if n == 1 else f"0-{n - 1}"
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`quadscout map render MAP -o out.png` (also accepts `render MAP ...` or `MAP ...`)."""
-    p = argparse.ArgumentParser(prog="quadscout map", description="Draw a world file.")
-    sub = p.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("render", help="render a world file to PNG")
-    r.add_argument("map", help="a map name in maps/ (map1) or a path to a .toml")
-    r.add_argument("-o", "--output", default=None, help="PNG path (default <name>.png)")
-    r.add_argument("--dpi", type=int, default=120)
-    r.add_argument(
-        "--clearance",
-        type=float,
-        default=None,
-        help="shade the free space reachable from start 1 with this clearance (m)",
-    )
-    args = p.parse_args(argv)
-    try:
-        world = load_world(args.map)
-    except WorldError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    out = args.output or f"{world.name}.png"
-    render_map(world, out, dpi=args.dpi, show_clearance=args.clearance)
-    print(out)
-    return 0
+    """`python -m quadscout.map_render render MAP …`: the same as `quadscout map render MAP …`."""
+    from quadscout import map_cli
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    return map_cli.main(argv if argv[:1] == ["render"] else ["render", *argv])
 
 
 if __name__ == "__main__":

@@ -80,10 +80,19 @@ def _as_xy(a) -> np.ndarray:
     return np.asarray(a, dtype=float).reshape(-1, 2)
 
 
+START_COLOR = "#2b8a3e"
+END_COLOR = "#c92a2a"
+STOP_LABEL_GID = "stop-label"  # the gid of every stop's number (tests find them by it)
+
+
 def draw_run(
     ax, occupancy: np.ndarray, spec: GridSpec, trajectory_xy, stops_xy=None, legend: bool = True
 ) -> None:
-    """The map, the trajectory (start ▲, end ■) and the numbered stops on one matplotlib Axes."""
+    """The map, the trajectory (start ▲, end ■) and the numbered stops on one matplotlib Axes.
+
+    The start is a hollow triangle drawn over the end's square, so a run that lands where it took off shows
+    both. Each stop's number sits where it overlaps no other number and no other stop (see _label_stops).
+    """
     traj, stops = _as_xy(trajectory_xy), _as_xy(stops_xy)
     extent = (
         spec.origin_x,
@@ -94,22 +103,117 @@ def draw_run(
     ax.imshow(map_rgb(occupancy), origin="lower", extent=extent, interpolation="nearest")
     if len(traj):
         ax.plot(traj[:, 0], traj[:, 1], color=PATH_COLOR, lw=1.4, label="trajectory")
-        ax.plot(*traj[0], marker="^", color="#2b8a3e", ms=9, ls="none", label="start", zorder=5)
-        ax.plot(*traj[-1], marker="s", color="#c92a2a", ms=7, ls="none", label="end", zorder=5)
     if len(stops):
         ax.plot(
-            stops[:, 0], stops[:, 1], "o", color=STOP_COLOR, ms=11, mec="k", mew=0.6, ls="none", label="stops"
+            stops[:, 0], stops[:, 1], "o", color=STOP_COLOR, ms=STOP_MS, mec="k", mew=0.6, ls="none",
+            label="stops", zorder=3,
         )
-        for k, (x, y) in enumerate(stops, 1):
-            ax.text(x, y, str(k), ha="center", va="center", fontsize=7, color="k", fontweight="bold")
+    if len(traj):
+        ax.plot(*traj[-1], marker="s", color=END_COLOR, ms=7, ls="none", label="end", zorder=5)
+        ax.plot(*traj[0], marker="^", mfc="none", mec=START_COLOR, mew=2.2, ms=14, ls="none", label="start",
+                zorder=6)
     x0, x1, y0, y1 = _known_extent(occupancy, spec, np.vstack([traj, stops]) if len(stops) else traj, 0.5)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
+    if len(stops):
+        _label_stops(ax, stops)
     if legend and (len(traj) or len(stops)):
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, framealpha=0.85)
+
+
+STOP_MS = 11.0  # stop marker size, points
+# Where a stop's number may go, in points from the stop: on it, then around it (right, up, left, down, the
+# diagonals), then farther out. The first place that overlaps nothing placed before wins.
+_LABEL_OFFSETS = [(0.0, 0.0)] + [
+    (r * math.cos(a), r * math.sin(a))
+    for r in (10.0, 17.0, 24.0)
+    for a in np.radians([0, 90, 180, 270, 45, 135, 225, 315])
+]
+
+
+def _label_stops(ax, stops: np.ndarray) -> None:
+    """Number the stops 1, 2, … so that no two numbers overlap, and no number hides another stop.
+
+    Greedy, in stop order: each number takes the first of _LABEL_OFFSETS whose box (in display space, after
+    the axes' aspect is applied) is clear of the numbers already placed and of every other stop's marker; a
+    number moved off its stop gets a thin leader line to it. When no place is clear, the least crowded wins.
+    """
+    fig = ax.figure
+    if not isinstance(fig.canvas, FigureCanvasAgg):  # a bare Figure: measuring text needs a real canvas
+        FigureCanvasAgg(fig)
+    renderer = fig.canvas.get_renderer()
+    ax.apply_aspect()
+    pts = ax.transData.transform(stops)
+    r_px = 0.5 * STOP_MS * fig.dpi / 72.0
+    markers = [(x - r_px, y - r_px, x + r_px, y + r_px) for x, y in pts]
+    placed: list[tuple[float, float, float, float]] = []
+    style = {"ha": "center", "va": "center", "fontsize": 7, "color": "k", "fontweight": "bold", "zorder": 7,
+             "gid": STOP_LABEL_GID, "textcoords": "offset points", "annotation_clip": False}
+    for k, (x, y) in enumerate(stops):
+        others = placed + markers[:k] + markers[k + 1:]
+        t = ax.annotate(str(k + 1), (x, y), xytext=(0.0, 0.0), **style)
+        best = (math.inf, (0.0, 0.0))
+        for off in _LABEL_OFFSETS:
+            t.xyann = off
+            crowd = sum(_overlap(_text_box(t, renderer), o) for o in others)
+            if crowd < best[0]:
+                best = (crowd, off)
+            if crowd == 0:
+                break
+        off = best[1]
+        if off != (0.0, 0.0):  # off its stop: a leader line, and a tag so it reads as a stop's number
+            t.remove()
+            t = ax.annotate(str(k + 1), (x, y), xytext=off, **style,
+                            bbox={"boxstyle": "round,pad=0.1", "fc": STOP_COLOR, "ec": "k", "lw": 0.4},
+                            arrowprops={"arrowstyle": "-", "lw": 0.5, "color": "k", "shrinkA": 0, "shrinkB": 0})
+        t.xyann = off
+        placed.append(_text_box(t, renderer))
+
+
+def _text_box(t, renderer) -> tuple[float, float, float, float]:
+    """The display box (x0, y0, x1, y1) of a label's text, without its leader line."""
+    from matplotlib.text import Text
+
+    t.update_positions(renderer)  # an annotation places its text only when asked (or drawn)
+    b = Text.get_window_extent(t, renderer)
+    return (b.x0, b.y0, b.x1, b.y1)
+
+
+def _overlap(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    """Area (px²) two boxes (x0, y0, x1, y1) share."""
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    return w * h if w > 0 and h > 0 else 0.0
+
+
+def run_title(map_name: str, algorithm: str, start: int, n_stops: int, seed: int | None = None) -> str:
+    """The title of a run's figures: which map, algorithm and start pose (counted from 0, as `--start`)."""
+    seed_part = f", seed {seed}" if seed is not None else ""
+    return f"{map_name}, {algorithm}, start {start}{seed_part}: {n_stops} stops"
+
+
+def trajectory_figure(
+    occupancy: np.ndarray,
+    spec: GridSpec,
+    trajectory_xy,
+    stops_xy=None,
+    title: str | None = None,
+) -> Figure:
+    """The figure trajectory_png writes (for a caller that wants to look at its artists)."""
+    occupancy = np.asarray(occupancy)
+    if occupancy.shape != spec.shape:
+        raise ValueError(f"occupancy shape {occupancy.shape} does not match its GridSpec {spec.shape}")
+    aspect = (spec.height / max(spec.width, 1)) if spec.width else 1.0
+    fig = Figure(figsize=(7.5, max(3.5, min(10.0, 7.5 * aspect))))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    draw_run(ax, occupancy, spec, trajectory_xy, stops_xy)
+    n_stops = len(_as_xy(stops_xy))
+    ax.set_title(title or f"trajectory and map ({n_stops} stops)")
+    return fig
 
 
 def trajectory_png(
@@ -121,34 +225,22 @@ def trajectory_png(
     title: str | None = None,
     dpi: int = 130,
 ) -> Path:
-    """The mapper's final map with the trajectory and stops over it (thesis Figs. 5.1–5.3)."""
-    occupancy = np.asarray(occupancy)
-    if occupancy.shape != spec.shape:
-        raise ValueError(f"occupancy shape {occupancy.shape} does not match its GridSpec {spec.shape}")
-    aspect = (spec.height / max(spec.width, 1)) if spec.width else 1.0
-    fig = Figure(figsize=(7.5, max(3.5, min(10.0, 7.5 * aspect))))
-    ax = fig.add_subplot(1, 1, 1)
-    draw_run(ax, occupancy, spec, trajectory_xy, stops_xy)
-    n_stops = len(_as_xy(stops_xy))
-    ax.set_title(title or f"trajectory and map ({n_stops} stops)")
-    return _save(fig, path, dpi)
+    """The mapper's final map with the trajectory and stops over it (thesis Figs. 5.1–5.3).
+
+    title: the run's (run_title: map, algorithm, start); default "trajectory and map (N stops)".
+    """
+    return _save(trajectory_figure(occupancy, spec, trajectory_xy, stops_xy, title), path, dpi)
 
 
-def heatmap_png(
-    path: str | Path,
+def heatmap_figure(
     trajectory_xy,
     bounds: tuple[float, float, float, float],
     bin_size: float = 0.5,
     stamps=None,
     obstacles: tuple[GridSpec, np.ndarray] | None = None,
     title: str | None = None,
-    dpi: int = 130,
-) -> Path:
-    """The trajectory histogram (thesis Fig. 4.11): time per bin (s), as a map and as 3D bars.
-
-    stamps (s) weight each sample by the time it stands for; without them each sample counts 1.
-    obstacles: (spec, bool occupied) of the ground truth, drawn under the 2D histogram.
-    """
+) -> Figure:
+    """The figure heatmap_png writes (for a caller that wants to look at its artists)."""
     from quadscout.services.metrics.entropy import box_edges, time_weights, trajectory_histogram
 
     xy = _as_xy(trajectory_xy)
@@ -156,8 +248,10 @@ def heatmap_png(
     w = time_weights(stamps) if stamps is not None else np.ones(len(xy))
     h = trajectory_histogram(xy, (ex, ey), weights=w)  # (nx, ny)
     unit = "s" if stamps is not None else "samples"
+    quantity = "time in bin" if stamps is not None else "samples in bin"
 
     fig = Figure(figsize=(12, 5))
+    FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 2, 1)
     if obstacles is not None:
         ospec, occ = obstacles
@@ -175,21 +269,41 @@ def heatmap_png(
             interpolation="nearest",
             zorder=2,
         )
+    # The vehicle takes off and lands at its start (and may turn there on the spot): when the start's bin
+    # holds the most time, the colour scale ends at the next bin instead, so the rest is not washed out; the
+    # start's bin is drawn in the colour beyond the scale and its time is written beside it.
+    start_bin = _bin_of(xy[0], ex, ey) if len(xy) else None
+    rest = h.copy()
+    if start_bin is not None:
+        rest[start_bin] = 0.0
+    over = start_bin is not None and 0.0 < rest.max() < h[start_bin]
+    cmap = colormaps[HEAT_CMAP].with_extremes(over="#3b0018")
     masked = np.ma.masked_equal(h.T, 0.0)
-    im = ax.pcolormesh(ex, ey, masked, cmap=HEAT_CMAP, vmin=0.0, shading="flat", zorder=1)
-    fig.colorbar(im, ax=ax, label=f"time in bin [{unit}]", shrink=0.85)
+    im = ax.pcolormesh(ex, ey, masked, cmap=cmap, vmin=0.0, vmax=rest.max() if over else None, shading="flat",
+                       zorder=1)
+    fig.colorbar(im, ax=ax, label=f"{quantity} [{unit}]", shrink=0.85, extend="max" if over else "neither")
     ax.set_xlim(ex[0], ex[-1])
     ax.set_ylim(ey[0], ey[-1])
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"trajectory histogram, {bin_size:g} m bins\n{np.count_nonzero(h)} of {h.size} bins visited")
+    lines = [f"trajectory histogram, {bin_size:g} m bins: {np.count_nonzero(h)} of {h.size} visited"]
+    if over:
+        lines.append(f"colour scale without the start's bin ({h[start_bin]:.3g} {unit}: take-off, landing)")
+        ax.annotate(f"start\n{h[start_bin]:.3g} {unit}", xy[0], xytext=(14, 14), textcoords="offset points",
+                    fontsize=7, color=START_COLOR, fontweight="bold", zorder=5,
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8},
+                    arrowprops={"arrowstyle": "-", "lw": 0.6, "color": START_COLOR})
+    ax.set_title("\n".join(lines), fontsize=9)
 
     ax3 = fig.add_subplot(1, 2, 2, projection="3d")
     ix, iy = np.nonzero(h)
     if len(ix):
         vals = h[ix, iy]
-        colors = colormaps[HEAT_CMAP](0.25 + 0.75 * vals / vals.max())
+        top = rest.max() if over else vals.max()  # the 2D panel's scale, so a bin has one colour in both
+        colors = cmap(0.25 + 0.75 * np.clip(vals / top, 0.0, 1.0))
+        if over:
+            colors[(ix == start_bin[0]) & (iy == start_bin[1])] = cmap.get_over()
         ax3.bar3d(
             ex[ix], ey[iy], np.zeros(len(ix)), bin_size * 0.9, bin_size * 0.9, vals, color=colors, shade=True
         )
@@ -199,11 +313,41 @@ def heatmap_png(
     ax3.set_ylim(ey[0], ey[-1])
     ax3.set_xlabel("x [m]")
     ax3.set_ylabel("y [m]")
-    ax3.set_zlabel(unit)
+    ax3.set_zlabel(f"{quantity} [{unit}]")
     ax3.set_title("3D histogram (hist3)")
     if title:
         fig.suptitle(title)
-    return _save(fig, path, dpi)
+    return fig
+
+
+def _bin_of(p: np.ndarray, ex: np.ndarray, ey: np.ndarray) -> tuple[int, int] | None:
+    """(ix, iy) of the histogram bin holding point p, or None outside the edges."""
+    ix = int(np.searchsorted(ex, p[0], side="right")) - 1
+    iy = int(np.searchsorted(ey, p[1], side="right")) - 1
+    if 0 <= ix < len(ex) - 1 and 0 <= iy < len(ey) - 1:
+        return ix, iy
+    return None
+
+
+def heatmap_png(
+    path: str | Path,
+    trajectory_xy,
+    bounds: tuple[float, float, float, float],
+    bin_size: float = 0.5,
+    stamps=None,
+    obstacles: tuple[GridSpec, np.ndarray] | None = None,
+    title: str | None = None,
+    dpi: int = 130,
+) -> Path:
+    """The trajectory histogram (thesis Fig. 4.11): time per bin (s), as a map and as 3D bars.
+
+    stamps (s) weight each sample by the time it stands for; without them each sample counts 1. The caller
+    passes the mission window (take-off to landing), so time on the ground is not counted; the title should
+    say so. When the start's bin holds the most time (take-off and landing are there), the 2D colour scale
+    ends at the next largest bin, and the start's time is written beside it; the 3D bars keep every height.
+    obstacles: (spec, bool occupied) of the ground truth, drawn under the 2D histogram.
+    """
+    return _save(heatmap_figure(trajectory_xy, bounds, bin_size, stamps, obstacles, title), path, dpi)
 
 
 def coverage_png(

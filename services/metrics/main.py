@@ -217,19 +217,29 @@ class MetricsService:
         errors: dict[str, str] = {}
         t, xy = self.acc.mission_trajectory()
         stops = [(s["x"], s["y"]) for s in rep.get("stops", [])]
+        cfg = self.node.cfg
+        run = figures.run_title(Path(cfg.stack.map).stem, getattr(cfg.service("navigation"), "algorithm", "?"),
+                                cfg.stack.start, len(stops), cfg.stack.seed)
         last = self.acc.last_map
         if last is not None:
             spec, occ, _ = last
-            map_title = None
+            map_title = run
         else:  # no map arrived: draw over the ground truth instead, and say so
             spec, occ = self.truth.spec, np.where(self.truth.occupied, 100, 0).astype(np.int8)
-            map_title = f"trajectory over the ground truth (no map) ({len(stops)} stops)"
+            map_title = f"{run} (over the ground truth: no map arrived)"
+        if self.acc.takeoff_stamp is not None and len(t):
+            window = (f"time from take-off (t = {t[0]:.1f} s) to "
+                      f"{'landing' if self.acc.landing_stamp is not None else 'the end'} (t = {t[-1]:.1f} s); "
+                      "time on the ground is not counted")
+        else:
+            window = "no take-off: every sample counted"
+        heat_title = f"{run.rsplit(':', 1)[0]}: {window}"
         curve = rep["coverage"]["curve"]
         jobs = {
             "trajectory.png": lambda p: figures.trajectory_png(p, occ, spec, xy, stops, title=map_title),
             "heatmap.png": lambda p: figures.heatmap_png(
                 p, xy, self.truth.bounds, self.params.entropy_bin_size, stamps=t,
-                obstacles=(self.truth.spec, self.truth.occupied)),
+                obstacles=(self.truth.spec, self.truth.occupied), title=heat_title),
             "coverage.png": lambda p: figures.coverage_png(
                 p, curve["time_s"], curve["coverage"], curve["distance_m"], self.params.coverage_thresholds),
         }

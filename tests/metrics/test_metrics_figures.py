@@ -88,3 +88,83 @@ def test_repeatability_png(tmp_path, scene):
     check_png(figures.repeatability_png(tmp_path / "rep.png", runs, title="map1, target"), min_w=800)
     with pytest.raises(ValueError):
         figures.repeatability_png(tmp_path / "none.png", [])
+
+
+# --- labels (issue 22 item 9) ----------------------------------------------------------------------------
+
+def _boxes(ax, gid):
+    from matplotlib.text import Text
+
+    r = ax.figure.canvas.get_renderer()
+    out = []
+    for t in ax.texts:
+        if t.get_gid() == gid:
+            t.update_positions(r)
+            out.append((t.get_text(), Text.get_window_extent(t, r)))
+    return out
+
+
+def test_the_trajectory_title_names_map_algorithm_and_start(scene):
+    _, path, spec, grid = scene
+    title = figures.run_title("map1", "target", 0, 2, seed=3)
+    assert title == "map1, target, start 0, seed 3: 2 stops"
+    fig = figures.trajectory_figure(grid, spec, path, [[1, 1], [9, 7]], title=title)
+    assert fig.axes[0].get_title() == title
+
+
+def test_stop_labels_do_not_overlap_each_other_or_other_stops(scene):
+    _, path, spec, grid = scene
+    # three stops within 15 cm (the markers overlap), a pair 40 cm apart, one alone
+    stops = np.array([[2.0, 2.0], [2.1, 2.05], [2.05, 2.15], [6.0, 4.0], [6.4, 4.0], [8.0, 6.0]])
+    fig = figures.trajectory_figure(grid, spec, path, stops)
+    ax = fig.axes[0]
+    labels = _boxes(ax, figures.STOP_LABEL_GID)
+    assert sorted(t for t, _ in labels) == [str(k) for k in range(1, 7)]
+    for i, (ti, a) in enumerate(labels):
+        for tj, b in labels[i + 1:]:
+            assert not a.overlaps(b), f"stop labels {ti} and {tj} overlap"
+    r_px = 0.5 * figures.STOP_MS * fig.dpi / 72.0
+    pts = ax.transData.transform(stops)
+    for text, box in labels:
+        for k, (x, y) in enumerate(pts):
+            if str(k + 1) != text:  # a number covers no other stop's marker
+                assert not (box.x0 < x + r_px and x - r_px < box.x1 and box.y0 < y + r_px and y - r_px < box.y1), \
+                    f"label {text} covers stop {k + 1}"
+    # a stop with room keeps its number on it
+    alone = dict(labels)["6"]
+    assert alone.contains(*pts[5])
+
+
+def test_the_start_marker_shows_when_the_run_ends_where_it_began(scene, tmp_path):
+    _, path, spec, grid = scene
+    loop = np.vstack([path[:400], path[:1]])  # back home: start and end at the same point
+    out = figures.trajectory_png(tmp_path / "home.png", grid, spec, loop, None, dpi=100)
+    fig = figures.trajectory_figure(grid, spec, loop, None)
+    fig.savefig(tmp_path / "same.png", dpi=fig.dpi)  # the same layout, pixel for pixel, without "tight"
+    img = imread(tmp_path / "same.png")[..., :3]
+    x, y = fig.axes[0].transData.transform(loop[0])
+    row, col = int(round(img.shape[0] - y)), int(round(x))
+    patch = img[row - 12:row + 13, col - 12:col + 13].reshape(-1, 3)
+    green = np.array([int(figures.START_COLOR[i:i + 2], 16) / 255 for i in (1, 3, 5)])
+    red = np.array([int(figures.END_COLOR[i:i + 2], 16) / 255 for i in (1, 3, 5)])
+    # the start's outline is visible (≈160 px here; drawn under the end's square, as before, it showed 4 px) …
+    assert (np.abs(patch - green).max(axis=1) < 0.1).sum() > 60
+    assert (np.abs(patch - red).max(axis=1) < 0.1).sum() > 10  # … around the end's square
+    check_png(out)
+
+
+def test_the_heatmap_scale_leaves_out_the_start_bin_and_says_so(scene):
+    truth, path, *_ = scene
+    t = np.linspace(0, 100, len(path))
+    hover = np.repeat(path[:1], 2000, axis=0)  # 2000 samples at the start: take-off and turning on the spot
+    xy = np.vstack([hover, path])
+    stamps = np.concatenate([np.linspace(-40, 0, 2000, endpoint=False), t])
+    fig = figures.heatmap_figure(xy, truth.bounds, 0.5, stamps=stamps)
+    ax, _, ax3 = fig.axes[:3]
+    assert "colour scale without the start's bin" in ax.get_title()
+    mesh = ax.collections[0]
+    assert mesh.norm.vmax < 10.0  # the next largest bin, not the ~40 s of the start's
+    assert ax3.get_zlabel() == "time in bin [s]"
+    plain = figures.heatmap_figure(path, truth.bounds, 1.0)  # no stamps: counts, and a full label too
+    assert plain.axes[-1].get_zlabel() == "samples in bin [samples]"
+    assert "start's bin" not in plain.axes[0].get_title()
