@@ -98,6 +98,20 @@ def test_lockstep_is_repeatable(stack) -> None:
     assert fly(stack, 0.5) == fly(stack, 0.5)
 
 
+def wait_until_subscribed(session: zenoh.Session, *keys: str, timeout: float = 30.0) -> None:
+    """Return once the router has told `session` of a subscriber on every key (publishers' matching status):
+    samples put before that are lost, and under load it can take longer than any fixed sleep."""
+    end = time.monotonic() + timeout
+    for key in keys:
+        pub = session.declare_publisher(key)
+        try:
+            while not pub.matching_status.matching:
+                assert time.monotonic() < end, f"no subscriber on {key} reached the publisher in {timeout} s"
+                time.sleep(0.05)
+        finally:
+            pub.undeclare()
+
+
 def test_bad_payloads_and_failing_handlers_are_counted_not_fatal(stack) -> None:
     cfg = stack
     node = Node("flight", cfg)
@@ -112,18 +126,20 @@ def test_bad_payloads_and_failing_handlers_are_counted_not_fatal(stack) -> None:
     node.start()
     pub = zenoh.open(zenoh_config(cfg.zenoh))
     key = node.keys.data(K.SENSOR_SONAR)
-    time.sleep(0.3)
+    wait_until_subscribed(pub, key)
+    probe = pub.declare_publisher(key)
     good, enc = M.encode(M.Range(M.Header(0.0), 1.0, 0.1, 3.0, 0.5))
     neg, _ = M.encode(M.Range(M.Header(0.0), -1.0, 0.1, 3.0, 0.5))
     for payload, e in [(b"\xc1garbage", enc), (msgpack.packb({"range": 1}), enc), (neg, enc), (good, enc),
                        (good, "application/json")]:
-        pub.put(key, payload, encoding=zenoh.Encoding(e))
+        probe.put(payload, encoding=zenoh.Encoding(e))
     # Wait until all five samples are in (decoded or dropped), not for the first good one: the last, bad,
     # sample may arrive after it and would not be counted yet.
-    end = time.monotonic() + 10.0
+    end = time.monotonic() + 30.0
     while time.monotonic() < end and node.bus.msgs_in[K.SENSOR_SONAR] + node.bus.decode_errors[key] < 5:
         node.spin_once(0.05)
     hb = node.heartbeat()
+    probe.undeclare()
     pub.close()
     node.close()
     assert got == [1.0]
@@ -173,7 +189,7 @@ def test_data_that_comes_after_its_progress_report_is_taken_at_once(stack) -> No
     node.start()
     pub = zenoh.open(zenoh_config(stack.zenoh))
     try:
-        time.sleep(0.3)
+        wait_until_subscribed(pub, node.keys.progress("sim"), node.keys.data(K.SIM_TRUTH))
         report, enc = M.encode(M.Progress(M.Header(0.1), "sim", {K.SIM_TRUTH: 1}))
         pub.put(node.keys.progress("sim"), report, encoding=zenoh.Encoding(enc))
         end = time.monotonic() + 0.3
@@ -187,7 +203,9 @@ def test_data_that_comes_after_its_progress_report_is_taken_at_once(stack) -> No
         while not handled and time.monotonic() < end:
             node.spin_once(1.0)
         assert handled, "the truth message was never handled"
-        assert handled[0] - sent < 0.25  # not the 1 s the loop would sleep without a wake-up
+        # not the 1 s the loop would sleep without a wake-up (typically a few ms; the margin is for a loaded
+        # machine, where a woken thread can wait hundreds of ms for a core)
+        assert handled[0] - sent < 0.8
         assert node.watermark() == 0.1
     finally:
         pub.close()
