@@ -284,7 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
                                  epilog="\n\n".join(__doc__.split("\n\n")[2:]))
     ap.add_argument("--sweep", default=None, help="sweep file, or a name in sweeps/ (default: thesis)")
     ap.add_argument("--out", default=None, help="output folder (default runs/<sweep name>)")
-    ap.add_argument("--backend", choices=("local", "ray"), default="local")
+    ap.add_argument("--backend", choices=("local", "ray"), default="local",
+                    help="where the missions fly: a local pool of processes, or Ray (default local)")
     ap.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2) // 2),
                     help="local: missions at a time (each one is a whole stack); default: half the CPUs")
     ap.add_argument("--address", default=None,

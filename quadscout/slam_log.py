@@ -117,7 +117,7 @@ def _write_poses(path: str, poses: list[tuple[float, np.ndarray]]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="quadscout slam-log", description=__doc__.splitlines()[2])
+    ap = argparse.ArgumentParser(prog="quadscout slam-log", description=" ".join(__doc__.split("\n\n")[1].split()))
     ap.add_argument("log", help="CARMEN log (.clf)")
     ap.add_argument("--out", required=True, help="poses TSV: ipc_timestamp x y theta per scan")
     ap.add_argument("--map-out", help="write the map as ROS map_server PGM (+ YAML beside it)")
