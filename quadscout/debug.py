@@ -109,7 +109,7 @@ def cmd_echo(args: argparse.Namespace) -> int:
             now = time.monotonic()
             if not received and now > warn_at:
                 warn_at = math.inf
-                print(not_published(session, expr, k, now - t0), file=sys.stderr, flush=True)
+                print(not_published(session, expr, now - t0), file=sys.stderr, flush=True)
             if now > deadline:
                 if not received:
                     print(f"no message on {expr} within {args.timeout:g} s", file=sys.stderr)
@@ -144,7 +144,7 @@ def published_keys(session: zenoh.Session, listen: float = 1.5) -> set[str]:
         return set(seen)
 
 
-def not_published(session: zenoh.Session, expr: str, k: K.Keys, waited: float) -> str:
+def not_published(session: zenoh.Session, expr: str, waited: float) -> str:
     """What echo says when nothing arrived on `expr`: that it does not appear to be published, the published
     keys that look close, and whether the topic is one of the schemas' at all."""
     keys = sorted(published_keys(session))

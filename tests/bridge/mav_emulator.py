@@ -69,6 +69,7 @@ class Log:
     gcs_heartbeats: list[tuple[float, int, int]] = field(default_factory=list)  # (wall, type, autopilot)
     errors: list[str] = field(default_factory=list)
     offboard_lost: list[float] = field(default_factory=list)
+    imu_sent: list[float] = field(default_factory=list)  # boot time (s) of every IMU message sent
 
 
 class VehicleEmulator(threading.Thread):
@@ -136,7 +137,10 @@ class VehicleEmulator(threading.Thread):
     def send_imu(self) -> None:
         self.conn.mav.attitude_send(self.boot_ms(), *ATT, 0.0, 0.0, 0.0)
         if self.autopilot == "px4":
-            self.conn.mav.highres_imu_send(int(self.boot_s() * 1e6), *ACC, *GYRO, 0, 0, 0, 0, 0, 0, 0, 0x3F)
+            usec = int(self.boot_s() * 1e6)
+            with self.lock:
+                self.log.imu_sent.append(usec * 1e-6)
+            self.conn.mav.highres_imu_send(usec, *ACC, *GYRO, 0, 0, 0, 0, 0, 0, 0, 0x3F)
         else:  # ArduPilot's SCALED_IMU: mG and mrad/s
             g = 9.80665
             self.conn.mav.scaled_imu_send(self.boot_ms(), *(round(a / g * 1000) for a in ACC),
@@ -225,7 +229,7 @@ class VehicleEmulator(threading.Thread):
     def snapshot(self) -> Log:
         with self.lock:
             return Log(list(self.log.setpoints), list(self.log.commands), list(self.log.gcs_heartbeats),
-                       list(self.log.errors), list(self.log.offboard_lost))
+                       list(self.log.errors), list(self.log.offboard_lost), list(self.log.imu_sent))
 
     def commands_of(self, command: int) -> list[Command]:
         with self.lock:

@@ -156,3 +156,19 @@ def test_imu_waits_for_attitude_and_scaled_imu_yields_to_highres():
     assert imu.angular_rate[2] == pytest.approx(-0.1) and imu.yaw == pytest.approx(math.pi / 2)
     scaled = Msg("SCALED_IMU", time_boot_ms=5010, xacc=0, yacc=0, zacc=-1000, xgyro=0, ygyro=0, zgyro=0)
     assert proto.handle(scaled, 0.0) == []  # HIGHRES_IMU seen: SCALED_IMU ignored
+
+
+def test_a_new_command_goes_out_at_once_not_at_the_next_tick():
+    """What test_command_latency measures in wall time (-m realtime), as logic: a new cmd/vel is sent by the
+    very next poll, whenever the stream's next tick is due, and restarts the stream's period."""
+    proto, mav = connected(setpoint_rate=20.0)
+    proto.poll(0.0, 0)  # the stream's first setpoint; the next is due at 0.05
+    mav.sent.clear()
+    assert proto.on_cmd_vel(M.VelocityCommand(M.Header(0.0, 0, "body"), 0.7, 0.0, 0.0, 0.0), 0.012)
+    proto.poll(0.012, 12)
+    sent = [a for k, a in mav.sent if k == "SETPOINT"]
+    assert len(sent) == 1 and sent[0][8] == pytest.approx(0.7)  # vx, 38 ms before the tick
+    proto.poll(0.05, 50)  # the old tick is gone: the next one is 0.05 s after the command
+    assert len([k for k, _ in mav.sent if k == "SETPOINT"]) == 1
+    proto.poll(0.062, 62)
+    assert len([k for k, _ in mav.sent if k == "SETPOINT"]) == 2

@@ -39,10 +39,12 @@ def expect_error(path: Path, key: str, words: str, overrides: tuple[str, ...] = 
     with pytest.raises(ConfigError) as info:
         load_config(path, overrides, check_services=False)
     e = info.value
-    assert e.source == str(path) or e.source == "--set", e
+    # a value an override set is blamed on the override, not on the file
+    blamed = next((f"--set {o}" for o in overrides if o.split("=", 1)[0].strip() == key), str(path))
+    assert e.source == blamed, e
     assert e.key == key, e
     assert words in e.expected, e
-    assert str(path) in str(e) or e.source == "--set"
+    assert blamed in str(e)
 
 
 def test_demo_config_loads() -> None:

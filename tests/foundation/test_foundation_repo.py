@@ -52,6 +52,7 @@ def test_pyproject_installs_every_package_inside_quadscout() -> None:
 
 # --- nothing outside the clone -------------------------------------------------------------------------
 
+SELF = Path(__file__).resolve().relative_to(REPO)
 CODE_SUFFIXES = {".py", ".toml", ".yml", ".yaml", ".sh", ".cfg", ".ini", ".json"}
 CODE_NAMES = {"Dockerfile", "Makefile"}
 # a folder beside the clone (as a path, or a quoted path component), or the data that used to live there
@@ -76,6 +77,8 @@ def outside_references(root: Path) -> list[str]:
     problems = []
     for path in code_files(root):
         rel = path.relative_to(root)
+        if rel == SELF:  # this file names what it looks for
+            continue
         is_test = rel.parts[0] == "tests"
         for i, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
             if OUTSIDE.search(line) or (not is_test and MACHINE_PATH.search(line)):

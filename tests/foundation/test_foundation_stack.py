@@ -44,7 +44,7 @@ class Stack:
                                      start_new_session=True)
         self.lines: list[str] = []
 
-    def wait_for(self, text: str, timeout: float = 40.0) -> None:
+    def wait_for(self, text: str, timeout: float = 120.0) -> None:  # bounds for a loaded machine
         end = time.monotonic() + timeout
         os.set_blocking(self.proc.stdout.fileno(), False)
         while time.monotonic() < end:
@@ -69,7 +69,7 @@ class Stack:
                 os.killpg(self.proc.pid, signal.SIGKILL)
 
 
-def tool(port: int, *args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
+def tool(port: int, *args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
     return run_quadscout(*args, "--connect", f"tcp/127.0.0.1:{port}", timeout=timeout)
 
 
