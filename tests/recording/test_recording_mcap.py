@@ -89,21 +89,31 @@ def recorded(tmp_path_factory) -> Path:
         ep = f"tcp/127.0.0.1:{port}"
         rec = subprocess.run(quadscout_cmd("record", "-o", str(out), "sensor/sonar", "sim/clock", "metrics/**",
                                            "--connect", ep, "--duration", "3"),
-                             cwd=REPO, capture_output=True, text=True, timeout=30)
+                             cwd=REPO, capture_output=True, text=True, timeout=120)
         assert rec.returncode == 0, rec.stderr
         # SIGINT: stops cleanly, file finalised
         out2 = tmp / "sigint.mcap"
         p = subprocess.Popen(quadscout_cmd("record", "-o", str(out2), "--connect", ep), cwd=REPO,
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        time.sleep(2.5)
+        # SIGINT once it records (its "recording …" line), not after a fixed time: under load its start-up
+        # alone can take longer, and an interrupt during the imports is not what this checks
+        before: list[str] = []
+        for line in iter(p.stderr.readline, ""):  # bounded by the test's timeout; ends at EOF if it dies
+            if line.startswith("recording "):
+                break
+            before.append(line)
+        else:
+            raise AssertionError("record exited before recording:\n" + "".join(before))
+        time.sleep(1.0)  # let some messages in
         p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=15)
+        _, rest = p.communicate(timeout=60)
+        err = "".join(before) + line + rest
         assert p.returncode == 0, err
         assert "wrote" in err
     finally:
         stack.send_signal(signal.SIGINT)
         try:
-            stack.wait(timeout=20)
+            stack.wait(timeout=60)
         except subprocess.TimeoutExpired:
             stack.kill()
             stack.wait(timeout=5)
@@ -182,7 +192,7 @@ def test_replay_publishes_in_order_with_encodings_and_pacing(recorded, tmp_path)
         ep = f"tcp/127.0.0.1:{port}"
         t0 = time.monotonic()
         r = subprocess.run(quadscout_cmd("replay", str(recorded / "run.mcap"), "--rate", "2", "--connect", ep),
-                           cwd=REPO, capture_output=True, text=True, timeout=30)
+                           cwd=REPO, capture_output=True, text=True, timeout=120)
         assert r.returncode == 0, r.stderr
         wait_until(lambda: len(col.items) >= len(msgs), 5.0, "every replayed message")
         got = defaultdict(list)
@@ -200,7 +210,7 @@ def test_replay_publishes_in_order_with_encodings_and_pacing(recorded, tmp_path)
         col.items.clear()
         r = subprocess.run(quadscout_cmd("replay", str(recorded / "run.mcap"), "--rate", "max", "--only",
                                          "sensor/sonar", "--connect", ep),
-                           cwd=REPO, capture_output=True, text=True, timeout=30)
+                           cwd=REPO, capture_output=True, text=True, timeout=120)
         assert r.returncode == 0, r.stderr
         n_sonar = sum(1 for _, ch, _ in msgs if ch.topic == SONAR)
         wait_until(lambda: len(col.items) >= n_sonar, 5.0, "the sonar messages")
