@@ -36,12 +36,19 @@ class DecodeError(ValueError):
         super().__init__(f"{key}: {type_name}.{field_name}: {reason}")
 
 
+MAX_ARRAY_BYTES = 16 * 2**20  # the largest array a field may declare unless it says otherwise (16 MiB)
+MAX_PAYLOAD_BYTES = 80 * 2**20  # the largest payload decode() looks at: above the largest field's limit
+
+
 @dataclass(frozen=True)
 class ArraySpec:
     dtype: str  # little-endian numpy dtype string, e.g. "<f4"
     shape: tuple[int | None, ...]  # None = any length on that axis
     finite: bool = True
     compress: bool = False
+    # The largest array (bytes) the field may declare: its shape is checked against this before anything is
+    # inflated or allocated, so a small payload cannot make a receiver allocate gigabytes (a zlib bomb).
+    max_bytes: int = MAX_ARRAY_BYTES
 
     # What the decoder's usual case needs, worked out once per field (a dtype string is parsed again on every
     # np.frombuffer).
@@ -59,9 +66,10 @@ class ArraySpec:
         return self.finite and self.np_dtype.kind == "f"
 
 
-def array(dtype: str, shape: tuple[int | None, ...], *, finite: bool = True, compress: bool = False) -> Any:
-    """A numpy-array field of fixed dtype and shape (None = any size on that axis)."""
-    spec = ArraySpec(np.dtype(dtype).newbyteorder("<").str, tuple(shape), finite, compress)
+def array(dtype: str, shape: tuple[int | None, ...], *, finite: bool = True, compress: bool = False,
+          max_bytes: int = MAX_ARRAY_BYTES) -> Any:
+    """A numpy-array field of fixed dtype and shape (None = any size on that axis), at most `max_bytes` bytes."""
+    spec = ArraySpec(np.dtype(dtype).newbyteorder("<").str, tuple(shape), finite, compress, int(max_bytes))
     empty = tuple(0 if n is None else n for n in shape)
     return field(default_factory=lambda: np.zeros(empty, dtype=spec.dtype), metadata={"array": spec})
 
@@ -214,12 +222,32 @@ def _checked_array_map(raw: Any, spec: ArraySpec, err) -> tuple[bytes, list[int]
         raise err(f"shape {tuple(shape)}, expected {tuple('N' if w is None else w for w in spec.shape)}")
     if not isinstance(data, bytes):
         raise err("data is not bytes")
-    if raw.get("zlib"):
-        try:
-            data = zlib.decompress(data)
-        except zlib.error as e:
-            raise err(f"zlib data is corrupt ({e})") from None
+    # the declared size, checked before anything is inflated: the shape is what the message says it carries
+    declared = math.prod(shape) * spec.np_dtype.itemsize
+    if declared > spec.max_bytes:
+        raise err(f"shape {tuple(shape)} is {declared} bytes, more than this field's limit of {spec.max_bytes}")
+    zl = raw.get("zlib", False)
+    if type(zl) is not bool:
+        raise err(f"zlib {zl!r} is not true or false")
+    if zl:
+        data = _inflate(data, declared, err)
     return data, shape
+
+
+def _inflate(data: bytes, declared: int, err) -> bytes:
+    """zlib `data` inflated to at most `declared` bytes: more (a zlib bomb), less or corrupt is an error."""
+    d = zlib.decompressobj()
+    try:
+        out = d.decompress(data, declared)  # never more than `declared` bytes, whatever the stream holds
+        if not d.eof and d.unconsumed_tail and d.decompress(d.unconsumed_tail, 1):
+            raise err(f"zlib data inflates to more than the {declared} bytes its shape declares")
+        if not d.eof:
+            raise err("zlib data is truncated")
+    except zlib.error as e:
+        raise err(f"zlib data is corrupt ({e})") from None
+    if d.unused_data:
+        raise err(f"{len(d.unused_data)} bytes after the end of the zlib stream")
+    return out
 
 
 def _scalar_ok(v: Any) -> bool:
@@ -324,6 +352,8 @@ def decode(key: str, payload: bytes, encoding: str | None, expected: type | None
             raise DecodeError(key, "?", "<encoding>", f"not a quadscout encoding: {encoding!r}")
         raise DecodeError(key, expected.TYPE, "<encoding>", f"not a quadscout encoding: {encoding!r}")
     name, version = parsed
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise DecodeError(key, name, "<payload>", f"{len(payload)} bytes, more than the limit of {MAX_PAYLOAD_BYTES}")
     cls = REGISTRY.get(name)
     if cls is None:
         raise DecodeError(key, name, "<encoding>", "unknown message type")
@@ -598,7 +628,8 @@ class OccupancyGrid:
     resolution: float = 0.05  # m per cell
     origin_x: float = 0.0  # world x of cell (0, 0)'s corner, m
     origin_y: float = 0.0
-    data: np.ndarray = array("<i1", (None, None), compress=True)
+    # 64 MiB: the mapper's largest grid (max_size 400 m at 0.05 m is 8000 x 8000 cells)
+    data: np.ndarray = array("<i1", (None, None), compress=True, max_bytes=64 * 2**20)
 
     def check(self) -> None:
         if self.resolution <= 0:
