@@ -11,12 +11,14 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import os
 import threading
 from collections import defaultdict
 from collections.abc import Callable
 from typing import Any
 
+import msgpack
 import zenoh
 
 from quadscout.common import keys as K
@@ -24,6 +26,30 @@ from quadscout.common import messages
 from quadscout.common.config import ZenohParams
 
 log = logging.getLogger("quadscout.bus")
+
+# The supervisor numbers each start of a service (0 the first, 1 after one restart, ...) in this variable. A
+# restarted service's header.seq continue above everything its earlier run published (seq = generation · 2^40
+# + count), so its consumers' checks of the seqs a progress report announces stay right across a restart.
+GENERATION_ENV = "QUADSCOUT_GENERATION"
+SEQ_GENERATION = 2**40
+
+
+def generation() -> int:
+    """This process's start number from the supervisor (0 when started by hand or not restarted)."""
+    try:
+        return max(0, int(os.environ.get(GENERATION_ENV, "0")))
+    except ValueError:
+        return 0
+
+
+def stamp_and_seq(payload: bytes) -> tuple[float, int]:
+    """(header.stamp, header.seq) of an encoded message, (-inf, -1) when it has none: to pick the newest of
+    several answers to a latched query."""
+    try:
+        h = msgpack.unpackb(payload, raw=False).get("header")
+        return float(h["stamp"]), int(h["seq"])
+    except Exception:  # anything undecodable ranks last
+        return -math.inf, -1
 
 
 def zenoh_config(params: ZenohParams, *, mode: str | None = None, connect: list[str] | None = None,
@@ -84,7 +110,8 @@ class Bus:
         self._latched: dict[str, tuple[bytes, str]] = {}
         self._queryables: list[Any] = []
         self._subscribers: list[Any] = []
-        self._seq: dict[str, int] = defaultdict(int)
+        base = generation() * SEQ_GENERATION
+        self._seq: dict[str, int] = defaultdict(lambda: base)
         self.msgs_in: dict[str, int] = defaultdict(int)
         self.msgs_out: dict[str, int] = defaultdict(int)
         self.decode_errors: dict[str, int] = defaultdict(int)
@@ -142,12 +169,43 @@ class Bus:
 
         self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
         if latched:
+            # Several may answer (the publisher and the supervisor's retained copy, docs/architecture.md): only the
+            # newest of each key is handed on, once the query is done, so an older copy never follows a newer one.
+            best: dict[str, tuple[tuple[float, int], zenoh.Sample]] = {}
+            lock = threading.Lock()
+
             def on_reply(reply: zenoh.Reply) -> None:
                 ok = reply.ok
                 if ok is not None:
-                    on_sample(ok)
+                    rank = stamp_and_seq(ok.payload.to_bytes())
+                    with lock:
+                        k = str(ok.key_expr)
+                        if k not in best or rank > best[k][0]:
+                            best[k] = (rank, ok)
 
-            self.session.get(key_expr, on_reply, timeout=2.0)
+            def on_done() -> None:
+                with lock:
+                    chosen = [smp for _, smp in best.values()]
+                for smp in chosen:
+                    on_sample(smp)
+
+            self.session.get(key_expr, zenoh.handlers.Callback(on_reply, on_done), timeout=2.0,
+                             consolidation=zenoh.ConsolidationMode.NONE)
+
+    def latest(self, key_expr: str, timeout: float = 2.0) -> list[tuple[str, bytes, str]]:
+        """The newest retained value of every key matching `key_expr` (key, payload, encoding), by asking the
+        latched publishers and the supervisor's retained copies; [] when nobody answers. Blocks until the
+        answers are in (at most `timeout` s)."""
+        best: dict[str, tuple[tuple[float, int], bytes, str]] = {}
+        for reply in self.session.get(key_expr, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
+            ok = reply.ok
+            if ok is None:
+                continue
+            k, payload = str(ok.key_expr), ok.payload.to_bytes()
+            rank = stamp_and_seq(payload)
+            if k not in best or rank > best[k][0]:
+                best[k] = (rank, payload, str(ok.encoding))
+        return [(k, p, e) for k, (_, p, e) in best.items()]
 
     def subscribe_polled(self, key: str, capacity: int = 65536) -> Callable[[], list[tuple[bytes, str]]]:
         """Subscribe to one key without a callback; returns `drain()`, which takes what has arrived since.

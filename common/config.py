@@ -60,10 +60,17 @@ class StackParams:
                                   metadata={"doc": "per-service lag the sim allows (default lockstep_delay)", "unit": "s"})
     stall_timeout: float = field(default=10.0, metadata={"doc": "wall s without progress before a service is named",
                                                           "unit": "s", "min": 0.1})
+    restart_wait: float = field(default=60.0, metadata={
+        "doc": "wall s a service waits for a dead producer to come back (the supervisor restarts it in about a "
+               "second, plus its start-up: numba's cache and a busy machine can make that tens of seconds) before "
+               "it goes on without it; the sim waits for ever (on_stall)", "unit": "s", "min": 0.0})
     on_stall: str = field(default="wait", metadata={"doc": "when a service stalls: wait, or go on without it",
                                                     "choices": ("wait", "go_on")})
     producers: dict[str, str] = field(default_factory=dict,
                                       metadata={"doc": "topic → producing service, where it differs from keys.PRODUCERS"})
+    state_dir: str = field(default="", metadata={
+        "doc": "this stack's own folder for per-run state (snapshots, credentials); the supervisor sets it (explore: "
+               "the run folder's state/); empty: a folder named after the vehicle and the router endpoint"})
 
     def rtf_value(self) -> float:
         """The real-time factor as a number (inf for 'max')."""
@@ -360,6 +367,26 @@ def _check_stack(cfg: Config, check_services: bool) -> None:
     missing = sorted(set(st.required) - set(st.services))
     if missing:
         raise ConfigError(cfg.source, "stack.required", f"{missing[0]!r} is not in stack.services")
+
+
+def service_state_dir(cfg: Config, service: str) -> Path:
+    """The folder of `service`'s per-run state (snapshots) in this stack, created (mode 0700).
+
+    `stack.state_dir`/<service> when the supervisor set one (every stack has its own); for a service started by
+    hand, <temp dir>/quadscout-<vehicle>-<router endpoint>/<service>: two stacks running at once never share it
+    (they cannot listen on the same endpoint)."""
+    st = cfg.stack
+    if st.state_dir:
+        root = Path(st.state_dir)
+    else:
+        import re
+        import tempfile
+
+        ep = re.sub(r"[^A-Za-z0-9.]+", "_", (cfg.zenoh.connect or ["none"])[0])
+        root = Path(tempfile.gettempdir()) / f"quadscout-{st.vehicle}-{ep}"
+    path = root / service
+    path.mkdir(parents=True, exist_ok=True, mode=0o700)
+    return path
 
 
 def add_config_args(parser: argparse.ArgumentParser) -> None:

@@ -66,6 +66,13 @@ PRODUCERS: dict[str, str] = {
     METRICS_SUMMARY: "metrics",
 }
 
+# Topics whose last message outlives its publisher: the supervisor's router keeps a copy of each and answers
+# queries for it (as a latched publisher does), so a restarted service can resume from the stack's state —
+# the mission from its own last status and command, flight from its status, the mission's command and the
+# navigator's goal (docs/architecture.md, "Restarts"). Progress reports (SYNC_GROUP) are kept too.
+RETAINED_TOPICS: tuple[str, ...] = (MISSION_STATUS, MISSION_COMMAND, FLIGHT_STATUS, NAV_STATUS, NAV_GOAL,
+                                    SENSOR_UWB_ANCHORS)
+
 _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
 _TOPIC = re.compile(r"^[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*$")
 

@@ -64,9 +64,15 @@ class Upstream:
 
 class Upstreams:
     """Who holds a node back: the producers it tracks (their progress and pending reports), the services it
-    only watches (liveliness), and which services are alive and have ever come up."""
+    only watches (liveliness), and which services are alive and have ever come up.
 
-    def __init__(self) -> None:
+    A tracked producer that dies holds the watermark for `restart_wait` wall s (the supervisor restarts it,
+    and nothing downstream may run ahead of a producer that is restarting: it would handle its own timers
+    against inputs that never came), for ever with `wait_when_dead` (the sim), and then no more: the node goes
+    on without it."""
+
+    def __init__(self, restart_wait: float = 0.0) -> None:
+        self.restart_wait = restart_wait
         self.tracked: dict[str, Upstream] = {}
         self.watched: set[str] = set()  # services waited for only while they are gone (see Node.watch)
         self.alive: set[str] = set()
@@ -133,9 +139,16 @@ class Upstreams:
                     up.last_change = wall
         return forced
 
-    def holds(self, up: Upstream) -> bool:
-        """Whether `up` limits the watermark: alive, waited for when dead, or not yet come up (still starting)."""
-        return up.alive or up.wait_when_dead or up.name not in self.seen_alive
+    def holds(self, up: Upstream, wall: float | None = None) -> bool:
+        """Whether `up` limits the watermark at wall time `wall` (default now): alive, not yet come up (still
+        starting), waited for when dead, or dead for less than restart_wait (being restarted)."""
+        if up.alive or up.wait_when_dead or up.name not in self.seen_alive:
+            return True
+        return (time.monotonic() if wall is None else wall) - up.last_change < self.restart_wait
+
+    def given_up(self, wall: float | None = None) -> list[str]:
+        """The tracked producers dead for longer than restart_wait that no longer hold the node."""
+        return [up.name for up in self.tracked.values() if not self.holds(up, wall)]
 
     def gone(self) -> str:
         """A watched service that came up and is now gone ('' when none)."""
@@ -144,27 +157,28 @@ class Upstreams:
                 return name
         return ""
 
-    def watermark(self, handled: float) -> float:
+    def watermark(self, handled: float, wall: float | None = None) -> float:
         """Every input with release stamp ≤ this (s) can be handled now (inf when nothing limits it).
 
-        `handled`: what the node has already handled; a watched service that is gone holds it there.
+        `handled`: what the node has already handled; a watched service that is gone holds it there. `wall`:
+        the wall time (default now) against which a dead producer's restart_wait is measured.
         """
         if self.watched and self.gone():
             return sim_time(handled) if math.isfinite(handled) else -math.inf
         w = math.inf
         for up in self.tracked.values():
-            if self.holds(up):
-                w = min(w, up.limit())
+            if up.limit() < w and self.holds(up, wall):
+                w = up.limit()
         return w
 
-    def waiting_on(self) -> str:
+    def waiting_on(self, wall: float | None = None) -> str:
         """The producer that limits the watermark now ('' when none)."""
         gone = self.gone() if self.watched else ""
         if gone:
             return gone
         best, name = math.inf, ""
         for up in self.tracked.values():
-            if self.holds(up) and up.limit() < best:
+            if up.limit() < best and self.holds(up, wall):
                 best, name = up.limit(), up.name
         return name
 

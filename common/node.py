@@ -92,7 +92,7 @@ class Node:
         self.progress_wait = 1.0  # wall s to wait for the messages a progress report announces
         self._stop = threading.Event()
         self._inbox = Inbox()
-        self._producers = Upstreams()
+        self._producers = Upstreams(st.restart_wait)
         self._upstreams = self._producers.tracked  # name → Upstream (the queue reads their delays)
         self._queue = EventQueue(self.lockstep, self._upstreams, self.bus.decode, self.bus.msgs_in, self.counters,
                                  self._on_late)
@@ -101,6 +101,7 @@ class Node:
         self._subs: dict[str, Subscription] = {}
         self._polled: list[tuple[Subscription, Callable[[], list[tuple[bytes, str]]]]] = []  # see subscribe
         self._errors_logged: set[tuple[str, str]] = set()
+        self._given_up: set[str] = set()  # dead producers no longer waited for (restart_wait passed)
         self._started = time.monotonic()
         self._heartbeat = HeartbeatThread(self._publish_heartbeat, self._stop)
         self.bus.subscribe_liveliness(self._inbox.on_liveliness)
@@ -120,12 +121,11 @@ class Node:
         key = self.keys.progress(producer)
         # Its latest report, if it is already running (we are a restarted service): what it published
         # before that report we will never see, so it is our baseline.
-        for reply in self.bus.session.get(key, timeout=1.0):
-            if reply.ok is not None:
-                prog = self.bus.decode(key, reply.ok.payload.to_bytes(), str(reply.ok.encoding), M.Progress)
-                if prog is not None:
-                    up.progress = max(up.progress, sim_time(prog.header.stamp))
-                    up.baseline = {t: int(v) for t, v in prog.seqs.items()}
+        for _, payload, encoding in self.bus.latest(key, timeout=1.0):
+            prog = self.bus.decode(key, payload, encoding, M.Progress)
+            if prog is not None:
+                up.progress = max(up.progress, sim_time(prog.header.stamp))
+                up.baseline = {t: int(v) for t, v in prog.seqs.items()}
         self._producers.add(up)
         for sub in self._subs.values():
             if sub.producer == producer:
@@ -171,6 +171,25 @@ class Node:
             self._polled.append((sub, self.bus.subscribe_polled(key)))
         else:
             self.bus.subscribe_raw(key, self._inbox.on_sample, latched=latched)
+
+    def retained(self, topic: str, timeout: float = 2.0) -> Any | None:
+        """The newest message on this vehicle's `topic` that its publisher (latched) or the supervisor (retained,
+        keys.RETAINED_TOPICS) still holds, decoded; None when nobody holds one. What a restarted service resumes
+        from (blocks until the answers are in, at most `timeout` wall s)."""
+        key = self.keys.data(topic)
+        for k, payload, encoding in self.bus.latest(key, timeout):
+            if k == key:
+                return self.bus.decode(key, payload, encoding, M.expected_type(topic))
+        return None
+
+    def previous_run(self) -> M.Progress | None:
+        """This service's own last progress report, if the stack still holds it (the supervisor retains every
+        report): then this process is a restart, and the stack had handled everything up to its header.stamp
+        (s) with the service's earlier run. None at a first start, or without a supervisor."""
+        key = self.keys.progress(self.service)
+        for _, payload, encoding in self.bus.latest(key, timeout=1.0):
+            return self.bus.decode(key, payload, encoding, M.Progress)
+        return None
 
     def timer(self, period: float, handler: Callable[[float], None]) -> None:
         """Call `handler(stamp)` at every multiple of `period` seconds of sim time."""
@@ -242,7 +261,11 @@ class Node:
     def _set_alive(self, service: str, alive: bool) -> None:
         up = self._producers.set_alive(service, alive, time.monotonic())
         if up is not None and not alive and not up.wait_when_dead:
-            log.warning("%s: %s is gone; going on without waiting for it", self.service, service)
+            log.warning("%s: %s is gone; waiting up to %.0f s for it to come back", self.service, service,
+                        self._producers.restart_wait)
+        elif up is not None and alive and service in self._given_up:
+            self._given_up.discard(service)
+            log.warning("%s: %s is back", self.service, service)
 
     def alive(self) -> set[str]:
         return set(self._producers.alive)
@@ -311,6 +334,11 @@ class Node:
     def _check_stall(self) -> None:
         if not self.lockstep:
             return
+        for gone in self._producers.given_up():
+            if gone not in self._given_up:
+                self._given_up.add(gone)
+                log.warning("%s: %s has been gone for %.0f s: going on without it", self.service, gone,
+                            self._producers.restart_wait)
         name = self._producers.waiting_on()
         up = self._upstreams.get(name)
         idle = self._stall.check(up, time.monotonic())

@@ -59,6 +59,8 @@ def run_overrides(args: argparse.Namespace, out: Path) -> list[str]:
     if args.algorithm is not None:
         o.append(f"navigation.algorithm={json.dumps(args.algorithm)}")
     o.append(f"metrics.out_dir={json.dumps(str(out.resolve()))}")
+    # the run's own state (snapshots a restarted service resumes from) lives in the run folder
+    o.append(f"stack.state_dir={json.dumps(str((out / 'state').resolve()))}")
     return o
 
 

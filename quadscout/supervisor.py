@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import json
 import logging
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -25,8 +27,9 @@ from typing import IO
 import zenoh
 
 from quadscout.common import keys as K
-from quadscout.common.bus import zenoh_config
+from quadscout.common.bus import GENERATION_ENV, zenoh_config
 from quadscout.common.config import REPO_ROOT, Config, service_module
+from quadscout.retained import RetainedStore
 
 log = logging.getLogger("quadscout.supervisor")
 
@@ -75,7 +78,19 @@ class Supervisor:
         self._stopping = False
         self.session: zenoh.Session | None = None
         self._liveliness_sub = None
+        self.retained: RetainedStore | None = None
         self.failure: str | None = None
+        self.state_dir, self._own_state_dir = self._state_dir(cfg)
+
+    @staticmethod
+    def _state_dir(cfg: Config) -> tuple[Path, bool]:
+        """This stack's folder for per-run state (stack.state_dir, else a new one of its own under the temp dir,
+        removed at stop); (folder, made by us)."""
+        if cfg.stack.state_dir:
+            return Path(cfg.stack.state_dir), False
+        import tempfile
+
+        return Path(tempfile.mkdtemp(prefix=f"quadscout-{cfg.stack.vehicle}-stack-")), True
 
     # --- output -------------------------------------------------------------------------------------
     def _prefix(self, name: str) -> str:
@@ -118,6 +133,8 @@ class Supervisor:
 
         self._liveliness_sub = self.session.liveliness().declare_subscriber(
             self.keys.liveliness_all(), on_token, history=True)
+        # the last message of each retained topic outlives its publisher (a restarted service resumes from it)
+        self.retained = RetainedStore(self.session, self.cfg.stack.vehicle)
 
     def is_alive(self, name: str) -> bool:
         with self._alive_cv:
@@ -128,10 +145,13 @@ class Supervisor:
         cmd = [sys.executable, "-m", service_module(name), "--config", str(self.config_path)]
         for o in self.overrides:
             cmd += ["--set", o]
+        if self._own_state_dir:
+            cmd += ["--set", f"stack.state_dir={json.dumps(str(self.state_dir))}"]
         return cmd
 
     def _spawn(self, child: _Child) -> None:
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # the start number: a restarted service's message seqs continue above its earlier run's (common/bus.py)
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **{GENERATION_ENV: str(child.restarts)})
         child.proc = subprocess.Popen(
             self._command(child.name), cwd=REPO_ROOT, env=env, stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=_die_with_parent)
@@ -250,6 +270,11 @@ class Supervisor:
         if self._liveliness_sub is not None:
             self._liveliness_sub.undeclare()
             self._liveliness_sub = None
+        if self.retained is not None:
+            self.retained.close()
+            self.retained = None
         if self.session is not None:
             self.session.close()
             self.session = None
+        if self._own_state_dir:
+            shutil.rmtree(self.state_dir, ignore_errors=True)

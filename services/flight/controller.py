@@ -142,14 +142,18 @@ class FlightController:
         if all(math.isfinite(v) for v in vals):
             self._vel = (float(stamp), request)
 
-    def on_mission_command(self, cmd: MissionOrder) -> None:
-        """mission/command; a command whose seq is not newer than the last accepted one is ignored."""
+    def on_mission_command(self, cmd: MissionOrder) -> str:
+        """mission/command. Returns "taken", "repeat" (a seq not newer than the last taken: the mission's periodic
+        resend) or "rejected" (a seq more than mission_seq_window ahead of the last taken, or of 0 before any:
+        adopting it would make every genuine later command look old)."""
         if cmd.kind not in fi.MISSION_COMMAND_KINDS:
             raise ValueError(
                 f"unknown mission command {cmd.kind!r}; expected one of {fi.MISSION_COMMAND_KINDS}"
             )
         if cmd.seq <= self._mission_seq:
-            return
+            return "repeat"
+        if cmd.seq > max(self._mission_seq, 0) + self.p.mission_seq_window:
+            return "rejected"
         self._mission_seq = cmd.seq
         airborne = self.state in _AIRBORNE
         if cmd.kind == "takeoff":
@@ -176,6 +180,7 @@ class FlightController:
                 self._go(fi.LANDING, "land command")
             elif self.state == fi.GROUND_AT_REST:
                 self.armed = False
+        return "taken"
 
     # ------------------------------------------------------------------ helpers
     def _go(self, state: str, reason: str) -> None:

@@ -54,7 +54,7 @@ class FlightService:
         self.status_key: tuple | None = None
         self.status_t = -math.inf
         self.state = ""
-        for name in ("poses", "scans", "goals", "velocities", "commands", "ticks", "drift_brakes"):
+        for name in ("poses", "scans", "goals", "velocities", "commands", "commands_rejected", "ticks", "drift_brakes"):
             node.counters[name] = 0
 
     def on_pose(self, msg: M.PoseEstimate) -> None:
@@ -95,10 +95,16 @@ class FlightService:
     def on_command(self, msg: M.MissionCommand) -> None:
         wps = tuple((float(x), float(y)) for x, y in np.asarray(msg.waypoints).reshape(-1, 2))
         altitude = float(msg.altitude) if math.isfinite(msg.altitude) and msg.altitude > 0 else None
-        if int(msg.seq) > self.last_seq:
+        got = self.core.on_mission_command(MissionOrder(msg.command, int(msg.seq), wps, altitude))
+        if got == "taken":
             self.last_seq = int(msg.seq)
             log.info("flight: mission command %s (seq %d) at t=%.2f", msg.command, msg.seq, self.node.now)
-        self.core.on_mission_command(MissionOrder(msg.command, int(msg.seq), wps, altitude))
+        elif got == "rejected":
+            self.node.counters["commands_rejected"] += 1
+            if self.node.counters["commands_rejected"] == 1:
+                log.warning("flight: mission command %s with seq %d rejected at t=%.2f: more than %d ahead of the "
+                            "last one taken (%d) (further ones only counted)", msg.command, msg.seq, self.node.now,
+                            self.params.mission_seq_window, self.last_seq)
         self.node.counters["commands"] += 1
 
     def on_tick(self, stamp: float) -> None:

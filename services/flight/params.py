@@ -120,6 +120,13 @@ class FlightParams:
         default=0.0,
         metadata={"doc": "horizontal speed limit without a fresh scan", "unit": "m/s", "min": 0.0},
     )
+    # Commands.
+    mission_seq_window: int = field(
+        default=100,
+        metadata={"doc": "a mission/command whose seq is more than this ahead of the last one taken is rejected, "
+                         "not adopted (one command far ahead would make every genuine later one look old)",
+                  "min": 1},
+    )
     # Staleness of inputs.
     pose_timeout: float = field(
         default=0.3, metadata={"doc": "no pose for longer than this: hover", "unit": "s", "min": 0.01}

@@ -22,7 +22,6 @@ import contextlib
 import logging
 import math
 import os
-import tempfile
 import threading
 import time
 from collections import deque
@@ -31,6 +30,7 @@ import numpy as np
 
 from quadscout.common import keys as K
 from quadscout.common import messages as M
+from quadscout.common.config import service_state_dir
 from quadscout.common.geometry import wrap_angle
 from quadscout.common.grids import GridSpec
 from quadscout.common.mapio import save_map_server
@@ -49,8 +49,6 @@ TIMING_WINDOW = 400  # scans over which the median time per scan is taken
 GRID_FIELDS = ("resolution", "levels", "p_occupied", "p_free", "log_odds_clamp", "max_size")
 
 
-def default_snapshot_dir(vehicle: str) -> str:
-    return os.path.join(tempfile.gettempdir(), f"quadscout-{vehicle}", "mapper")
 
 
 def slam_covariance(cov: np.ndarray, params: MapperParams) -> np.ndarray:
@@ -76,7 +74,8 @@ class MapperService:
         st = node.cfg.stack
         self.meta = {"vehicle": st.vehicle, "map": str(st.map), "seed": int(st.seed),
                      **{k: getattr(self.params, k) for k in GRID_FIELDS}}
-        self.snapshot_dir = self.params.snapshot_dir or default_snapshot_dir(st.vehicle)
+        # this stack's own folder (never another stack's, docs/architecture.md "Restarts") unless set
+        self.snapshot_dir = self.params.snapshot_dir or str(service_state_dir(node.cfg, "mapper"))
         os.makedirs(self.snapshot_dir, exist_ok=True)
         self.snapshot_path = os.path.join(self.snapshot_dir, SNAPSHOT)
         self.expected_beams = self.params.expected_beams or None

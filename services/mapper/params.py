@@ -184,7 +184,7 @@ class MapperParams:
     )
     snapshot_dir: str = field(
         default="",
-        metadata={"doc": "snapshot folder; empty = <system temp dir>/quadscout-<vehicle>/mapper"},
+        metadata={"doc": "snapshot folder; empty = this stack's state folder (stack.state_dir)/mapper"},
     )
     resume: bool = field(
         default=True,
