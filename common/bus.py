@@ -23,6 +23,7 @@ import zenoh
 
 from quadscout.common import keys as K
 from quadscout.common import messages
+from quadscout.common.access import READER, CredentialError, find_credential, read_credential
 from quadscout.common.config import ZenohParams
 
 log = logging.getLogger("quadscout.bus")
@@ -53,11 +54,15 @@ def stamp_and_seq(payload: bytes) -> tuple[float, int]:
 
 
 def zenoh_config(params: ZenohParams, *, mode: str | None = None, connect: list[str] | None = None,
-                 listen: list[str] | None = None) -> zenoh.Config:
+                 listen: list[str] | None = None, credential: str | None = None,
+                 access: dict[str, Any] | None = None, dictionary: str | None = None) -> zenoh.Config:
     """A zenoh.Config for a session of `mode` ('client', 'peer' or 'router').
 
     A peer listens on `params.listen` so the other peers link to it directly; a client listens on nothing.
-    Also sets this process's Zenoh thread pools from `params.runtime` (see `use_runtime`).
+    `credential` (default params.credentials): the file this process authenticates with (user and password).
+    A router with `dictionary` (the stack's passwords) admits only those users and enforces `access` (Zenoh's
+    access_control section, common/access.py). tls/ endpoints use params.tls_*. Also sets this process's Zenoh
+    thread pools from `params.runtime` (see `use_runtime`).
     """
     use_runtime(params)
     mode = mode or params.mode
@@ -71,7 +76,41 @@ def zenoh_config(params: ZenohParams, *, mode: str | None = None, connect: list[
     elif mode != "router":
         c.insert_json5("listen/endpoints", "[]")
     c.insert_json5("scouting/multicast/enabled", "false")
+    auth: dict[str, str] = {}
+    cred = params.credentials if credential is None else credential
+    if cred:
+        auth["user"], auth["password"] = read_credential(cred)
+    if dictionary:
+        auth["dictionary_file"] = str(dictionary)
+    if auth:
+        c.insert_json5("transport/auth/usrpwd", json.dumps(auth))
+    if access is not None:
+        c.insert_json5("access_control", json.dumps(access))
+    tls = _tls_section(params, mode)
+    if tls:
+        c.insert_json5("transport/link/tls", json.dumps(tls))
     return c
+
+
+def _tls_section(params: ZenohParams, mode: str) -> dict[str, Any]:
+    """transport/link/tls from params.tls_*: a router listens with its certificate (and then, given client
+    certificates are configured too, requires them: mutual TLS); everyone connects with the CA (and its own
+    certificate when given)."""
+    if not (params.tls_root_ca or params.tls_certificate):
+        return {}
+    for name in ("tls_root_ca", "tls_certificate", "tls_private_key"):
+        path = getattr(params, name)
+        if path and not os.path.isfile(path):
+            raise CredentialError(f"zenoh.{name}: {path}: no such file")
+    t: dict[str, Any] = {}
+    if params.tls_root_ca:
+        t["root_ca_certificate"] = params.tls_root_ca
+    if params.tls_certificate and params.tls_private_key:
+        t["connect_certificate"], t["connect_private_key"] = params.tls_certificate, params.tls_private_key
+        if mode == "router":
+            t["listen_certificate"], t["listen_private_key"] = params.tls_certificate, params.tls_private_key
+        t["enable_mtls"] = True
+    return t
 
 
 def use_runtime(params: ZenohParams) -> None:
@@ -86,17 +125,30 @@ def use_runtime(params: ZenohParams) -> None:
         os.environ.setdefault("ZENOH_RUNTIME", params.runtime)
 
 
-def open_session(params: ZenohParams, *, connect: list[str] | None = None, tool: bool = False) -> zenoh.Session:
+def open_session(params: ZenohParams, *, connect: list[str] | None = None, tool: bool = False,
+                 role: str = READER) -> zenoh.Session:
     """Open a service session (`params.mode`), or with `tool` a tool's: always a client of the router.
 
     A tool (echo, view, record, a benchmark's observer) may connect from another machine, where the peers
-    could not reach a peer listening on 127.0.0.1; through the router it sees the same keys.
+    could not reach a peer listening on 127.0.0.1; through the router it sees the same keys. Without
+    params.credentials a tool authenticates as `role` (reader: read only; `quadscout pub` the operator) with
+    the credential the stack's supervisor registered for that router endpoint, if any (common/access.py).
     """
+    endpoints = list(connect or params.connect)
+    credential = params.credentials
+    if tool and not credential and endpoints:
+        found = find_credential(endpoints[0], role)
+        credential = str(found) if found is not None else ""
     try:
-        return zenoh.open(zenoh_config(params, mode="client" if tool else None, connect=connect))
+        cfg = zenoh_config(params, mode="client" if tool else None, connect=connect, credential=credential)
+    except CredentialError as e:
+        raise ConnectionError(f"cannot open a Zenoh session to {', '.join(endpoints)}: {e}") from None
+    try:
+        return zenoh.open(cfg)
     except zenoh.ZError as e:
-        endpoints = ", ".join(connect or params.connect)
-        raise ConnectionError(f"cannot open a Zenoh session to {endpoints}: {e}") from None
+        hint = "" if credential else (" (a router with access control admits only the stack's credentials: "
+                                      "zenoh.credentials, docs/security.md)")
+        raise ConnectionError(f"cannot open a Zenoh session to {', '.join(endpoints)}: {e}{hint}") from None
 
 
 class Bus:

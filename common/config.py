@@ -96,6 +96,20 @@ class ZenohParams:
                                      metadata={"doc": "endpoints the supervisor's router listens on"})
     router_connect: list[str] = field(default_factory=list,
                                       metadata={"doc": "other routers to join (a stack split across machines)"})
+    auth: bool = field(default=True, metadata={
+        "doc": "access control: the supervisor's router admits only processes with this stack's credentials and "
+               "lets each publish only the keys it owns (common/access.py, docs/security.md)"})
+    credentials: str = field(default="", metadata={
+        "doc": "this process's credential file (JSON user and password); the supervisor gives each service its "
+               "own; a tool finds the stack's by router endpoint when empty"})
+    credentials_dir: str = field(default="", metadata={
+        "doc": "the stack's credentials (every role's file and the router's dictionary): made at start-up in the "
+               "state folder when empty; give one folder to the routers of a stack split over hosts"})
+    tls_root_ca: str = field(default="", metadata={"doc": "CA certificate (PEM) of tls/ endpoints"})
+    tls_certificate: str = field(default="", metadata={
+        "doc": "this process's certificate (PEM) on tls/ endpoints: the router's for listening, a client's "
+               "for connecting; with both a router requires client certificates (mutual TLS)"})
+    tls_private_key: str = field(default="", metadata={"doc": "the private key (PEM) of tls_certificate"})
 
 
 @dataclass

@@ -695,9 +695,10 @@ class MissionCommand:
             raise ValueError(f"command: {self.command!r}, expected one of {self.COMMANDS}")
 
 
-@message("MissionStatus")
+@message("MissionStatus", version=2)
 class MissionStatus:
-    """mission/status: the mission's phase and, once it has ended, why."""
+    """mission/status: the mission's phase and, once it has ended, why; with what a restarted mission resumes
+    from (its home and when the phase began). Version 2 added `home` and `phase_started`."""
 
     header: Header = field(default_factory=Header)
     phase: str = "idle"
@@ -705,6 +706,8 @@ class MissionStatus:
     success: bool = False
     reason: str = ""
     elapsed: float = 0.0  # s of sim time since take-off
+    home: np.ndarray = array("<f8", (2,), finite=False)  # world x, y (m) it took off from; NaN before take-off
+    phase_started: float = 0.0  # sim time (s) the phase began
 
 
 @message("Heartbeat")

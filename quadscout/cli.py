@@ -30,6 +30,8 @@ class Subcommand:
 SUBCOMMANDS: tuple[Subcommand, ...] = (
     Subcommand("up", "quadscout.cli:up_main", "start the stack: a Zenoh router and every service of CONFIG"),
     Subcommand("router", "quadscout.cli:router_main", "run a standalone Zenoh router"),
+    Subcommand("credentials", "quadscout.credentials:main",
+               "make a stack's credentials (and TLS certificates) for routers on several hosts"),
     Subcommand("echo", "quadscout.debug:echo_main", "print decoded messages on a key expression"),
     Subcommand("hz", "quadscout.debug:hz_main", "message rate and jitter per key"),
     Subcommand("list", "quadscout.debug:list_main", "live services with their heartbeat counters, and the keys seen"),
@@ -91,20 +93,43 @@ def cmd_router(args: argparse.Namespace) -> int:
     """A standalone Zenoh router (what `up` runs in-process), for a stack split over machines or containers."""
     import signal
     import threading
+    from pathlib import Path
 
     import zenoh
 
+    from quadscout.common import access
     from quadscout.common.bus import zenoh_config
+    from quadscout.retained import RetainedStore
 
     cfg = load_config(args.config, args.overrides, check_services=False)
-    listen = args.listen or cfg.zenoh.router_listen
-    session = zenoh.open(zenoh_config(cfg.zenoh, mode="router", connect=args.connect or cfg.zenoh.router_connect,
-                                      listen=listen))
-    print(f"router listening on {', '.join(listen)}", flush=True)
+    z, st = cfg.zenoh, cfg.stack
+    listen = args.listen or z.router_listen
+    connect = args.connect or z.router_connect
+    acl = dictionary = None
+    cred = ""
+    if z.auth:  # the same access control as the supervisor's router, with the stack's given credentials
+        folder = z.credentials_dir
+        if not folder or not access.has_credentials(folder):
+            print(f"error: {cfg.source}: zenoh.credentials_dir: expected the stack's credentials folder "
+                  f"({folder or 'not set'} has none; `quadscout credentials DIR` makes one), or zenoh.auth = false "
+                  "for a router that admits anyone", file=sys.stderr)
+            return 2
+        acl = access.acl_config(st.vehicle, st.services, st.producers)
+        dictionary = str(Path(folder) / access.DICTIONARY)
+        cred = str(access.credential_file(folder, access.ROUTER)) if connect else ""
+    try:
+        session = zenoh.open(zenoh_config(z, mode="router", connect=connect, listen=listen, credential=cred,
+                                          access=acl, dictionary=dictionary))
+    except (zenoh.ZError, access.CredentialError) as e:
+        print(f"error: cannot start the router on {', '.join(listen)}: {e}", file=sys.stderr)
+        return 2
+    store = RetainedStore(session, st.vehicle)  # restarted services resume from it, as under the supervisor
+    print(f"router listening on {', '.join(listen)}" + (" (access control on)" if acl else ""), flush=True)
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: stop.set())
     stop.wait()
+    store.close()
     session.close()
     return 0
 

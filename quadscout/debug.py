@@ -21,6 +21,7 @@ import zenoh
 
 from quadscout.common import keys as K
 from quadscout.common import messages as M
+from quadscout.common.access import OPERATOR, READER
 from quadscout.common.bus import open_session
 from quadscout.common.config import Config, ConfigError, load_config
 
@@ -30,12 +31,17 @@ def add_connection_args(p: argparse.ArgumentParser) -> None:
                    help="router to connect to (default: the config's zenoh.connect)")
     p.add_argument("--config", default=None, help="stack config (for the vehicle name and endpoints)")
     p.add_argument("--vehicle", default=None, help="vehicle name (default: the config's)")
+    p.add_argument("--credentials", default=None, metavar="FILE",
+                   help="credential file to authenticate with (default: the one the stack's supervisor registered "
+                        "for this router: reader, or operator for pub; docs/security.md)")
 
 
-def _session(args: argparse.Namespace) -> tuple[zenoh.Session, Config, K.Keys]:
+def _session(args: argparse.Namespace, role: str = READER) -> tuple[zenoh.Session, Config, K.Keys]:
     cfg = load_config(args.config, check_services=False)
     vehicle = args.vehicle or cfg.stack.vehicle
-    return open_session(cfg.zenoh, connect=args.connect, tool=True), cfg, K.Keys(vehicle)
+    if getattr(args, "credentials", None):
+        cfg.zenoh.credentials = args.credentials
+    return open_session(cfg.zenoh, connect=args.connect, tool=True, role=role), cfg, K.Keys(vehicle)
 
 
 def resolve_key(k: K.Keys, expr: str) -> str:
@@ -197,7 +203,7 @@ def cmd_pub(args: argparse.Namespace) -> int:
     except M.DecodeError as e:
         print(f"invalid {cls.TYPE}: {e}", file=sys.stderr)
         return 2
-    session, _, k = _session(args)
+    session, _, k = _session(args, role=OPERATOR)  # the operator tool: it may command the mission, nothing else
     payload, enc = M.encode(msg)
     session.put(k.data(topic), payload, encoding=zenoh.Encoding(enc))
     time.sleep(0.3)  # let the router forward it before the session closes

@@ -24,6 +24,7 @@ import zenoh
 from mcap.reader import make_reader
 
 from quadscout.common import keys as K
+from quadscout.common.access import REPLAY
 from quadscout.common.bus import Bus, open_session
 from quadscout.common.config import ConfigError, load_config
 from quadscout.debug import resolve_key
@@ -125,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = load_config(args.config, check_services=False)
         keys = K.Keys(args.vehicle or cfg.stack.vehicle)
         only = [resolve_key(keys, e) for e in args.only] if args.only else None
-        session = open_session(cfg.zenoh, connect=args.connect, tool=True)
+        session = open_session(cfg.zenoh, connect=args.connect, tool=True, role=REPLAY)  # publishes every key
     except (ConfigError, ConnectionError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -26,6 +26,7 @@ from typing import IO
 
 import zenoh
 
+from quadscout.common import access
 from quadscout.common import keys as K
 from quadscout.common.bus import GENERATION_ENV, zenoh_config
 from quadscout.common.config import REPO_ROOT, Config, service_module
@@ -81,6 +82,9 @@ class Supervisor:
         self.retained: RetainedStore | None = None
         self.failure: str | None = None
         self.state_dir, self._own_state_dir = self._state_dir(cfg)
+        self.credentials_dir: Path | None = None  # the stack's credentials (zenoh.auth)
+        self._own_credentials = False
+        self._registered: list[Path] = []
 
     @staticmethod
     def _state_dir(cfg: Config) -> tuple[Path, bool]:
@@ -118,12 +122,36 @@ class Supervisor:
                 logf.close()
 
     # --- router and liveliness ----------------------------------------------------------------------
+    def _credentials(self) -> Path:
+        """The stack's credentials: zenoh.credentials_dir when it holds a set (a stack split over hosts shares
+        one), else a fresh set made now (in credentials_dir, or the state folder) readable only by this user."""
+        z, st = self.cfg.zenoh, self.cfg.stack
+        folder = Path(z.credentials_dir) if z.credentials_dir else self.state_dir / "credentials"
+        if not access.has_credentials(folder):
+            access.make_credentials(folder, access.roles(st.services))
+            self._own_credentials = not z.credentials_dir
+        return folder
+
+    def credential(self, role: str) -> str:
+        """The credential file of `role` ('' without access control)."""
+        return str(access.credential_file(self.credentials_dir, role)) if self.credentials_dir else ""
+
     def _open_router(self) -> None:
-        z = self.cfg.zenoh
+        z, st = self.cfg.zenoh, self.cfg.stack
+        acl = dictionary = None
+        if z.auth:
+            self.credentials_dir = self._credentials()
+            acl = access.acl_config(st.vehicle, st.services, st.producers)
+            dictionary = str(self.credentials_dir / access.DICTIONARY)
         try:
-            self.session = zenoh.open(zenoh_config(z, mode="router", connect=z.router_connect, listen=z.router_listen))
-        except zenoh.ZError as e:
+            # joining another router of the stack (zenoh.router_connect), it authenticates as the router role
+            cred = self.credential(access.ROUTER) if z.router_connect else ""
+            self.session = zenoh.open(zenoh_config(z, mode="router", connect=z.router_connect, listen=z.router_listen,
+                                                   credential=cred, access=acl, dictionary=dictionary))
+        except (zenoh.ZError, access.CredentialError) as e:
             raise StackError(f"cannot start the Zenoh router on {', '.join(z.router_listen)}: {e}") from None
+        if self.credentials_dir is not None:  # the same user's tools find theirs by endpoint
+            self._registered = access.register(z.router_listen, self.credentials_dir)
 
         def on_token(sample: zenoh.Sample) -> None:
             name = K.service_of_liveliness(str(sample.key_expr))
@@ -147,6 +175,8 @@ class Supervisor:
             cmd += ["--set", o]
         if self._own_state_dir:
             cmd += ["--set", f"stack.state_dir={json.dumps(str(self.state_dir))}"]
+        if self.credentials_dir is not None:  # each service authenticates as itself (common/access.py)
+            cmd += ["--set", f"zenoh.credentials={json.dumps(self.credential(name))}"]
         return cmd
 
     def _spawn(self, child: _Child) -> None:
@@ -276,5 +306,9 @@ class Supervisor:
         if self.session is not None:
             self.session.close()
             self.session = None
+        access.unregister(self._registered)
+        self._registered = []
+        if self._own_credentials and self.credentials_dir is not None:
+            shutil.rmtree(self.credentials_dir, ignore_errors=True)  # a stack's secrets end with it
         if self._own_state_dir:
             shutil.rmtree(self.state_dir, ignore_errors=True)

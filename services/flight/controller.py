@@ -24,6 +24,7 @@ for longer than pose_timeout the command is hover (zero velocities) whatever the
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -49,6 +50,28 @@ _AIRBORNE = (
     fi.FOLLOWING_VELOCITY,
 )
 _MAX_DT = 0.5  # s; a longer gap between steps is not integrated (e.g. after a pause)
+
+_AIRBORNE_STATES = (*_AIRBORNE, fi.LANDING)  # a restart takes these over armed
+
+
+@dataclass(frozen=True)
+class Resume:
+    """What a restarted flight controller takes over (FlightController.resume): the earlier run's last
+    flight/status (state, mode, mission_seq, goal_id and outcome, armed) and the path it was flying (the
+    mission's goto or the navigator's goal, world m), altitude (m) of that path or None."""
+
+    state: str
+    mode: str
+    mission_seq: int
+    armed: bool
+    goal_id: int | None = None
+    outcome: str = ""
+    path: tuple[tuple[float, float], ...] = ()
+    altitude: float | None = None
+
+    @property
+    def airborne(self) -> bool:
+        return self.armed and self.state in _AIRBORNE_STATES
 
 
 def _clamp(v: float, limit: float) -> float:
@@ -83,6 +106,7 @@ class FlightController:
         self._last_stamp: float | None = None
         self._speed_limit = math.inf
         self._land_ref: tuple[float, float, float] | None = None  # Landing: (stamp, z) of the last descent, t due
+        self._rejoin = False  # a resumed path: pick the waypoint to go on from at the first pose
         self.pid_x = PID(self.p.horizontal)
         self.pid_z = PID(self.p.vertical)
         self.pid_yaw = PID(self.p.yaw)
@@ -181,6 +205,58 @@ class FlightController:
             elif self.state == fi.GROUND_AT_REST:
                 self.armed = False
         return "taken"
+
+    def resume(self, previous: Resume) -> None:
+        """Take the vehicle over from an earlier run of this controller (the service was restarted mid-mission).
+
+        Airborne means airborne: the motors stay armed and the vehicle hovers where it is (the hold point is
+        taken at the first pose) — or goes on landing or climbing — never a disarm. The mission seq, the mode and
+        the goal come back, so the repeats of what was already taken are ignored as before; a goto (the way home)
+        or a navigation goal that was being flown is flown again from the waypoint nearest the vehicle. A later
+        mission command not yet taken is then taken as usual (`on_mission_command`).
+        """
+        pv = previous
+        self._mission_seq = max(self._mission_seq, int(pv.mission_seq))
+        self.mode = pv.mode if pv.mode in (fi.MODE_MISSION, fi.MODE_NAVIGATION) else self.mode
+        if pv.altitude is not None and math.isfinite(pv.altitude) and pv.altitude > 0:
+            self.target_altitude = float(pv.altitude)
+        if not pv.airborne:
+            if pv.state == fi.LANDED:
+                self._go(fi.LANDED, "resumed after a restart: landed")
+            return
+        self.armed = True
+        self._hold = None  # the first pose's position
+        if pv.state == fi.LANDING:
+            self._go(fi.LANDING, "resumed after a restart: landing")
+            return
+        if pv.state == fi.ASCENDING:
+            self._go(fi.ASCENDING, "resumed after a restart: climbing")
+            return
+        self._go(fi.HOVERING, "resumed after a restart")
+        path = pv.path
+        if path and pv.outcome != fi.DESTINATION_REACHED:
+            self._set_path(list(path), pv.goal_id, from_nav=pv.goal_id is not None, altitude=pv.altitude)
+            self._rejoin = True
+        elif pv.goal_id is not None:
+            # the goal in hand was reached: its repeats stay repeats
+            self._goal_id, self._goal_from_nav, self.outcome = pv.goal_id, True, pv.outcome or self.outcome
+
+    def _rejoin_path(self, x: float, y: float) -> None:
+        """A resumed path: go on from the waypoint after the segment nearest (x, y), not from its start."""
+        self._rejoin = False
+        pts = self._path
+        if len(pts) < 2:
+            return
+        best, k_best = math.inf, 0
+        for k in range(len(pts) - 1):
+            (ax, ay), (bx, by) = pts[k], pts[k + 1]
+            dx, dy = bx - ax, by - ay
+            L2 = dx * dx + dy * dy
+            u = 0.0 if L2 == 0 else min(1.0, max(0.0, ((x - ax) * dx + (y - ay) * dy) / L2))
+            d = math.hypot(ax + u * dx - x, ay + u * dy - y)
+            if d < best:
+                best, k_best = d, k
+        self._wp = k_best + 1
 
     # ------------------------------------------------------------------ helpers
     def _go(self, state: str, reason: str) -> None:
@@ -284,6 +360,8 @@ class FlightController:
                 pid.reset()
         else:
             _, x, y, z, yaw = self._pose
+            if self._rejoin:
+                self._rejoin_path(x, y)
             vz = self.pid_z.update(self._altitude_setpoint(stamp) - z, dt)
             if self.state == fi.ASCENDING:
                 vx, vy = self._hold_xy(x, y, yaw, dt)

@@ -27,9 +27,10 @@ import numpy as np
 
 from quadscout.common import keys as K
 from quadscout.common import messages as M
+from quadscout.common.bus import generation
 from quadscout.common.node import Node, run_service
 from quadscout.common.protocol import Goal, MissionOrder, VelocityRequest
-from quadscout.services.flight.controller import FlightController
+from quadscout.services.flight.controller import FlightController, Resume
 from quadscout.services.flight.params import FlightParams
 from quadscout.services.flight.safety import limit_drift
 
@@ -54,12 +55,64 @@ class FlightService:
         self.status_key: tuple | None = None
         self.status_t = -math.inf
         self.state = ""
-        for name in ("poses", "scans", "goals", "velocities", "commands", "commands_rejected", "ticks", "drift_brakes"):
+        for name in ("poses", "scans", "goals", "velocities", "commands", "commands_rejected", "ticks", "drift_brakes",
+                     "resumed"):
             node.counters[name] = 0
+        # a restart that found nothing of its earlier run: decide from the first pose (resume_from_pose)
+        self.blind_restart = False
+
+    # --- a restart: take over from the stack's state --------------------------------------------------
+    def resume_from_stack(self) -> None:
+        """If this is a restart, take the vehicle over from the earlier run's last flight/status (retained by the
+        supervisor), the mission's last command and the navigator's last goal (latched): airborne stays
+        airborne, never a disarm (FlightController.resume)."""
+        node = self.node
+        status = node.retained(K.FLIGHT_STATUS)
+        cmd = node.retained(K.MISSION_COMMAND)
+        if status is None:
+            self.blind_restart = generation() > 0 or node.previous_run() is not None
+            self._pending_cmd = cmd
+            if self.blind_restart:
+                log.warning("flight: restarted without a flight/status of the earlier run: taking over from the "
+                            "first pose")
+            return
+        mode, seq = status.mode, int(status.mission_seq)
+        path: tuple[tuple[float, float], ...] = ()
+        alt = None
+        gid = int(status.goal_id) or None
+        if cmd is not None and int(cmd.seq) == seq and cmd.command == "goto":
+            path, alt, gid = _waypoints(cmd.waypoints), cmd.altitude, None
+        elif mode == "navigation" and gid is not None:
+            goal = node.retained(K.NAV_GOAL)
+            if goal is not None and int(goal.goal_id) == gid:
+                path, alt = _waypoints(goal.waypoints), goal.altitude
+        prev = Resume(status.state, mode, seq, bool(status.armed), gid, status.outcome, path,
+                      float(alt) if alt is not None and math.isfinite(alt) else None)
+        self.core.resume(prev)
+        self.last_seq = max(self.last_seq, seq)
+        node.counters["resumed"] = 1
+        log.warning("flight: resumed after a restart from %s (%s mode, armed %s, mission seq %d%s)", status.state,
+                    mode, status.armed, seq, f", flying a {len(path)}-waypoint path again" if path else "")
+        if cmd is not None and int(cmd.seq) > seq:  # a command the earlier run had not taken yet
+            self.on_command(cmd)
+
+    def resume_from_pose(self, z: float) -> None:
+        """A restart with no flight/status to go on: airborne (z above the landed altitude) means airborne."""
+        self.blind_restart = False
+        cmd = getattr(self, "_pending_cmd", None)
+        seq = int(cmd.seq) if cmd is not None else 0
+        mode = "navigation" if cmd is not None and cmd.command == "navigate" else "mission"
+        airborne = z > 2.0 * self.params.landed_altitude + 0.1
+        self.core.resume(Resume("Hovering" if airborne else "GroundAtRest", mode, seq, airborne))
+        self.last_seq = max(self.last_seq, seq)
+        self.node.counters["resumed"] = 1
+        log.warning("flight: took over at z = %.2f m: %s", z, "airborne, hovering" if airborne else "on the ground")
 
     def on_pose(self, msg: M.PoseEstimate) -> None:
         x, y, z = (float(v) for v in msg.position)
         self.z = z
+        if self.blind_restart:
+            self.resume_from_pose(z)
         self.velocity = (float(msg.velocity[0]), float(msg.velocity[1]), float(msg.yaw))
         self.core.on_pose(msg.header.stamp, x, y, z, float(msg.yaw))
         self.node.counters["poses"] += 1
@@ -114,6 +167,8 @@ class FlightService:
         vx, vy = self.drift_limited(cmd.vx, cmd.vy, stamp)
         node.publish(K.CMD_VEL, M.VelocityCommand(header=node.header("body"), vx=vx, vy=vy, vz=cmd.vz,
                                                    yaw_rate=cmd.yaw_rate))
+        if self.blind_restart:
+            return  # neither arm nor disarm a vehicle whose state is not known yet (a hover command only)
         if armed != self.armed or stamp - self.arm_t >= ARM_PERIOD:
             node.publish(K.CMD_ARM, M.ArmCommand(header=node.header(), arm=bool(armed)))
             self.armed, self.arm_t = armed, stamp
@@ -149,6 +204,10 @@ class FlightService:
         return vx, vy
 
 
+def _waypoints(a: np.ndarray) -> tuple[tuple[float, float], ...]:
+    return tuple((float(x), float(y)) for x, y in np.asarray(a, float).reshape(-1, 2))
+
+
 def setup(node: Node) -> FlightService:
     svc = FlightService(node)
     node.subscribe(K.STATE_POSE, svc.on_pose, queue="latest")
@@ -157,6 +216,7 @@ def setup(node: Node) -> FlightService:
     node.subscribe(K.NAV_GOAL, svc.on_goal)
     node.subscribe(K.NAV_VELOCITY, svc.on_velocity)
     node.timer(CONTROL_PERIOD, svc.on_tick)
+    svc.resume_from_stack()
     return svc
 
 

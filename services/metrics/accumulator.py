@@ -13,6 +13,7 @@ last truth sample if the mission never landed).
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -81,12 +82,18 @@ class TruthGrids:
         )
 
 
+def _series() -> array:
+    """An append-only column of float64 (8 bytes a sample: a list of Python floats takes ~32, which grew the
+    service by 0.06 MB per sim second at 200 Hz of truth)."""
+    return array("d")
+
+
 @dataclass
 class _PoseStream:
-    t: list = field(default_factory=list)
-    x: list = field(default_factory=list)
-    y: list = field(default_factory=list)
-    yaw: list = field(default_factory=list)
+    t: array = field(default_factory=_series)
+    x: array = field(default_factory=_series)
+    y: array = field(default_factory=_series)
+    yaw: array = field(default_factory=_series)
 
     def add(self, stamp: float, position, yaw: float) -> None:
         self.t.append(float(stamp))
@@ -126,11 +133,11 @@ class MetricsAccumulator:
     def __init__(self, truth: TruthGrids, params: MetricsParams | None = None) -> None:
         self.truth = truth
         self.params = params or MetricsParams()
-        self._t: list[float] = []
-        self._x: list[float] = []
-        self._y: list[float] = []
-        self._z: list[float] = []
-        self._yaw: list[float] = []
+        self._t = _series()
+        self._x = _series()
+        self._y = _series()
+        self._z = _series()
+        self._yaw = _series()
         self._z0: float | None = None
         self.takeoff_stamp: float | None = None
         self.landing_stamp: float | None = None

@@ -11,9 +11,11 @@ complete.
 from __future__ import annotations
 
 import importlib.metadata
+import json
 import logging
 import math
 import os
+import pickle
 import platform
 import time
 from pathlib import Path
@@ -23,6 +25,7 @@ import numpy as np
 from quadscout.common import grids
 from quadscout.common import keys as K
 from quadscout.common import messages as M
+from quadscout.common.config import service_state_dir
 from quadscout.common.grids import GridSpec
 from quadscout.common.mapio import save_map_server, write_json_atomic
 from quadscout.common.node import Node, run_service
@@ -34,6 +37,12 @@ from quadscout.services.metrics.params import MetricsParams
 log = logging.getLogger("quadscout.metrics")
 
 REPORT = "report.json"
+SNAPSHOT = "metrics.pkl"
+SNAPSHOT_VERSION = 1
+# the service's own state a snapshot keeps (beside the accumulator's)
+# (time.monotonic is the machine's clock, so the earlier run's wall times still measure the run)
+SNAPSHOT_FIELDS = ("_grid", "_grid_fed", "_grid_fed_stamp", "_first_truth", "_last_truth", "truth_gaps",
+                   "_snapshot_t", "_partial_t", "_wall_first", "_wall_last", "_wall_start")
 FIGURES = ("trajectory.png", "heatmap.png", "coverage.png")
 MAP_BASENAME = "map"  # map.pgm + map.yaml (ROS map_server)
 VERSIONED = ("numpy", "scipy", "pybullet", "eclipse-zenoh", "msgpack", "matplotlib", "numba")
@@ -84,12 +93,70 @@ class MetricsService:
         self._wall_last: float | None = None
         self._wall_start = time.monotonic()
         for name in ("truth", "collisions", "maps", "maps_evaluated", "estimates", "slam_poses",
-                     "mission_status"):
+                     "mission_status", "snapshots", "snapshot_errors", "partial_reports", "resumed"):
             node.counters[name] = 0
         node.counters["map_ms"] = 0.0
         node.counters["report_written"] = 0
+        self.truth_gaps: list[tuple[float, float]] = []  # sim time (s) with no truth (a restart of this service)
+        self._snapshot_t = -math.inf
+        self._partial_t = -math.inf
+        self.snapshot_path = service_state_dir(node.cfg, "metrics") / SNAPSHOT
         if self.out_dir is not None:
             log.info("metrics: the run folder is %s", self.out_dir)
+        self.resume()
+
+    # ----- snapshots: a restarted metrics service goes on with its accumulators -----
+    def _state(self) -> dict:
+        acc = {k: v for k, v in vars(self.acc).items() if k not in ("truth", "params")}
+        own = {k: getattr(self, k) for k in SNAPSHOT_FIELDS}
+        return {"meta": self._meta(), "acc": acc, "service": own,
+                "counters": {k: v for k, v in self.node.counters.items() if isinstance(v, int | float)}}
+
+    def _meta(self) -> dict:
+        st = self.node.cfg.stack
+        return {"map": self.world.path, "start": st.start, "seed": st.seed, "vehicle": st.vehicle,
+                "version": SNAPSHOT_VERSION}
+
+    def snapshot(self) -> None:
+        """Save the accumulators and the service's own state in the stack's state folder (tmp + rename)."""
+        try:
+            blob = pickle.dumps(self._state(), protocol=pickle.HIGHEST_PROTOCOL)
+            tmp = self.snapshot_path.with_name(f".{SNAPSHOT}.tmp")
+            tmp.write_bytes(blob)
+            os.replace(tmp, self.snapshot_path)  # no fsync: a killed process loses nothing the kernel holds
+        except Exception as e:  # a failed snapshot costs a restart its history, never the run
+            self.node.counters["snapshot_errors"] += 1
+            log.warning("metrics: snapshot to %s failed: %s", self.snapshot_path, e)
+            return
+        self.node.counters["snapshots"] += 1
+
+    def resume(self) -> bool:
+        """A restart (the stack holds this service's last progress report) goes on from the snapshot of this run;
+        a first start discards one left in the folder."""
+        if not self.snapshot_path.exists():
+            return False
+        if self.node.previous_run() is None:
+            self.snapshot_path.unlink(missing_ok=True)
+            return False
+        try:
+            state = pickle.loads(self.snapshot_path.read_bytes())
+            if state.get("meta") != self._meta():
+                raise ValueError(f"another run's ({state.get('meta')})")
+            for k, v in state["acc"].items():
+                setattr(self.acc, k, v)
+            for k in SNAPSHOT_FIELDS:
+                setattr(self, k, state["service"][k])
+            for k, v in state["counters"].items():
+                self.node.counters[k] = v
+        except Exception as e:  # a damaged snapshot: start afresh and say so (the report will say it joined late)
+            self.acc = MetricsAccumulator(self.truth, self.params)
+            log.warning("metrics: cannot resume from %s (%s: %s): starting afresh", self.snapshot_path,
+                        type(e).__name__, e)
+            return False
+        self.node.counters["resumed"] = 1
+        log.warning("metrics: resumed after a restart from the snapshot of t=%s (%d truth samples)",
+                    self._last_truth, len(self.acc._t))
+        return True
 
     # ----- inputs -----
     def on_truth(self, msg: M.Truth) -> None:
@@ -97,6 +164,8 @@ class MetricsService:
         now = time.monotonic()
         if self._first_truth is None:
             self._first_truth, self._wall_first = t, now
+        elif self._last_truth is not None and t - self._last_truth > self.params.max_truth_gap:
+            self.truth_gaps.append((self._last_truth, t))
         self._last_truth, self._wall_last = t, now
         self.acc.on_truth(t, msg.position, yaw_of(msg.orientation))
         self.node.counters["truth"] += 1
@@ -142,6 +211,14 @@ class MetricsService:
     def on_tick(self, stamp: float) -> None:
         if not self._grid_fed and stamp - self._grid_fed_stamp >= self.params.map_period:
             self._feed_grid()
+        p = self.params
+        if self.written is None and stamp - self._snapshot_t >= p.snapshot_period - 1e-9:
+            self._snapshot_t = stamp
+            self.snapshot()
+        if (self.written is None and p.partial_report_period > 0 and self.out_dir is not None
+                and self._first_truth is not None and stamp - self._partial_t >= p.partial_report_period - 1e-9):
+            self._partial_t = stamp
+            self.write_partial()
         values = dict(self.acc.live_values())
         values["report_written"] = self.written is not None
         self.node.publish(K.METRICS_SUMMARY, M.MetricsReport(self.node.header(), _json_safe_scalars(values)))
@@ -149,6 +226,23 @@ class MetricsService:
     def on_shutdown(self) -> None:
         if self.written is None:
             self.finish("shutdown")
+
+    def write_partial(self) -> None:
+        """report.json of the run so far, marked incomplete (run.complete false, written_on "partial"): what a
+        killed stack leaves. No figures (the final report writes them)."""
+        try:
+            rep = self.acc.report()
+            info = self.run_info("partial")
+            info["complete"] = False
+            info["files"], info["errors"] = [REPORT], {}
+            rep["run"] = info
+            rep["config"] = self.node.cfg.to_dict()
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(self.out_dir / REPORT, json_safe(rep))
+        except Exception as e:  # a partial report must never cost the run
+            log.warning("metrics: partial report failed: %s: %s", type(e).__name__, e)
+            return
+        self.node.counters["partial_reports"] += 1
 
     # ----- the run folder -----
     def run_info(self, why: str) -> dict:
@@ -170,6 +264,8 @@ class MetricsService:
             "wall_time_s": wall,  # from the first truth sample to the last, as this service saw them
             "real_time_factor": sim / wall if wall > 0 else None,
             "service_uptime_s": time.monotonic() - self._wall_start,
+            "resumed": bool(self.node.counters.get("resumed", 0)),  # this service was restarted mid-run
+            "truth_gaps": [list(g) for g in self.truth_gaps],  # sim time spans with no truth (s)
             "pid": os.getpid(),
             "versions": versions(),
             "counters": {k: v for k, v in self.node.counters.items() if isinstance(v, int | float | str)},
@@ -187,7 +283,7 @@ class MetricsService:
         out = self.out_dir
         report_path = out / REPORT
         info = self.run_info(why)
-        if not info["complete"] and report_path.exists():
+        if not info["complete"] and report_path.exists() and not self._partial_here(report_path):
             log.warning("metrics: joined mid-run (first truth at t=%s); keeping the report already in %s",
                         self._first_truth, out)
             return
@@ -211,6 +307,14 @@ class MetricsService:
         write_json_atomic(report_path, json_safe(rep))
         log.info("metrics: wrote %s (%s; %d files, %.2f s)%s", report_path, why, len(info["files"]),
                  info["write_s"], f"; errors: {errors}" if errors else "")
+
+    @staticmethod
+    def _partial_here(path: Path) -> bool:
+        """Whether the report at `path` is a partial one (which a final report always replaces)."""
+        try:
+            return json.loads(path.read_text()).get("run", {}).get("written_on") == "partial"
+        except (OSError, ValueError, AttributeError):
+            return False
 
     def _write_figures(self, out: Path, rep: dict) -> tuple[list[str], dict[str, str]]:
         files: list[str] = []

@@ -165,6 +165,18 @@ class MetricsParams:
             "max": 600.0,
         },
     )
+    snapshot_period: float = field(
+        default=2.0,
+        metadata={"doc": "the accumulators are saved to the stack's state folder every this much sim time (a "
+                         "restarted metrics service goes on from them; a kill loses at most this much truth)",
+                  "unit": "s", "min": 0.1, "max": 3600.0},
+    )
+    partial_report_period: float = field(
+        default=10.0,
+        metadata={"doc": "report.json is rewritten every this much sim time while the mission runs, marked "
+                         "incomplete (run.complete false, run.written_on 'partial'), so a killed stack still "
+                         "leaves a report (0: only at the end)", "unit": "s", "min": 0.0, "max": 3600.0},
+    )
     late_join: float = field(
         default=1.0,
         metadata={

@@ -26,6 +26,7 @@ import numpy as np
 from quadscout.common import keys as K
 from quadscout.common import messages as M
 from quadscout.common.node import Node, run_service
+from quadscout.common.protocol import MissionOrder
 from quadscout.services.mission.mission import Mission
 from quadscout.services.mission.params import MissionParams
 
@@ -47,8 +48,31 @@ class MissionService:
         self.status_key: tuple | None = None
         self.status_t = -math.inf
         self.phase = ""
-        for name in ("commands", "flight_status", "nav_status"):
+        for name in ("commands", "flight_status", "nav_status", "resumed"):
             node.counters[name] = 0
+
+    def resume_from_stack(self) -> None:
+        """If this is a restart, go on from the earlier run's last mission/status and mission/command (the
+        supervisor retains both): the phase and home come back, not a second take-off from Idle."""
+        node = self.node
+        status = node.retained(K.MISSION_STATUS)
+        if status is None:
+            return
+        cmd = node.retained(K.MISSION_COMMAND)
+        order = None
+        if cmd is not None:
+            wps = tuple((float(x), float(y)) for x, y in np.asarray(cmd.waypoints, float).reshape(-1, 2))
+            alt = float(cmd.altitude) if math.isfinite(cmd.altitude) and cmd.altitude > 0 else None
+            order = MissionOrder(cmd.command, int(cmd.seq), wps, alt)
+        home = np.asarray(status.home, float)
+        self.core.resume({"stamp": status.header.stamp, "phase": status.phase, "reason": status.reason,
+                          "elapsed": status.elapsed, "phase_started": status.phase_started,
+                          "home": tuple(home) if np.all(np.isfinite(home)) else None}, order)
+        self.phase = status.phase
+        self.last_seq = order.seq if order is not None else 0
+        node.counters["resumed"] = 1
+        log.warning("mission: resumed after a restart in phase %s (since t=%.2f), home %s, command %s",
+                    status.phase, status.phase_started, self.core.home, f"{cmd.command} #{cmd.seq}" if cmd else "none")
 
     def on_flight(self, msg: M.FlightStatus) -> None:
         pos = np.asarray(msg.position, float)
@@ -75,7 +99,8 @@ class MissionService:
             alt = cmd.altitude if cmd.altitude is not None else self.default_altitude
             wps = np.asarray(cmd.waypoints, float).reshape(-1, 2)
             node.publish(K.MISSION_COMMAND, M.MissionCommand(header=node.header(), command=cmd.kind,
-                                                             seq=int(cmd.seq), waypoints=wps, altitude=float(alt)))
+                                                             seq=int(cmd.seq), waypoints=wps, altitude=float(alt)),
+                         latched=True)
             node.counters["commands"] += 1
         if st.phase != self.phase:
             log.info("mission: phase %s -> %s at t=%.2f%s", self.phase or "start", st.phase, stamp,
@@ -83,9 +108,11 @@ class MissionService:
             self.phase = st.phase
         key = (st.phase, st.finished, st.success, st.reason)
         if key != self.status_key or stamp - self.status_t >= STATUS_PERIOD - 1e-9:
+            home = np.full(2, np.nan) if st.home is None else np.asarray(st.home, float)
             node.publish(K.MISSION_STATUS, M.MissionStatus(
                 header=node.header(), phase=st.phase, ended=bool(st.finished), success=bool(st.success),
-                reason=st.reason, elapsed=float(st.elapsed)))
+                reason=st.reason, elapsed=float(st.elapsed), home=home, phase_started=float(st.phase_started)),
+                latched=True)
             self.status_key, self.status_t = key, stamp
 
 
@@ -94,6 +121,7 @@ def setup(node: Node) -> MissionService:
     node.subscribe(K.NAV_STATUS, svc.on_nav)
     node.subscribe(K.FLIGHT_STATUS, svc.on_flight)
     node.timer(STEP_PERIOD, svc.on_tick)
+    svc.resume_from_stack()
     return svc
 
 

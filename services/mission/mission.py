@@ -76,6 +76,7 @@ class MissionState:
     home: tuple[float, float] | None  # world, m
     command_seq: int  # seq of the last command issued
     flight_lost: bool  # flight/status older than flight_status_timeout
+    phase_started: float = 0.0  # sim time (s) the phase began
 
 
 class Mission:
@@ -96,6 +97,27 @@ class Mission:
         self._best_home = math.inf
         self._best_home_t = 0.0
         self._clean = True  # nothing went wrong (timeouts, blocked return, unexpected landing)
+
+    def resume(self, status: Any, command: MissionOrder | None) -> None:
+        """Go on from an earlier run's last mission/status and mission/command (the service was restarted):
+        the phase, when it began, home, the reason so far, the mission clock and the command in force (repeated
+        with its own seq, so flight takes it as a repeat). `status` has stamp, phase, reason, elapsed, home
+        ((x, y) m or None) and phase_started (s), as mission/status carries them."""
+        phase = _get(status, "phase")
+        if phase not in PHASES:
+            raise ValueError(f"phase: {phase!r} is not a mission phase {PHASES}")
+        stamp = float(_get(status, "stamp", 0.0))
+        self.phase = phase
+        self.reason = _get(status, "reason", "") or ""
+        home = _get(status, "home")
+        self.home = None if home is None else (float(home[0]), float(home[1]))
+        self._t0 = stamp - float(_get(status, "elapsed", 0.0))
+        self._phase_t = float(_get(status, "phase_started", stamp))
+        self._clean = "; " not in self.reason  # every problem after the end-of-exploring reason is added with "; "
+        if command is not None:
+            self._seq, self._cmd, self._new = int(command.seq), command, False
+        self._sent_t = -math.inf  # the command in force goes out again at the first step
+        self._best_home, self._best_home_t = math.inf, stamp  # the return's progress is measured afresh
 
     def _issue(self, stamp: float, kind: str, **kw: Any) -> None:
         self._seq += 1
@@ -175,6 +197,7 @@ class Mission:
             home=self.home,
             command_seq=self._seq,
             flight_lost=now.lost,
+            phase_started=self._phase_t,
         )
         return cmd, status
 

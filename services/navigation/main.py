@@ -30,12 +30,15 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import pickle
 
 import numpy as np
 
 from quadscout.common import grids, protocol
 from quadscout.common import keys as K
 from quadscout.common import messages as M
+from quadscout.common.config import service_state_dir
 from quadscout.common.geometry import wrap_angle
 from quadscout.common.grids import GridSpec
 from quadscout.common.node import Node, run_service
@@ -52,6 +55,13 @@ LOOK_RATE = 0.6  # rad/s: the look-around turn before the first plan (map-based)
 LOOK_TURN = 2.0 * math.pi  # rad turned in place before the first plan
 HOME_TOLERANCE = 0.3  # m: closer than this to home, the way home is home itself
 HOME_PERIOD = 2.0  # s of sim time between replans of the way home (and at the end)
+SNAPSHOT = "navigation.pkl"
+SNAPSHOT_VERSION = 1
+# the map-derived caches a snapshot leaves out: rebuilt from the next map/grid (latched: at once on a restart)
+MAP_CACHES = ("nav", "_passable", "_gain", "params", "p")
+# the service's own state a snapshot keeps (beside the planner's)
+SERVICE_STATE = ("home", "return_path", "phase", "active", "flight_key", "done", "failed", "reason", "counts",
+                 "state", "goal_id", "looking", "look_turned", "look_yaw")
 
 
 def grid_spec(msg: M.OccupancyGrid) -> GridSpec:
@@ -106,8 +116,68 @@ class NavigationService:
         self.looking = self.map_based  # the look-around turn is still to do
         self.look_turned = 0.0
         self.look_yaw: float | None = None
-        for name in ("maps", "updates", "goals", "velocities", "home_plans", "no_path_home"):
+        for name in ("maps", "updates", "goals", "velocities", "home_plans", "no_path_home", "snapshots",
+                     "snapshot_errors", "resumed"):
             node.counters[name] = 0
+        st = node.cfg.stack
+        self.meta = {"algorithm": self.algorithm, "map": str(st.map), "start": int(st.start), "seed": int(st.seed),
+                     "vehicle": st.vehicle, "version": SNAPSHOT_VERSION}
+        self.snapshot_path = service_state_dir(node.cfg, "navigation") / SNAPSHOT
+        self._saved: bytes | None = None
+
+    # --- snapshots: a restarted navigator goes on with its goals and visited set ---------------------------
+    def snapshot(self) -> None:
+        """Write the planner's state (visited, to visit, dropped, the goal in hand, ids) and the service's (home,
+        phase, done, the look-around) to this stack's state folder, atomically, when they changed. The map's
+        caches are left out: the next map/grid rebuilds them."""
+        planner = {k: v for k, v in vars(self.planner).items() if k not in MAP_CACHES}
+        state = {"meta": self.meta, "planner": planner, "service": {k: getattr(self, k) for k in SERVICE_STATE}}
+        try:
+            blob = pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as e:  # a planner attribute that cannot be pickled must not stop navigation
+            self.node.counters["snapshot_errors"] += 1
+            log.warning("navigation: cannot snapshot the planner: %s", e)
+            return
+        if blob == self._saved:
+            return
+        try:
+            # a temporary file renamed into place: a kill mid-write leaves the last snapshot whole (no fsync: a
+            # killed process loses nothing the kernel has; only a machine crash would, and then the run is over)
+            tmp = self.snapshot_path.with_name(f".{SNAPSHOT}.tmp")
+            tmp.write_bytes(blob)
+            os.replace(tmp, self.snapshot_path)
+        except OSError as e:
+            self.node.counters["snapshot_errors"] += 1
+            log.warning("navigation: snapshot to %s failed: %s", self.snapshot_path, e)
+            return
+        self._saved = blob
+        self.node.counters["snapshots"] += 1
+
+    def resume(self) -> bool:
+        """At start-up: go on from this stack's snapshot when there is one of this run (a restart)."""
+        try:
+            blob = self.snapshot_path.read_bytes()
+        except FileNotFoundError:
+            return False
+        try:
+            state = pickle.loads(blob)
+            if state.get("meta") != self.meta:
+                log.info("navigation: %s is another run's (%s): starting afresh", self.snapshot_path, state.get("meta"))
+                return False
+            for k, v in state["planner"].items():
+                setattr(self.planner, k, v)
+            for k in SERVICE_STATE:
+                setattr(self, k, state["service"][k])
+        except Exception as e:  # a damaged snapshot: start afresh, and say so
+            log.warning("navigation: cannot resume from %s (%s: %s): starting afresh", self.snapshot_path,
+                        type(e).__name__, e)
+            return False
+        self._saved = blob
+        self.node.counters["resumed"] = 1
+        self.last_status = None  # say where we are at once
+        log.warning("navigation: resumed from %s: %s, %s, goal %d, home %s", self.snapshot_path, self.state,
+                    self.counts, self.goal_id, self.home)
+        return True
 
     # --- inputs -------------------------------------------------------------------------------------
     def on_pose(self, msg: M.PoseEstimate) -> None:
@@ -128,6 +198,9 @@ class NavigationService:
         self.publish_status()
 
     def on_mission(self, msg: M.MissionStatus) -> None:
+        home = np.asarray(msg.home, float)
+        if np.all(np.isfinite(home)):  # the mission's home (where it took off) is the one home of the stack
+            self.home = (float(home[0]), float(home[1]))
         was = self.active
         self.phase = msg.phase
         self.active = msg.phase == protocol.EXPLORING and not msg.ended
@@ -140,6 +213,7 @@ class NavigationService:
                      self.node.now)
         if self.active != was:
             self.publish_status(force=True)
+            self.snapshot()
 
     def on_flight(self, msg: M.FlightStatus) -> None:
         key = (int(msg.goal_id), msg.outcome)
@@ -170,6 +244,7 @@ class NavigationService:
         elif d.action == "done":
             self.finish(d.reason or st.reason, failed=False)
         self.publish_status()
+        self.snapshot()
 
     # --- reactive followers --------------------------------------------------------------------------
     def look_around(self) -> None:
@@ -180,6 +255,7 @@ class NavigationService:
         self.look_yaw = yaw
         if self.look_turned >= LOOK_TURN:
             self.looking = False
+            self.snapshot()
             self.publish_velocity(0.0, 0.0, 0.0, math.nan, math.nan, "body")
             log.info("navigation: looked around (%.0f°) at t=%.2f: planning", math.degrees(self.look_turned),
                      self.node.now)
@@ -217,6 +293,7 @@ class NavigationService:
         self.return_t = -math.inf  # plan the way home from here, now
         log.info("navigation: %s %s at t=%.2f: %s", self.algorithm, self.state, self.node.now, reason)
         self.publish_status(force=True)
+        self.snapshot()
 
     def way_home(self) -> list[tuple[float, float]]:
         """The way home from the current pose (replanned at most every HOME_PERIOD); [] when unknown."""
@@ -279,6 +356,7 @@ def setup(node: Node) -> NavigationService:
     node.subscribe(K.MISSION_STATUS, svc.on_mission)
     node.subscribe(K.FLIGHT_STATUS, svc.on_flight)
     node.timer(CONTROL_PERIOD, svc.on_tick)
+    svc.resume()
     return svc
 
 

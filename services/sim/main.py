@@ -24,9 +24,11 @@ import numpy as np
 
 from quadscout.common import keys as K
 from quadscout.common import messages as M
+from quadscout.common.config import service_state_dir
 from quadscout.common.node import Node, run_service
 from quadscout.common.world import load_world
-from quadscout.services.sim.simulation import Simulation
+from quadscout.services.sim.simulation import STATE_SIZE, Simulation
+from quadscout.services.sim.snapshot import SimSnapshot
 
 log = logging.getLogger("quadscout.sim")
 
@@ -42,6 +44,26 @@ class SimService:
         node.subscribe(K.CMD_VEL, self.on_cmd_vel)
         node.subscribe(K.CMD_ARM, self.on_cmd_arm)
         self.inputs_from = {node.producer_of(t) for t in (K.CMD_VEL, K.CMD_ARM)}
+        # the state of every truth sample published, for a restart to go on from (snapshot.py)
+        self.snapshot = SimSnapshot(service_state_dir(node.cfg, "sim") / "sim.state", STATE_SIZE + 1)
+        self.resumed = self._resume()
+
+    def _resume(self) -> bool:
+        """A restart (the stack holds this sim's last progress report) goes on from the state of the last truth
+        sample published: the vehicle where it was, moving as it was, and the clock goes on. A first start
+        forgets any state in the folder."""
+        prev = self.node.previous_run()
+        state = self.snapshot.read() if prev is not None else None
+        if state is None:
+            self.snapshot.clear()
+            return False
+        self.sim.restore_state(state[:STATE_SIZE])
+        self.collisions = int(state[STATE_SIZE])
+        self.node.counters["resumed"] = 1
+        tr = self.sim.truth()
+        log.warning("sim: resumed after a restart at t=%.3f (the stack had reached %.3f): (%.2f, %.2f, %.2f), "
+                    "armed %s", tr.stamp, prev.header.stamp, *tr.position, tr.armed)
+        return True
 
     def on_cmd_vel(self, msg: M.VelocityCommand) -> None:
         # a world-frame command is re-rotated into the heading frame at every physics step
@@ -54,6 +76,7 @@ class SimService:
         tr = self.sim.truth()
         node = self.node
         node.now = tr.stamp
+        self.snapshot.write(np.append(self.sim.export_state(), self.collisions))
         node.publish(K.SIM_TRUTH, M.Truth(
             node.header(), np.array(tr.position), np.array(tr.orientation), np.array(tr.velocity),
             np.array(tr.acceleration), np.array(tr.angular_rate), tr.armed))
@@ -66,6 +89,7 @@ class SimService:
 
     def on_shutdown(self) -> None:
         self.sim.close()
+        self.snapshot.close()
 
 
 def loop(node: Node, svc: SimService) -> None:
@@ -82,12 +106,14 @@ def loop(node: Node, svc: SimService) -> None:
     sim, period = svc.sim, svc.sim.truth_period
     clock_every = max(1, round(svc.params.physics_hz / svc.params.clock_hz))  # in physics steps
     rtf = st.rtf_value()
-    wall0, sim0 = time.monotonic(), 0.0
-    rate_window = (time.monotonic(), 0.0)
+    wall0, sim0 = time.monotonic(), sim.time
+    rate_window = (time.monotonic(), sim.time)
     achieved = 0.0
     stalled: dict[str, float] = {}
 
-    svc.publish_state()
+    if not svc.resumed:  # a resumed sim's state at this time was published by its earlier run
+        svc.publish_state()
+    node.now = sim.time
     node.publish(K.SIM_CLOCK, M.Clock(node.header(), 0.0))
     node.report_progress(sim.time)
     while not node.stopped:

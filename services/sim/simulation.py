@@ -192,6 +192,11 @@ def _step_kernel(armed, cmd, pos, q, v, w, v_prev, P, S, R, clearance):
     )
 
 
+_COUNTER_ORDER = ("cmd_accepted", "cmd_rejected", "cmd_clamped", "failsafe_entries", "collisions", "arms",
+                  "disarms", "crash_disarms")
+_CONTACT_KINDS = ("floor", "wall", "box", "cylinder", "static")
+_MAX_CONTACTS = 4  # open contacts a state keeps (more at once never happens: the vehicle is small)
+STATE_SIZE = 50 + 3 * _MAX_CONTACTS  # float64 values of Simulation.export_state
 _ZERO_CMD = (0.0, 0.0, 0.0, 0.0, 0.0)
 _REST_SPEED = 1e-3  # m/s and rad/s: below this, disarmed on the floor, the vehicle is parked (not stepped)
 _WORLD_FRAME = pb.WORLD_FRAME
@@ -613,6 +618,56 @@ class Simulation:
         ):
             self._parked = True
             self._vel_prev = self._vel
+
+    # ---- the state as numbers (a restarted sim resumes from it) ------------------------------------------
+
+    def export_state(self) -> np.ndarray:
+        """Everything that decides the next steps, as float64 (STATE_SIZE): step count, pose, velocities,
+        controller integrators and setpoints, rotor thrusts, the command in force and its time, failsafe,
+        armed, parked, the crash detector and the open contacts. `restore_state` puts it back."""
+        out = np.zeros(STATE_SIZE)
+        out[0] = self._steps
+        out[1:4], out[4:8] = self._pos, self._q
+        out[8:11], out[11:14], out[14:17] = self._vel, self._w_world, self._vel_prev
+        out[17:32] = self._S
+        out[32:37] = self._cmd
+        out[37] = self._cmd_time if math.isfinite(self._cmd_time) else -1.0e300
+        out[38:42] = self._in_failsafe, self._armed, self._parked, self._flipped_steps
+        out[42:50] = [self._counters[k] for k in _COUNTER_ORDER]
+        contacts = sorted(self.tracker._last_seen.items())[:_MAX_CONTACTS]
+        for i, (name, t) in enumerate(contacts):
+            kind, _, idx = name.partition(" ")
+            out[50 + 3 * i: 53 + 3 * i] = _CONTACT_KINDS.index(kind) + 1, float(idx or 0), t
+        return out
+
+    def restore_state(self, state: np.ndarray) -> None:
+        """Put back a state from `export_state` (of a Simulation of the same world and params): the vehicle is
+        where it was, moving as it was, its autopilot and rotors as they were, and time goes on from there."""
+        a = np.asarray(state, float)
+        if a.shape != (STATE_SIZE,) or not np.all(np.isfinite(a[:37])):
+            raise ValueError(f"sim state: expected {STATE_SIZE} finite values, got shape {a.shape}")
+        c = self._cid
+        self._steps = int(a[0])
+        self._pos, self._q = tuple(map(float, a[1:4])), tuple(map(float, a[4:8]))
+        self._vel, self._w_world = tuple(map(float, a[8:11])), tuple(map(float, a[11:14]))
+        self._vel_prev = tuple(map(float, a[14:17]))
+        pb.resetBasePositionAndOrientation(self._body, self._pos, self._q, physicsClientId=c)
+        pb.resetBaseVelocity(self._body, self._vel, self._w_world, physicsClientId=c)
+        self._S[:] = a[17:32]
+        self._cmd = tuple(map(float, a[32:37]))
+        self._cmd_time = -math.inf if a[37] <= -1.0e299 else float(a[37])
+        self._in_failsafe, self._armed, self._parked = bool(a[38]), bool(a[39]), bool(a[40])
+        self._flipped_steps = int(a[41])
+        for k, v in zip(_COUNTER_ORDER, a[42:50], strict=True):
+            self._counters[k] = int(v)
+        self.tracker._last_seen = {}
+        for i in range(_MAX_CONTACTS):
+            kind, idx, t = a[50 + 3 * i: 53 + 3 * i]
+            if kind > 0:
+                name = _CONTACT_KINDS[int(kind) - 1]
+                self.tracker._last_seen[name if name in ("floor", "static") else f"{name} {int(idx)}"] = float(t)
+        # a gust stream of its own from here (the uninterrupted run's is gone with the process)
+        self._rng = np.random.default_rng([self.seed, self._steps])
 
     def step_until(self, t: float) -> int:
         """Step until sim time >= t (s); returns the number of steps taken."""

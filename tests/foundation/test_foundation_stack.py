@@ -13,6 +13,7 @@ import pytest
 import zenoh
 
 from quadscout.common import messages as M
+from quadscout.common.access import find_credential
 from quadscout.common.bus import zenoh_config
 from quadscout.common.config import load_config
 
@@ -124,8 +125,11 @@ def test_killing_the_supervisor_kills_the_children(port) -> None:
 def test_garbage_on_a_services_key_is_counted_and_survived(demo) -> None:
     cfg = load_config("configs/demo.toml", endpoint_overrides(demo.port))
     # a client, as the tools are: its puts go through the router, which knows the subscriber at once (a new
-    # peer would first have to learn of it)
-    session = zenoh.open(zenoh_config(cfg.zenoh, mode="client"))
+    # peer would first have to learn of it). With the key's owner's credential: only the owner may publish it
+    # (test_an_unauthenticated_client_is_refused_and_a_reader_cannot_publish).
+    owner = find_credential(cfg.zenoh.connect[0], "demo_talker")
+    assert owner is not None and oct(owner.stat().st_mode & 0o777) == "0o600"
+    session = zenoh.open(zenoh_config(cfg.zenoh, mode="client", credential=str(owner)))
     key = "quadscout/uav1/sensor/sonar"
     for payload, enc in [(b"\x00\xffnot msgpack", M.Range.ENCODING),
                          (msgpack.packb({"range": "far"}), M.Range.ENCODING),
@@ -164,3 +168,31 @@ def test_a_service_that_never_comes_up_is_named(port, tmp_path) -> None:
     assert s.proc.wait(timeout=30) == 2  # the config error is caught before anything starts
     out = s.proc.stdout.read()
     assert "demo_talker.rate" in out
+
+
+def test_an_unauthenticated_client_is_refused_and_a_reader_cannot_publish(demo) -> None:
+    cfg = load_config("configs/demo.toml", endpoint_overrides(demo.port))
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(zenoh_config(cfg.zenoh, mode="client"))  # no credential: refused at connection
+    reader = str(find_credential(cfg.zenoh.connect[0], "reader"))
+    observer = zenoh.open(zenoh_config(cfg.zenoh, mode="client", credential=reader))
+    forger = zenoh.open(zenoh_config(cfg.zenoh, mode="client", credential=reader))
+    key = "quadscout/uav1/sensor/sonar"
+    got: list[float] = []
+    sub = observer.declare_subscriber(key, lambda s: got.append(
+        M.decode(key, s.payload.to_bytes(), str(s.encoding)).range))
+    end = time.monotonic() + 10
+    while not got and time.monotonic() < end:  # the reader reads
+        time.sleep(0.05)
+    assert got
+    forged = M.Range(M.Header(0.0, 0, "sonar"), 99.0, 0.03, 200.0, 0.5)
+    payload, enc = M.encode(forged)
+    for _ in range(20):  # dropped by the router: not the reader's key (its own session would see them)
+        forger.put(key, payload, encoding=zenoh.Encoding(enc))
+        time.sleep(0.02)
+    time.sleep(1.0)
+    sub.undeclare()
+    n = len(got)
+    observer.close()
+    forger.close()
+    assert n > 20 and 99.0 not in got
