@@ -115,3 +115,21 @@ def test_a_stall_is_said_once_and_again_only_after_the_producer_moved() -> None:
     up.last_change = 130.0
     assert watch.check(up, 131.0) is None
     assert watch.check(up, 141.5) == 11.5
+
+
+def test_a_dead_producer_holds_its_consumers_while_it_is_restarted_then_no_longer() -> None:
+    ups = Upstreams(restart_wait=30.0)
+    ups.add(Upstream("sensors", 0.0, 4.0))
+    ups.add(Upstream("mapper", 0.15, 9.0))
+    ups.set_alive("sensors", True, wall=0.0)
+    ups.set_alive("mapper", True, wall=0.0)
+    ups.set_alive("sensors", False, wall=100.0)  # SIGKILLed: the supervisor restarts it
+    assert ups.watermark(0.0, wall=101.0) == 4.0 and ups.waiting_on(wall=101.0) == "sensors"
+    assert ups.given_up(wall=129.0) == []
+    ups.set_alive("sensors", True, wall=103.0)  # back: its reports move the node on
+    ups.tracked["sensors"].progress = 4.5
+    assert ups.watermark(0.0, wall=104.0) == 4.5
+    ups.set_alive("sensors", False, wall=200.0)  # dead for good: after restart_wait the node goes on
+    assert ups.watermark(0.0, wall=229.0) == 4.5
+    assert ups.given_up(wall=231.0) == ["sensors"]
+    assert ups.watermark(0.0, wall=231.0) == 9.15 and ups.waiting_on(wall=231.0) == "mapper"
