@@ -22,6 +22,7 @@ from typing import Any
 REPO_ROOT = Path(__file__).resolve().parent.parent
 CONFIG_DIR = REPO_ROOT / "configs"
 DEFAULT_CONFIG = CONFIG_DIR / "default.toml"
+MAX_CONFIG_BYTES = 2**20  # a stack config is a few kB: anything larger is not one
 SERVICES_PACKAGE = "quadscout.services"  # services/ is installed as this package (pyproject's package-dir)
 
 
@@ -323,9 +324,20 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
         p = CONFIG_DIR / f"{p}.toml"
     source = str(p)
     try:
-        raw = tomllib.loads(p.read_text())
+        with open(p, "rb") as fh:
+            data = fh.read(MAX_CONFIG_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(source, "<file>", "no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(source, "<file>", "a TOML file, not a folder") from None
+    except OSError as e:
+        raise ConfigError(source, "<file>", f"a readable file ({e.strerror})") from None
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError(source, "<file>", f"a config of at most {MAX_CONFIG_BYTES} bytes (this is larger)")
+    try:
+        raw = tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ConfigError(source, "<file>", f"UTF-8 TOML text (byte {e.start} is not: a binary file?)") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(source, "<file>", f"not valid TOML ({e})") from None
     for text in overrides:

@@ -37,6 +37,18 @@ MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
 DEFAULT_WALL_THICKNESS = 0.2  # m
 DEFAULT_WALL_HEIGHT = 2.5  # m
 
+# Limits a world file must keep, so that no file can make a reader allocate without bound (every truth grid is
+# the world's extent over a resolution of a few centimetres) or read for ever.
+MAX_FILE_BYTES = 4 * 2**20  # a large building is ~100 kB
+MAX_EXTENT = 1000.0  # m, either side of the bounds of the solids (the mapper's grid stops at 400 m)
+MAX_SOLIDS = 20_000  # walls + boxes + cylinders
+MAX_ANCHORS = 1024
+MAX_STARTS = 256
+# The estimator starts from a UWB trilateration fix: at least MIN_ANCHORS anchors it can range to from each start.
+MIN_ANCHORS = 3
+ANCHOR_RANGE = 30.0  # m: the UWB model's default max_range (services/sensors UwbParams)
+ANCHOR_MARGIN = 1.0  # m: anchors may sit on (or just outside) the outer walls, not further
+
 
 class WorldError(ValueError):
     """A world file is missing, unreadable or wrong; the message names file, field, expectation."""
@@ -407,18 +419,56 @@ def _read_doc(path: Path, depth: int = 0) -> dict:
         raise WorldError(f"{path}: field 'extends': expected a chain of at most 4 files")
     try:
         with open(path, "rb") as f:
-            doc = tomllib.load(f)
+            raw = f.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError:
         raise WorldError(f"{path}: file not found (expected a world TOML file)") from None
+    except IsADirectoryError:
+        raise WorldError(f"{path}: is a folder (expected a world TOML file)") from None
+    except OSError as e:
+        raise WorldError(f"{path}: cannot read it ({e.strerror})") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise WorldError(f"{path}: more than {MAX_FILE_BYTES} bytes (expected a world TOML file)")
+    try:
+        doc = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise WorldError(f"{path}: not UTF-8 text at byte {e.start} (a binary file? expected a world TOML file)") from None
     except tomllib.TOMLDecodeError as e:
         raise WorldError(f"{path}: not valid TOML: {e}") from None
     return doc
 
 
-def load_world(name_or_path: str | Path) -> World:
-    """Load and validate a world file. A bare name resolves to <repo>/maps/<name>.toml. Raises WorldError."""
+def load_world(name_or_path: str | Path, *, min_anchors: int = MIN_ANCHORS) -> World:
+    """Load and validate a world file. A bare name resolves to <repo>/maps/<name>.toml. Raises WorldError.
+
+    A world to fly in needs `min_anchors` UWB anchors usable from every start (within ANCHOR_RANGE of it and
+    inside the world, grown by ANCHOR_MARGIN): without them the estimator never starts. 0 for a world read
+    only for its geometry."""
     path = resolve_world_path(name_or_path)
-    return _load(path, 0)
+    world = _load(path, 0)
+    if min_anchors > 0:
+        check_anchors(world, min_anchors)
+    return world
+
+
+def usable_anchors(world: World, x: float, y: float, max_range: float = ANCHOR_RANGE) -> list[Anchor]:
+    """The anchors a vehicle at (x, y) (m) can range to: within `max_range` m and inside the world's bounds
+    grown by ANCHOR_MARGIN (an anchor further out lies outside the building)."""
+    xmin, ymin, xmax, ymax = world.bounds
+    m = ANCHOR_MARGIN
+    return [a for a in world.anchors
+            if xmin - m <= a.x <= xmax + m and ymin - m <= a.y <= ymax + m
+            and math.dist((a.x, a.y), (x, y)) <= max_range]
+
+
+def check_anchors(world: World, min_anchors: int = MIN_ANCHORS, max_range: float = ANCHOR_RANGE) -> None:
+    """WorldError unless every start has `min_anchors` usable anchors (`usable_anchors`)."""
+    for i, s in enumerate(world.starts):
+        n = len(usable_anchors(world, s.x, s.y, max_range))
+        if n < min_anchors:
+            raise WorldError(
+                f"{world.path}: field 'anchors': expected at least {min_anchors} UWB anchors inside the world and "
+                f"within {max_range:g} m of starts[{i}] ({s.x:g}, {s.y:g}), got {n} of {len(world.anchors)} "
+                f"(the estimator starts from a trilateration fix)")
 
 
 def _load(path: Path, depth: int) -> World:
@@ -452,7 +502,20 @@ def _load(path: Path, depth: int) -> World:
         raise r.fail("walls", "at least one wall, box or cylinder")
     if not starts:
         raise r.fail("starts", "at least one [[starts]] entry")
+    for key, n, limit in (("walls", len(walls) + len(boxes) + len(cylinders), MAX_SOLIDS),
+                          ("anchors", len(anchors), MAX_ANCHORS), ("starts", len(starts), MAX_STARTS)):
+        if n > limit:
+            raise r.fail(key, f"at most {limit} entries", n)
     bounds = _footprint_bounds(walls, boxes, cylinders)
+    span = (bounds[2] - bounds[0], bounds[3] - bounds[1])
+    if max(span) > MAX_EXTENT:
+        raise r.fail("walls", f"solids within {MAX_EXTENT:g} m x {MAX_EXTENT:g} m",
+                     f"{span[0]:.4g} m x {span[1]:.4g} m")
+    if floor_area > span[0] * span[1] * (1 + 1e-9):
+        raise r.fail("floor_area", f"at most the area of the bounds ({span[0] * span[1]:.6g} m^2)", floor_area)
+    for i, a in enumerate(anchors):
+        if a.z < 0:
+            raise r.fail(f"anchors[{i}].position", "z >= 0 (the floor is z = 0)", [a.x, a.y, a.z])
     for i, s in enumerate(starts):
         if not (bounds[0] < s.x < bounds[2] and bounds[1] < s.y < bounds[3]):
             raise r.fail(f"starts[{i}].position", f"a point inside the bounds {bounds}", [s.x, s.y])

@@ -83,6 +83,8 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     try:
         cfg = load_config(args.config_file or args.config, args.overrides)
+        if not cfg.stack.services:  # nothing to start: say so rather than wait for ever
+            raise ConfigError(cfg.source, "stack.services", "at least one service to start (in dependency order)")
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -15,15 +15,18 @@ import argparse
 import logging
 import math
 import signal
+import struct
 import sys
 import threading
 import time
 from pathlib import Path
 
 import zenoh
-from mcap.reader import make_reader
+from mcap.exceptions import EndOfFile, McapError
+from mcap.reader import NonSeekingReader
 
 from quadscout.common import keys as K
+from quadscout.common import messages as M
 from quadscout.common.access import REPLAY
 from quadscout.common.bus import Bus, open_session
 from quadscout.common.config import ConfigError, load_config
@@ -40,6 +43,24 @@ def is_latched(key: str) -> bool:
     except ValueError:
         return False
     return topic in LATCHED_TOPICS or topic.startswith(K.SYNC_GROUP + "/")
+
+
+class RecordingError(ValueError):
+    """A file that is not a recording to replay; the message names it."""
+
+
+MAX_PROBLEMS = 5
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def check_message(key: str, payload: bytes, encoding: str) -> str:
+    """Why a recorded message may not be replayed ('' when it may): checked as a receiver would check it."""
+    try:
+        K.split_key(key)
+        M.decode(key, payload, encoding)
+    except (ValueError, M.DecodeError) as e:
+        return str(e)
+    return ""
 
 
 def parse_rate(text: str) -> float:
@@ -62,6 +83,9 @@ class Replayer:
         self.only = [zenoh.KeyExpr(e) for e in (only or [])]
         self.count = 0
         self.skipped = 0
+        self.bad = 0  # messages that would not decode (not published)
+        self.problems: list[str] = []  # the first MAX_PROBLEMS of them, each naming the message and the field
+        self.truncated = ""  # where a file cut short ended, '' when it was whole
         self.stop = threading.Event()
 
     def selected(self, key: str) -> bool:
@@ -71,28 +95,49 @@ class Replayer:
         return any(e.intersects(k) for e in self.only)
 
     def run(self) -> int:
-        """Publish every selected message, paced; returns how many were published."""
+        """Publish every selected message that is valid, paced; returns how many were published.
+
+        Messages are read in file order (the recorder writes them in log-time order), each checked as a receiver
+        would (a quadscout key, its type's encoding, a payload that decodes): a bad one is skipped, counted in
+        `bad` and the first few said (`problems`), never published. A file cut short keeps what comes before the
+        cut (`truncated`); a file that is not MCAP raises RecordingError naming it."""
         with self.path.open("rb") as f:
-            reader = make_reader(f)
+            reader = NonSeekingReader(f)
             wall0 = time.monotonic()
             first = None
-            for _schema, channel, message in reader.iter_messages(log_time_order=True):
-                if self.stop.is_set():
-                    break
-                key = channel.topic
-                if not self.selected(key):
-                    self.skipped += 1
-                    continue
-                if first is None:
-                    first = message.log_time
-                if math.isfinite(self.rate):
-                    due = wall0 + (message.log_time - first) * 1e-9 / self.rate
-                    delay = due - time.monotonic()
-                    if delay > 0 and self.stop.wait(delay):
+            index = 0
+            try:
+                for _schema, channel, message in reader.iter_messages():
+                    index += 1
+                    if self.stop.is_set():
                         break
-                encoding = channel.metadata.get("encoding", "")
-                self.bus.publish_raw(key, message.data, encoding, latched=is_latched(key))
-                self.count += 1
+                    key = channel.topic
+                    if not self.selected(key):
+                        self.skipped += 1
+                        continue
+                    encoding = channel.metadata.get("encoding", "")
+                    why = check_message(key, message.data, encoding)
+                    if why:
+                        self.bad += 1
+                        if len(self.problems) < MAX_PROBLEMS:
+                            self.problems.append(f"{self.path}: message {index} (log time {message.log_time} ns) "
+                                                 f"on {key!r}: {why}")
+                        continue
+                    if first is None:
+                        first = message.log_time
+                    if math.isfinite(self.rate):
+                        due = wall0 + (message.log_time - first) * 1e-9 / self.rate
+                        delay = due - time.monotonic()
+                        if delay > 0 and self.stop.wait(delay):
+                            break
+                    self.bus.publish_raw(key, message.data, encoding, latched=is_latched(key))
+                    self.count += 1
+            except (McapError, struct.error, EOFError) as e:
+                if index == 0 and not isinstance(e, EndOfFile):
+                    raise RecordingError(f"{self.path}: not an MCAP recording ({e})") from None
+                if index == 0 and f.tell() <= len(MCAP_MAGIC):
+                    raise RecordingError(f"{self.path}: empty or not an MCAP recording (no MCAP header)") from None
+                self.truncated = f"{self.path}: cut short after message {index} ({str(e) or type(e).__name__})"
         return self.count
 
     def close(self, linger: float = 0.3) -> None:
@@ -138,13 +183,24 @@ def main(argv: list[str] | None = None) -> int:
         rp.run()
         if args.hold > 0:
             rp.stop.wait(args.hold)
-    except Exception as e:  # a truncated or foreign file: say so
+    except RecordingError as e:
+        print(f"error: {e}", file=sys.stderr)
+        rp.close()
+        return 1
+    except Exception as e:  # a foreign file the checks above did not foresee: say so
         print(f"error: {args.file}: {type(e).__name__}: {e}", file=sys.stderr)
         rp.close()
         return 1
     rp.close()
-    print(f"replayed {rp.count} messages ({rp.skipped} skipped) in {time.monotonic() - t0:.2f} s",
-          file=sys.stderr)
+    for p in rp.problems:
+        print(f"warning: skipped {p}", file=sys.stderr)
+    if rp.truncated:
+        print(f"warning: {rp.truncated}: replayed what came before", file=sys.stderr)
+    print(f"replayed {rp.count} messages ({rp.skipped} not selected, {rp.bad} invalid, not published) in "
+          f"{time.monotonic() - t0:.2f} s", file=sys.stderr)
+    if rp.count == 0 and not rp.stop.is_set():
+        print(f"error: {args.file}: no valid message to replay", file=sys.stderr)
+        return 1
     return 0
 
 

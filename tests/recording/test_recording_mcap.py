@@ -15,7 +15,7 @@ import zenoh
 from mcap.reader import make_reader
 
 from quadscout.common import messages as M
-from quadscout.common.bus import zenoh_config
+from quadscout.common.bus import open_session, zenoh_config
 from quadscout.common.config import load_config
 from quadscout.common.messages import json_schema
 from quadscout.recording import schema_name
@@ -44,8 +44,9 @@ def open_router(port: int) -> zenoh.Session:
 
 
 def client(port: int) -> zenoh.Session:
+    """A tool's session: with the reader credential a `quadscout up` stack registered for this port, if any."""
     cfg = load_config("configs/demo.toml", endpoint_overrides(port), check_services=False)
-    return zenoh.open(zenoh_config(cfg.zenoh, mode="client"))
+    return open_session(cfg.zenoh, tool=True)
 
 
 class Collector:
@@ -95,6 +96,8 @@ def recorded(tmp_path_factory) -> Path:
         out2 = tmp / "sigint.mcap"
         p = subprocess.Popen(quadscout_cmd("record", "-o", str(out2), "--connect", ep), cwd=REPO,
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        first = p.stderr.readline()  # "recording ... into ...": it is up (a busy machine takes seconds to import)
+        assert first.startswith("recording"), first
         time.sleep(2.5)
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=15)
@@ -115,7 +118,7 @@ def client_when_up(port: int, timeout: float = 30.0) -> zenoh.Session:
     while True:
         try:
             return client(port)
-        except zenoh.ZError:
+        except (zenoh.ZError, ConnectionError):  # the stack is not up yet (or has not registered its credentials)
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.2)

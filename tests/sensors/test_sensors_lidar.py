@@ -40,7 +40,7 @@ position = [4.0, 3.0]
 def room(tmp_path_factory):
     p = tmp_path_factory.mktemp("room") / "room.toml"
     p.write_text(ROOM)
-    return load_world(str(p))
+    return load_world(str(p), min_anchors=0)  # geometry only: no UWB
 
 
 def expected_room_ranges(ox, oy, angles, yaw=0.0):
@@ -141,7 +141,7 @@ def test_mount_offset_under_the_body(tmp_path):
         'name="b"\nfloor_area=1\n[[boxes]]\ncenter=[3.0,0.0]\nsize=[1.0,4.0]\nheight=1.0\n'
         "[[cylinders]]\ncenter=[-2.0,0.0]\nradius=0.1\nheight=0.1\n[[starts]]\nposition=[0.0,0.0]\n"
     )
-    w = load_world(str(p))
+    w = load_world(str(p), min_anchors=0)
     q = rpy_to_quat(0, 0, 0)
     pos = np.array([0.0, 0.0, 1.05])
     i = 540
@@ -212,7 +212,7 @@ def test_cylinder_exact():
             position = [0.0, 0.0]
         """)
         )
-        w = load_world(str(p))
+        w = load_world(str(p), min_anchors=0)
     rc = Raycaster(w)
     o = np.array([0.0, 0.0, 0.75])
     d = np.array([[1, 0, 0], [0, 1, 0], [0, 1, 0.2], [1, 0.1, 0]], dtype=float)

@@ -39,6 +39,12 @@ height = 2.0
 [[anchors]]
 id = 3
 position = [0.5, 0.5, 2.0]
+[[anchors]]
+id = 4
+position = [4.5, 0.5, 2.0]
+[[anchors]]
+id = 5
+position = [2.5, 3.9, 2.0]
 [[starts]]
 position = [1.0, 1.0]
 yaw_deg = 45
@@ -89,7 +95,7 @@ def test_errors_name_file_and_field(tmp_path, old, new, field):
 
 def test_duplicate_anchor_id(tmp_path):
     text = GOOD + "\n[[anchors]]\nid = 3\nposition = [1, 1, 1]\n"
-    with pytest.raises(WorldError, match=r"anchors\[1\]\.id"):
+    with pytest.raises(WorldError, match=r"anchors\[3\]\.id"):
         load_world(str(write(tmp_path, text)))
 
 
@@ -111,7 +117,7 @@ def test_extends_inherits_and_adds(tmp_path):
         "height = 0.5\n",
     )
     w = load_world(str(p))
-    assert w.name == "room2" and w.floor_area == 20.0 and len(w.boxes) == 2 and len(w.anchors) == 1
+    assert w.name == "room2" and w.floor_area == 20.0 and len(w.boxes) == 2 and len(w.anchors) == 3
 
 
 def test_wall_as_box_closes_corners():

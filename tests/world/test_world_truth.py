@@ -27,7 +27,7 @@ def test_occupancy_box_room_exact(tmp_path):
         'name="r"\nfloor_area=1\n[[boxes]]\ncenter=[1.0,1.0]\nsize=[1.0,0.5]\nheight=1.0\n'
         "[[boxes]]\ncenter=[3.0,1.0]\nsize=[0.5,0.5]\nheight=0.3\n[[starts]]\nposition=[2.2,1.0]\n"
     )
-    w = load_world(str(p))
+    w = load_world(str(p), min_anchors=0)
     spec, occ = w.occupancy(0.25, z=0.5)
     assert spec.origin_x == pytest.approx(0.25) and spec.resolution == 0.25
     # box 1 spans x 0.5..1.5, y 0.75..1.25 → cells touching it (closed squares)
@@ -55,7 +55,7 @@ def test_thin_wall_never_leaks(tmp_path, res):
         + "[[starts]]\nposition=[4.5,1.0]\n"
     )
     p.write_text(text)
-    w = load_world(str(p))
+    w = load_world(str(p), min_anchors=0)
     spec, reach = w.reachable_free((4.5, 1.0), res)
     X, Y = spec.cell_to_world(*np.meshgrid(np.arange(spec.width), np.arange(spec.height)))
     assert not (reach & (Y > X + 0.1)).any()  # nothing across the diagonal
