@@ -101,15 +101,19 @@ class Progress:
         return f"t={self.stamp:7.1f} s  coverage {cov} {bar}  phase {self.phase:<10}  {self.rtf:5.1f}× real time"
 
 
-def wait_for_report(out: Path, timeout: float) -> dict[str, Any] | None:
+def wait_for_report(out: Path, timeout: float, *, final: bool = True) -> dict[str, Any] | None:
+    """The run's report.json once it is there; with `final`, only the final one (metrics rewrites a partial
+    report every few sim seconds while the mission runs: run.written_on "partial"). None after `timeout` s."""
     end = time.monotonic() + timeout
     path = out / REPORT
     while time.monotonic() < end:
         if path.exists():
             try:
-                return json.loads(path.read_text())
+                rep = json.loads(path.read_text())
             except json.JSONDecodeError:
-                pass
+                rep = None
+            if rep is not None and not (final and rep.get("run", {}).get("written_on") == "partial"):
+                return rep
         time.sleep(0.2)
     return None
 
@@ -123,8 +127,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     wall0 = time.monotonic()
     ended, report, reason = fly(args, cfg, algorithm, out, overrides, wall0)
-    if report is None:
-        report = wait_for_report(out, 5.0)
+    if report is None:  # the stack has stopped: metrics wrote its last report at shutdown, or a partial one is all
+        report = wait_for_report(out, 5.0) or wait_for_report(out, 0.5, final=False)
     return conclude(ended, report, reason, out, time.monotonic() - wall0)
 
 
