@@ -120,6 +120,9 @@ class SupervisorParams:
     restart_backoff: float = field(default=0.5, metadata={"doc": "first restart delay, doubled each time", "unit": "s",
                                                           "min": 0.0})
     grace_period: float = field(default=6.0, metadata={"doc": "SIGINT → SIGTERM → SIGKILL step", "unit": "s", "min": 0.1})
+    services: list[str] = field(default_factory=list, metadata={
+        "doc": "the services this supervisor starts, in stack.services order (default: all of them); a stack split "
+               "over hosts runs one supervisor per host, each with its share (docs/deployment.md)"})
 
 
 @dataclass
@@ -393,6 +396,9 @@ def _check_stack(cfg: Config, check_services: bool) -> None:
     missing = sorted(set(st.required) - set(st.services))
     if missing:
         raise ConfigError(cfg.source, "stack.required", f"{missing[0]!r} is not in stack.services")
+    extra = [s for s in cfg.supervisor.services if s not in st.services]
+    if extra:
+        raise ConfigError(cfg.source, "supervisor.services", f"{extra[0]!r} is not in stack.services")
 
 
 def service_state_dir(cfg: Config, service: str) -> Path:

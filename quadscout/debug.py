@@ -31,13 +31,15 @@ def add_connection_args(p: argparse.ArgumentParser) -> None:
                    help="router to connect to (default: the config's zenoh.connect)")
     p.add_argument("--config", default=None, help="stack config (for the vehicle name and endpoints)")
     p.add_argument("--vehicle", default=None, help="vehicle name (default: the config's)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one config value, e.g. zenoh.tls_root_ca=ca.pem (repeatable)")
     p.add_argument("--credentials", default=None, metavar="FILE",
                    help="credential file to authenticate with (default: the one the stack's supervisor registered "
                         "for this router: reader, or operator for pub; docs/security.md)")
 
 
 def _session(args: argparse.Namespace, role: str = READER) -> tuple[zenoh.Session, Config, K.Keys]:
-    cfg = load_config(args.config, check_services=False)
+    cfg = load_config(args.config, getattr(args, "overrides", []), check_services=False)
     vehicle = args.vehicle or cfg.stack.vehicle
     if getattr(args, "credentials", None):
         cfg.zenoh.credentials = args.credentials

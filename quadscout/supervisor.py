@@ -71,7 +71,8 @@ class Supervisor:
         self.log_dir = Path(log_dir) if log_dir else None
         self.out = out or sys.stdout
         self.color = self.out.isatty() if color is None else color
-        self.children: dict[str, _Child] = {n: _Child(n) for n in cfg.stack.services}
+        mine = set(cfg.supervisor.services or cfg.stack.services)  # a stack split over hosts: this host's share
+        self.children: dict[str, _Child] = {n: _Child(n) for n in cfg.stack.services if n in mine}
         self.keys = K.Keys(cfg.stack.vehicle)
         self._alive: set[str] = set()
         self._alive_cv = threading.Condition()

@@ -57,23 +57,29 @@ def hostile(run: FaultRun) -> None:
         run.events.append(f"t={run.stamp:.2f}: {role}: 5 x cmd/arm false and land seq 1e9 sent")
 
 
-def bomb(run: FaultRun) -> None:
-    """Three 1 GB zlib bombs on map/grid, with the mapper's own credential (a mapper gone wrong: the only
-    client allowed to publish the key), declaring a small shape; RSS of every service before and after."""
+def bomb_payload() -> bytes:
+    """A map/grid message whose zlib data inflates to 1 GiB (in ~1 MB), declaring a 400 x 400 grid."""
     c = zlib.compressobj(9)
     zero = bytes(2**20)
     data = b"".join(c.compress(zero) for _ in range(1024)) + c.flush()
-    wire = M.to_dict(M.OccupancyGrid(M.Header(run.stamp, 1, "world"), 0.05, 0.0, 0.0, np.zeros((2, 2), np.int8)))
+    wire = M.to_dict(M.OccupancyGrid(M.Header(0.0, 1, "world"), 0.05, 0.0, 0.0, np.zeros((2, 2), np.int8)))
     wire["data"] = {"dtype": "|i1", "shape": [400, 400], "data": data, "zlib": True}
-    payload = msgpack.packb(wire, use_bin_type=True)
-    run.rss_before = {s: rss_mb(p) for s, p in run.pids.items()}
-    s = _client(run, "mapper")
-    for _ in range(3):
-        s.put("quadscout/uav1/map/grid", payload, encoding=zenoh.Encoding(M.OccupancyGrid.ENCODING))
-    time.sleep(3.0)
-    run.rss_after = {s: rss_mb(p) for s, p in run.pids.items()}
-    s.close()
-    run.events.append(f"t={run.stamp:.2f}: 3 zlib bombs of {len(payload)} bytes (1 GiB inflated) on map/grid")
+    return msgpack.packb(wire, use_bin_type=True)
+
+
+def bombs(payload: bytes):
+    """Three zlib bombs on map/grid, with the mapper's own credential (a mapper gone wrong: the only client
+    allowed to publish the key); RSS of every service before and after."""
+    def action(run: FaultRun) -> None:
+        run.rss_before = {s: rss_mb(p) for s, p in run.pids.items()}
+        s = _client(run, "mapper")
+        for _ in range(3):
+            s.put("quadscout/uav1/map/grid", payload, encoding=zenoh.Encoding(M.OccupancyGrid.ENCODING))
+        time.sleep(3.0)
+        run.rss_after = {s: rss_mb(p) for s, p in run.pids.items()}
+        s.close()
+        run.events.append(f"t={run.stamp:.2f}: 3 zlib bombs of {len(payload)} bytes (1 GiB inflated) on map/grid")
+    return action
 
 
 def decode_errors(run: FaultRun, service: str) -> int:
@@ -84,12 +90,14 @@ def decode_errors(run: FaultRun, service: str) -> int:
 @pytest.mark.timeout(2400)
 def test_a_killed_flight_resumes_and_hostile_clients_and_bombs_change_nothing(tmp_path) -> None:
     run = FaultRun(tmp_path)
-    run.at(30.0, "hostile clients", hostile).at(35.0, "zlib bombs", bomb).kill("flight", KILL_AT)
+    run.at(30.0, "hostile clients", hostile).at(35.0, "zlib bombs", bombs(bomb_payload())).kill("flight", KILL_AT)
     run.at(KILL_AT + 5.0, "bomb counts", lambda r: r.events.append(
         f"decode errors on map/grid: navigation {decode_errors(r, 'navigation')}, metrics {decode_errors(r, 'metrics')}"))
     run.run()
-    print(run.summary())
+    print(run.summary(), run.events)
     run.assert_completed()
+    kill = next(e for e in run.events if "SIGKILL flight" in e)
+    assert abs(float(kill.split(":")[0][2:]) - KILL_AT) < 1.0, run.explain()  # at the sim time it was meant for
     flight = run.log("flight")
     assert "resumed after a restart" in flight and "-> Landed" in flight, run.explain()
     assert "GroundAtRest" not in flight.split("resumed after a restart", 1)[1].split("\n", 1)[0], run.explain()
@@ -149,6 +157,6 @@ def _orphans(run: FaultRun) -> list[str]:
 @pytest.mark.parametrize("service", SERVICES)
 def test_any_one_service_killed_mid_mission_completes_it(tmp_path, service) -> None:
     run = FaultRun(tmp_path).kill(service, KILL_AT).run()
-    print(f"{service}: {run.summary()}")
+    print(f"{service}: {run.summary()} {run.events}")
     run.assert_completed()
     assert f"{service} restarted" in (run.out / "stack.log").read_text(), run.explain()
