@@ -35,6 +35,10 @@ from typing import Any
 from quadscout.common import keys as K
 
 OPERATOR, REPLAY, READER, ROUTER = "operator", "replay", "reader", "router"
+# The common name of the routers' TLS certificate (quadscout credentials --tls). A router that joins another
+# authenticates with the `router` credential, but the one it joins does not authenticate back with a password:
+# on a TLS link each router knows the other by this certificate, made by the stack's own CA.
+ROUTER_CERT_CN = "quadscout-router"
 TOOL_ROLES = (OPERATOR, REPLAY, READER, ROUTER)
 DICTIONARY = "passwords"  # the router's usrpwd dictionary: "user:password" per line
 CREDENTIAL_SUFFIX = ".json"
@@ -70,8 +74,8 @@ def owned_keys(role: str, vehicle: str, services: list[str], producers: dict[str
         exprs += [k.heartbeat(role), k.progress(role)]
         if role == "metrics":
             exprs.append(k.data("metrics/*"))
-    if role == REPLAY:
-        exprs.append(k.data("metrics/*"))
+    if role == REPLAY:  # it replays every producer's messages, their progress reports and heartbeats included
+        exprs += [k.data("metrics/*"), k.prefix + f"{K.SYNC_GROUP}/*", k.prefix + f"{K.STATUS_GROUP}/*"]
     return sorted(set(exprs))
 
 
@@ -91,9 +95,10 @@ def acl_config(vehicle: str, services: list[str], producers: dict[str, str] | No
         {"id": "link", "permission": "allow", "flows": ["ingress"], "messages": _ALL, "key_exprs": everything},
     ]
     subjects = [{"id": r, "usernames": [r]} for r in roles(services)]
+    subjects.append({"id": "router certificate", "cert_common_names": [ROUTER_CERT_CN]})
     policies: list[dict[str, Any]] = [
-        {"id": "everyone reads", "rules": ["read", "deliver"], "subjects": roles(services)},
-        {"id": "routers link", "rules": ["link"], "subjects": [ROUTER]},
+        {"id": "everyone reads", "rules": ["read", "deliver"], "subjects": [*roles(services), "router certificate"]},
+        {"id": "routers link", "rules": ["link"], "subjects": [ROUTER, "router certificate"]},
     ]
     for role in roles(services):
         if role in (READER, ROUTER):
@@ -227,3 +232,17 @@ def find_credential(endpoint: str, role: str) -> Path | None:
         pass
     path = credential_file(folder, role)
     return path if path.is_file() else None
+
+
+def markdown_table(vehicle: str, services: list[str], producers: dict[str, str] | None = None) -> str:
+    """docs/security.md's table: what each role may publish (key expressions under quadscout/<vehicle>/)."""
+    prefix = K.Keys(vehicle).prefix
+    rows = ["| role | may publish (and answer queries for) | liveliness token |", "|---|---|---|"]
+    for role in roles(services):
+        own = owned_keys(role, vehicle, services, producers or {})
+        keys = ", ".join(f"`{k[len(prefix):] if k.startswith(prefix) else k}`" for k in own) or "nothing"
+        if role == ROUTER:
+            keys = "everything it forwards (another router of the stack has checked its own clients)"
+        token = f"`node/{role}`" if role in services else "—"
+        rows.append(f"| {role} | {keys} | {token} |")
+    return "\n".join(rows)

@@ -154,8 +154,12 @@ def open_session(params: ZenohParams, *, connect: list[str] | None = None, tool:
 class Bus:
     """Typed publish/subscribe for one service on one vehicle's keys."""
 
-    def __init__(self, service: str, vehicle: str, session: zenoh.Session) -> None:
+    def __init__(self, service: str, vehicle: str, session: zenoh.Session, *, block: bool = True) -> None:
+        """`block`: a publisher whose message cannot be queued (a link congested or cut) waits for room (lockstep:
+        every message must arrive, in order); False drops it for that link instead, so a stalled link between
+        hosts never stops the publisher (the vehicle's sim and flight go on while the ground is unreachable)."""
         self.service = K.check_name("service", service)
+        self._congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         self.keys = K.Keys(vehicle)
         self.session = session
         self._publishers: dict[str, Any] = {}
@@ -174,9 +178,9 @@ class Bus:
     def publisher(self, key: str, encoding: str) -> Any:
         pub = self._publishers.get(key)
         if pub is None:
-            # BLOCK, not DROP: the lockstep runtime relies on every message arriving, in order
+            # BLOCK in lockstep: the runtime relies on every message arriving, in order (see __init__)
             pub = self.session.declare_publisher(
-                key, encoding=zenoh.Encoding(encoding), congestion_control=zenoh.CongestionControl.BLOCK)
+                key, encoding=zenoh.Encoding(encoding), congestion_control=self._congestion)
             self._publishers[key] = pub
         return pub
 

@@ -86,7 +86,9 @@ class Node:
         self.keys = K.Keys(st.vehicle)
         self.lockstep = st.lockstep
         self.order = list(st.services)
-        self.bus = Bus(service, st.vehicle, session if session is not None else open_session(cfg.zenoh))
+        # without lockstep (a real vehicle, a stack over two hosts) a congested or cut link drops, never blocks
+        self.bus = Bus(service, st.vehicle, session if session is not None else open_session(cfg.zenoh),
+                       block=st.lockstep)
         self.counters: dict[str, Any] = defaultdict(int)
         self.now = 0.0
         self.progress_wait = 1.0  # wall s to wait for the messages a progress report announces

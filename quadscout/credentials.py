@@ -64,7 +64,7 @@ def make_tls(folder: Path, hosts: list[str], days: int = VALID_DAYS) -> dict[str
           .sign(ca_key, hashes.SHA256()))
     save(CA, ca_key, ca)
 
-    def leaf(cn: str, sans: list[str]) -> None:
+    def leaf(cn: str, sans: list[str], stem: str) -> None:
         key = ec.generate_private_key(ec.SECP256R1())
         alt: list[x509.GeneralName] = []
         for h in dict.fromkeys(sans):
@@ -80,10 +80,10 @@ def make_tls(folder: Path, hosts: list[str], days: int = VALID_DAYS) -> dict[str
                 .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
                                critical=False)
                 .sign(ca_key, hashes.SHA256()))
-        save(cn, key, cert)
+        save(stem, key, cert)
 
-    leaf(ROUTER_CERT, [*hosts, "localhost", "127.0.0.1"])
-    leaf(CLIENT_CERT, ["localhost"])
+    leaf(access.ROUTER_CERT_CN, [*hosts, "localhost", "127.0.0.1"], stem=ROUTER_CERT)
+    leaf("quadscout-client", ["localhost"], stem=CLIENT_CERT)
     return out
 
 
