@@ -40,7 +40,7 @@ from quadscout.common.protocol import (
 )
 from quadscout.services.flight.params import FlightParams
 from quadscout.services.flight.pid import PID
-from quadscout.services.flight.safety import limit_velocity
+from quadscout.services.flight.safety import BlindSectorMemory, limit_velocity
 
 _AIRBORNE = (
     fi.ASCENDING,
@@ -107,6 +107,8 @@ class FlightController:
         self._speed_limit = math.inf
         self._land_ref: tuple[float, float, float] | None = None  # Landing: (stamp, z) of the last descent, t due
         self._rejoin = False  # a resumed path: pick the waypoint to go on from at the first pose
+        self._blind = BlindSectorMemory()
+        self._with_memory: tuple[object, tuple[np.ndarray, np.ndarray]] = (None, (np.zeros(0), np.zeros(0)))
         self.pid_x = PID(self.p.horizontal)
         self.pid_z = PID(self.p.vertical)
         self.pid_yaw = PID(self.p.yaw)
@@ -135,6 +137,9 @@ class FlightController:
         if r.shape != a.shape:
             raise ValueError(f"ranges {r.shape} and angles {a.shape} differ in shape")
         self._scan = (stamp, r, a, float(range_min), float(range_max))
+        if self._pose is not None and len(a):  # remembered for the sector the LIDAR cannot see (safety.py)
+            _, x, y, _, yaw = self._pose
+            self._blind.add(self._pose[0] if stamp is None else stamp, (x, y, yaw), r, a, range_min, range_max)
 
     def on_goal(self, goal: Goal) -> None:
         """nav/goal: followed only in navigation mode; an empty path cancels (hover).
@@ -472,10 +477,25 @@ class FlightController:
                 s = p.blind_speed_limit / speed
                 return vx * s, vy * s, p.blind_speed_limit
             return vx, vy, p.blind_speed_limit
-        _, r, a, rmin, rmax = scan
+        r, a = self.scan_with_memory()
+        _, _, _, rmin, rmax = scan
         return limit_velocity(
             vx, vy, r, a, p.max_deceleration, p.reaction_time, p.vehicle_radius, p.safety_margin, rmin, rmax
         )
+
+    def scan_with_memory(self) -> tuple[np.ndarray, np.ndarray]:
+        """The latest scan's (ranges, angles), body frame, with the recently seen points that now lie in the
+        LIDAR's blind sector (BlindSectorMemory): what the stopping limits look at."""
+        st, r, a, _, _ = self._scan
+        if self._pose is None or not len(a):
+            return r, a
+        key = (st, self._pose, id(r))
+        if self._with_memory[0] != key:  # once per new scan or pose (the drift limit asks again in the same tick)
+            _, x, y, _, yaw = self._pose
+            br, ba = self._blind.blind_points((x, y, yaw), float(a.min()), float(a.max()))
+            both = (r, a) if not len(br) else (np.concatenate([r, br]), np.concatenate([a, ba]))
+            self._with_memory = (key, both)
+        return self._with_memory[1]
 
     def _status(self, stamp: float, stale: bool) -> ControllerStatus:
         dest = None

@@ -197,7 +197,8 @@ class FlightService:
         wvx, wvy, yaw = self.velocity
         c, s = math.cos(yaw), math.sin(yaw)
         bvx, bvy = c * wvx + s * wvy, -s * wvx + c * wvy
-        vx, vy, braking = limit_drift(vx, vy, bvx, bvy, sc[0], sc[1], p.max_deceleration, p.reaction_time,
+        ranges, angles = self.core.scan_with_memory()  # the blind sector's remembered points too
+        vx, vy, braking = limit_drift(vx, vy, bvx, bvy, ranges, angles, p.max_deceleration, p.reaction_time,
                                       p.vehicle_radius, p.safety_margin, sc[3], sc[4])
         if braking:
             self.node.counters["drift_brakes"] += 1

@@ -214,3 +214,52 @@ def limit_drift(
     if along > 0.0:
         vx, vy = vx - along * ux, vy - along * uy
     return vx, vy, True
+
+
+class BlindSectorMemory:
+    """Scan points seen in the last `horizon` s, kept in the world frame, for the sector the LIDAR cannot see now.
+
+    A 270° LIDAR leaves 90° behind the vehicle unseen, and an unseen direction counts as free: a hold or a
+    velocity request that backs the vehicle up, or a wall that came behind it by a turn in place (a look-around),
+    was not limited at all. The stopping limit therefore takes, besides the current scan, the points of recent
+    scans (one every `every` s, within `radius` m, one per `cell` m: the newest) that now lie in the blind sector,
+    each seen from where the vehicle is now (`blind_points`). Positions in m, angles in rad, times in s of sim time.
+    """
+
+    def __init__(self, horizon: float = 5.0, radius: float = 3.0, cell: float = 0.05, every: float = 0.2) -> None:
+        self.horizon, self.radius, self.cell, self.every = horizon, radius, cell, every
+        self._pts = np.zeros((0, 2))  # world x, y (m), one per cell
+        self._stamps = np.zeros(0)  # when each was last seen (s)
+        self._last = -math.inf
+
+    def add(self, stamp: float, pose: tuple[float, float, float], ranges: np.ndarray, angles: np.ndarray,
+            range_min: float = 0.0, range_max: float = math.inf) -> None:
+        """A scan (body-frame ranges and angles) taken at `pose` (x, y, yaw): its near returns, in the world."""
+        if stamp - self._last < self.every:
+            return  # a few scans a second are enough: the vehicle moves centimetres between them
+        self._last = stamp
+        r = np.asarray(ranges, float)
+        a = np.asarray(angles, float)
+        keep = np.isfinite(r) & (r >= range_min) & (r <= min(range_max, self.radius))
+        x, y, yaw = pose
+        new = np.column_stack([x + r[keep] * np.cos(a[keep] + yaw), y + r[keep] * np.sin(a[keep] + yaw)])
+        pts = np.vstack([new, self._pts])  # the newest first: np.unique keeps the first of each cell
+        stamps = np.concatenate([np.full(len(new), float(stamp)), self._stamps])
+        fresh = stamp - stamps <= self.horizon
+        pts, stamps = pts[fresh], stamps[fresh]
+        _, first = np.unique(np.floor(pts / self.cell).astype(np.int64), axis=0, return_index=True)
+        self._pts, self._stamps = pts[first], stamps[first]
+
+    def blind_points(self, pose: tuple[float, float, float], angle_min: float,
+                     angle_max: float) -> tuple[np.ndarray, np.ndarray]:
+        """(ranges, angles) in the body frame at `pose` of the remembered points outside the current scan's
+        field of view [angle_min, angle_max] (rad)."""
+        if not len(self._pts):
+            return np.zeros(0), np.zeros(0)
+        x, y, yaw = pose
+        dx, dy = self._pts[:, 0] - x, self._pts[:, 1] - y
+        r = np.hypot(dx, dy)
+        a = np.arctan2(dy, dx) - yaw
+        a = (a + math.pi) % (2 * math.pi) - math.pi
+        blind = ((a < angle_min) | (a > angle_max)) & (r <= self.radius)
+        return r[blind], a[blind]
