@@ -191,7 +191,9 @@ def test_metrics_writes_a_complete_run_folder_when_the_mission_ends(stack) -> No
 def test_metrics_writes_the_report_on_shutdown_when_no_mission_ended(stack) -> None:
     cfg, proc, run_dir, log = stack
     play(cfg, 2.0, {})
-    assert not (run_dir / "report.json").exists()  # nothing ended yet
+    if (run_dir / "report.json").exists():  # nothing ended yet: at most a partial report, said so
+        partial = json.loads((run_dir / "report.json").read_text())["run"]
+        assert partial["written_on"] == "partial" and partial["complete"] is False
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(60.0) == 0, log.read_text()
     rep = json.loads((run_dir / "report.json").read_text())
@@ -221,12 +223,15 @@ class FakeNode:
     def publish(self, topic: str, msg, *, latched: bool = False) -> None:
         self.published.append((topic, msg))
 
+    def previous_run(self):  # a first start: the stack holds no earlier progress of this service
+        return None
+
 
 def service(tmp_path: Path, run_dir: Path):
     from quadscout.services.metrics.main import MetricsService
 
-    cfg = load_config(None, ["stack.map=map1", f"metrics.out_dir={json.dumps(str(run_dir))}"],
-                      check_services=False)
+    cfg = load_config(None, ["stack.map=map1", f"metrics.out_dir={json.dumps(str(run_dir))}",
+                             f"stack.state_dir={json.dumps(str(tmp_path / 'state'))}"], check_services=False)
     return MetricsService(FakeNode(cfg))
 
 
