@@ -10,6 +10,8 @@ complete.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import importlib.metadata
 import json
 import logging
@@ -18,6 +20,7 @@ import os
 import pickle
 import platform
 import time
+from array import array
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +62,7 @@ def grid_spec(msg: M.OccupancyGrid) -> GridSpec:
     return GridSpec(float(msg.origin_x), float(msg.origin_y), float(msg.resolution), int(w), int(h))
 
 
+@functools.cache  # constant for the process, and importlib.metadata takes ~0.1-0.3 s (every partial report)
 def versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
     for dist in VERSIONED:
@@ -107,7 +111,7 @@ class MetricsService:
 
     # ----- snapshots: a restarted metrics service goes on with its accumulators -----
     def _state(self) -> dict:
-        acc = {k: v for k, v in vars(self.acc).items() if k not in ("truth", "params")}
+        acc = {k: _packed(v) for k, v in vars(self.acc).items() if k not in ("truth", "params")}
         own = {k: getattr(self, k) for k in SNAPSHOT_FIELDS}
         return {"meta": self._meta(), "acc": acc, "service": own,
                 "counters": {k: v for k, v in self.node.counters.items() if isinstance(v, int | float)}}
@@ -143,7 +147,7 @@ class MetricsService:
             if state.get("meta") != self._meta():
                 raise ValueError(f"another run's ({state.get('meta')})")
             for k, v in state["acc"].items():
-                setattr(self.acc, k, v)
+                setattr(self.acc, k, _unpacked(v))
             for k in SNAPSHOT_FIELDS:
                 setattr(self, k, state["service"][k])
             for k, v in state["counters"].items():
@@ -267,7 +271,7 @@ class MetricsService:
             "resumed": bool(self.node.counters.get("resumed", 0)),  # this service was restarted mid-run
             "truth_gaps": [list(g) for g in self.truth_gaps],  # sim time spans with no truth (s)
             "pid": os.getpid(),
-            "versions": versions(),
+            "versions": dict(versions()),
             "counters": {k: v for k, v in self.node.counters.items() if isinstance(v, int | float | str)},
         }
 
@@ -346,6 +350,23 @@ class MetricsService:
                 errors[name] = f"{type(e).__name__}: {e}"
                 log.exception("metrics: %s failed", name)
         return files, errors
+
+
+def _packed(v):
+    """A series as a numpy array for pickling (an array('d') pickles ~50x slower), recursively in pose streams."""
+    if isinstance(v, array):
+        return ("series", np.frombuffer(v, np.float64).copy())
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return ("stream", type(v), {f.name: _packed(getattr(v, f.name)) for f in dataclasses.fields(v)})
+    return v
+
+
+def _unpacked(v):
+    if isinstance(v, tuple) and len(v) == 2 and v[0] == "series":
+        return array("d", np.asarray(v[1], np.float64).tobytes())
+    if isinstance(v, tuple) and len(v) == 3 and v[0] == "stream":
+        return v[1](**{k: _unpacked(x) for k, x in v[2].items()})
+    return v
 
 
 def write_trajectory_csv(path: Path, stamps: np.ndarray, xy: np.ndarray) -> None:

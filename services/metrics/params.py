@@ -166,16 +166,18 @@ class MetricsParams:
         },
     )
     snapshot_period: float = field(
-        default=2.0,
+        default=5.0,
         metadata={"doc": "the accumulators are saved to the stack's state folder every this much sim time (a "
-                         "restarted metrics service goes on from them; a kill loses at most this much truth)",
+                         "restarted metrics service goes on from them; a kill loses at most this much truth, "
+                         "bridged by a straight line); a snapshot at the end of map2 is 3.2 MB and ~65 ms",
                   "unit": "s", "min": 0.1, "max": 3600.0},
     )
     partial_report_period: float = field(
-        default=10.0,
+        default=20.0,
         metadata={"doc": "report.json is rewritten every this much sim time while the mission runs, marked "
                          "incomplete (run.complete false, run.written_on 'partial'), so a killed stack still "
-                         "leaves a report (0: only at the end)", "unit": "s", "min": 0.0, "max": 3600.0},
+                         "leaves a report (0: only at the end); a report of a whole map2 mission takes ~0.5 s, "
+                         "so not much more often", "unit": "s", "min": 0.0, "max": 3600.0},
     )
     late_join: float = field(
         default=1.0,

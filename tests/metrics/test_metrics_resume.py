@@ -64,8 +64,8 @@ def test_partial_reports_while_the_mission_runs_and_the_final_one_replaces_them(
 
 def test_a_restarted_metrics_service_goes_on_with_its_accumulators(tmp_path) -> None:
     first = service(tmp_path)
-    fly(first, 0.0, 20.01)  # snapshots every 2 s of sim time (the last at t = 20); killed then
-    assert first.node.counters["snapshots"] >= 9
+    fly(first, 0.0, 20.01)  # snapshots every 5 s of sim time (the last at t = 20); killed then
+    assert first.node.counters["snapshots"] >= 4
     d_first = first.acc.live_values()["distance"]
     again = service(tmp_path, restarted=True)
     assert again.node.counters["resumed"] == 1
