@@ -42,7 +42,7 @@ from typing import Any
 
 from quadscout.common import keys as K
 from quadscout.common import messages as M
-from quadscout.common.bus import Bus, open_session
+from quadscout.common.bus import Bus, generation, open_session
 from quadscout.common.config import (
     Config,
     ConfigError,
@@ -192,6 +192,11 @@ class Node:
         for _, payload, encoding in self.bus.latest(key, timeout=1.0):
             return self.bus.decode(key, payload, encoding, M.Progress)
         return None
+
+    def is_restart(self) -> bool:
+        """Whether this process is a restart of the service within a running stack: the stack holds its earlier
+        run's progress report (lockstep), or the supervisor numbered this start above 0 (QUADSCOUT_GENERATION)."""
+        return generation() > 0 or self.previous_run() is not None
 
     def timer(self, period: float, handler: Callable[[float], None]) -> None:
         """Call `handler(stamp)` at every multiple of `period` seconds of sim time."""

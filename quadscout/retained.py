@@ -43,7 +43,7 @@ class RetainedStore:
         for key, (payload, encoding) in items:
             query.reply(key, payload, encoding=zenoh.Encoding(encoding))
 
-    def keys(self) -> list[str]:
+    def stored_keys(self) -> list[str]:
         with self._lock:
             return sorted(self._last)
 

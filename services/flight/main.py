@@ -27,7 +27,6 @@ import numpy as np
 
 from quadscout.common import keys as K
 from quadscout.common import messages as M
-from quadscout.common.bus import generation
 from quadscout.common.node import Node, run_service
 from quadscout.common.protocol import Goal, MissionOrder, VelocityRequest
 from quadscout.services.flight.controller import FlightController, Resume
@@ -70,7 +69,7 @@ class FlightService:
         status = node.retained(K.FLIGHT_STATUS)
         cmd = node.retained(K.MISSION_COMMAND)
         if status is None:
-            self.blind_restart = generation() > 0 or node.previous_run() is not None
+            self.blind_restart = node.is_restart()
             self._pending_cmd = cmd
             if self.blind_restart:
                 log.warning("flight: restarted without a flight/status of the earlier run: taking over from the "

@@ -135,11 +135,11 @@ class MetricsService:
         self.node.counters["snapshots"] += 1
 
     def resume(self) -> bool:
-        """A restart (the stack holds this service's last progress report) goes on from the snapshot of this run;
-        a first start discards one left in the folder."""
+        """A restart (Node.is_restart) goes on from the snapshot of this run; a first start discards one left in
+        the folder."""
         if not self.snapshot_path.exists():
             return False
-        if self.node.previous_run() is None:
+        if not self.node.is_restart():
             self.snapshot_path.unlink(missing_ok=True)
             return False
         try:

@@ -154,10 +154,16 @@ class NavigationService:
         self.node.counters["snapshots"] += 1
 
     def resume(self) -> bool:
-        """At start-up: go on from this stack's snapshot when there is one of this run (a restart)."""
+        """At start-up: go on from this stack's snapshot when this is a restart (the stack holds this service's last
+        progress report); a first start deletes a snapshot left in the folder (a run folder used again)."""
+        if not self.snapshot_path.exists():
+            return False
+        if not self.node.is_restart():
+            self.snapshot_path.unlink(missing_ok=True)
+            return False
         try:
             blob = self.snapshot_path.read_bytes()
-        except FileNotFoundError:
+        except OSError:
             return False
         try:
             state = pickle.loads(blob)

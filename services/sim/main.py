@@ -49,11 +49,9 @@ class SimService:
         self.resumed = self._resume()
 
     def _resume(self) -> bool:
-        """A restart (the stack holds this sim's last progress report) goes on from the state of the last truth
-        sample published: the vehicle where it was, moving as it was, and the clock goes on. A first start
-        forgets any state in the folder."""
-        prev = self.node.previous_run()
-        state = self.snapshot.read() if prev is not None else None
+        """A restart (Node.is_restart) goes on from the state of the last truth sample published: the vehicle
+        where it was, moving as it was, and the clock goes on. A first start forgets any state in the folder."""
+        state = self.snapshot.read() if self.node.is_restart() else None
         if state is None:
             self.snapshot.clear()
             return False
@@ -61,8 +59,8 @@ class SimService:
         self.collisions = int(state[STATE_SIZE])
         self.node.counters["resumed"] = 1
         tr = self.sim.truth()
-        log.warning("sim: resumed after a restart at t=%.3f (the stack had reached %.3f): (%.2f, %.2f, %.2f), "
-                    "armed %s", tr.stamp, prev.header.stamp, *tr.position, tr.armed)
+        log.warning("sim: resumed after a restart at t=%.3f: (%.2f, %.2f, %.2f), armed %s", tr.stamp, *tr.position,
+                    tr.armed)
         return True
 
     def on_cmd_vel(self, msg: M.VelocityCommand) -> None:

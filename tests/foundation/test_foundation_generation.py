@@ -55,7 +55,7 @@ def test_the_retained_copy_outlives_its_publisher_and_the_newest_answer_wins() -
         for stamp in (1.0, 2.0, 3.0):
             publisher.publish("mission/status", M.MissionStatus(M.Header(stamp), "Exploring"), latched=True)
         deadline = time.monotonic() + 5
-        while key not in store.keys() and time.monotonic() < deadline:
+        while key not in store.stored_keys() and time.monotonic() < deadline:
             time.sleep(0.05)
         reader = Bus("navigation", "uav1", zenoh.open(zenoh_config(z, mode="client")))
         # both answer (the publisher's latch and the store): one value, the newest

@@ -28,8 +28,8 @@ class FakeNode:
     def publish(self, topic: str, msg, *, latched: bool = False) -> None:
         self.published.append((topic, msg))
 
-    def previous_run(self):
-        return M.Progress(M.Header(20.0), "metrics") if self.restarted else None
+    def is_restart(self) -> bool:
+        return self.restarted
 
 
 def service(tmp_path: Path, restarted: bool = False) -> MetricsService:

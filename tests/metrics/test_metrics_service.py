@@ -223,8 +223,8 @@ class FakeNode:
     def publish(self, topic: str, msg, *, latched: bool = False) -> None:
         self.published.append((topic, msg))
 
-    def previous_run(self):  # a first start: the stack holds no earlier progress of this service
-        return None
+    def is_restart(self) -> bool:  # a first start
+        return False
 
 
 def service(tmp_path: Path, run_dir: Path):
