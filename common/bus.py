@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import os
 import re
 import threading
@@ -18,21 +19,51 @@ from collections import defaultdict
 from collections.abc import Callable
 from typing import Any
 
+import msgpack
 import zenoh
 
 from quadscout.common import keys as K
 from quadscout.common import messages
+from quadscout.common.access import READER, CredentialError, find_credential, read_credential
 from quadscout.common.config import ZenohParams
 
 log = logging.getLogger("quadscout.bus")
 
+# The supervisor numbers each start of a service (0 the first, 1 after one restart, ...) in this variable. A
+# restarted service's header.seq continue above everything its earlier run published (seq = generation · 2^40
+# + count), so its consumers' checks of the seqs a progress report announces stay right across a restart.
+GENERATION_ENV = "QUADSCOUT_GENERATION"
+SEQ_GENERATION = 2**40
+
+
+def generation() -> int:
+    """This process's start number from the supervisor (0 when started by hand or not restarted)."""
+    try:
+        return max(0, int(os.environ.get(GENERATION_ENV, "0")))
+    except ValueError:
+        return 0
+
+
+def stamp_and_seq(payload: bytes) -> tuple[float, int]:
+    """(header.stamp, header.seq) of an encoded message, (-inf, -1) when it has none: to pick the newest of
+    several answers to a latched query."""
+    try:
+        h = msgpack.unpackb(payload, raw=False).get("header")
+        return float(h["stamp"]), int(h["seq"])
+    except Exception:  # anything undecodable ranks last
+        return -math.inf, -1
+
 
 def zenoh_config(params: ZenohParams, *, mode: str | None = None, connect: list[str] | None = None,
-                 listen: list[str] | None = None) -> zenoh.Config:
+                 listen: list[str] | None = None, credential: str | None = None,
+                 access: dict[str, Any] | None = None, dictionary: str | None = None) -> zenoh.Config:
     """A zenoh.Config for a session of `mode` ('client', 'peer' or 'router').
 
     A peer listens on `params.listen` so the other peers link to it directly; a client listens on nothing.
-    Also sets this process's Zenoh thread pools from `params.runtime` (see `use_runtime`).
+    `credential` (default params.credentials): the file this process authenticates with (user and password).
+    A router with `dictionary` (the stack's passwords) admits only those users and enforces `access` (Zenoh's
+    access_control section, common/access.py). tls/ endpoints use params.tls_*. Also sets this process's Zenoh
+    thread pools from `params.runtime` (see `use_runtime`).
     """
     use_runtime(params)
     mode = mode or params.mode
@@ -46,7 +77,41 @@ def zenoh_config(params: ZenohParams, *, mode: str | None = None, connect: list[
     elif mode != "router":
         c.insert_json5("listen/endpoints", "[]")
     c.insert_json5("scouting/multicast/enabled", "false")
+    auth: dict[str, str] = {}
+    cred = params.credentials if credential is None else credential
+    if cred:
+        auth["user"], auth["password"] = read_credential(cred)
+    if dictionary:
+        auth["dictionary_file"] = str(dictionary)
+    if auth:
+        c.insert_json5("transport/auth/usrpwd", json.dumps(auth))
+    if access is not None:
+        c.insert_json5("access_control", json.dumps(access))
+    tls = _tls_section(params, mode)
+    if tls:
+        c.insert_json5("transport/link/tls", json.dumps(tls))
     return c
+
+
+def _tls_section(params: ZenohParams, mode: str) -> dict[str, Any]:
+    """transport/link/tls from params.tls_*: a router listens with its certificate (and then, given client
+    certificates are configured too, requires them: mutual TLS); everyone connects with the CA (and its own
+    certificate when given)."""
+    if not (params.tls_root_ca or params.tls_certificate):
+        return {}
+    for name in ("tls_root_ca", "tls_certificate", "tls_private_key"):
+        path = getattr(params, name)
+        if path and not os.path.isfile(path):
+            raise CredentialError(f"zenoh.{name}: {path}: no such file")
+    t: dict[str, Any] = {}
+    if params.tls_root_ca:
+        t["root_ca_certificate"] = params.tls_root_ca
+    if params.tls_certificate and params.tls_private_key:
+        t["connect_certificate"], t["connect_private_key"] = params.tls_certificate, params.tls_private_key
+        if mode == "router":
+            t["listen_certificate"], t["listen_private_key"] = params.tls_certificate, params.tls_private_key
+        t["enable_mtls"] = True
+    return t
 
 
 def use_runtime(params: ZenohParams) -> None:
@@ -61,20 +126,33 @@ def use_runtime(params: ZenohParams) -> None:
         os.environ.setdefault("ZENOH_RUNTIME", params.runtime)
 
 
-def open_session(params: ZenohParams, *, connect: list[str] | None = None, tool: bool = False) -> zenoh.Session:
+def open_session(params: ZenohParams, *, connect: list[str] | None = None, tool: bool = False,
+                 role: str = READER) -> zenoh.Session:
     """Open a service session (`params.mode`), or with `tool` a tool's: always a client of the router.
 
     A tool (echo, view, record, a benchmark's observer) may connect from another machine, where the peers
-    could not reach a peer listening on 127.0.0.1; through the router it sees the same keys.
+    could not reach a peer listening on 127.0.0.1; through the router it sees the same keys. Without
+    params.credentials a tool authenticates as `role` (reader: read only; `quadscout pub` the operator) with
+    the credential the stack's supervisor registered for that router endpoint, if any (common/access.py).
     """
-    endpoints = ", ".join(connect or params.connect)
+    endpoints = list(connect or params.connect)
+    credential = params.credentials
+    if tool and not credential and endpoints:
+        found = find_credential(endpoints[0], role)
+        credential = str(found) if found is not None else ""
     try:
-        return zenoh.open(zenoh_config(params, mode="client" if tool else None, connect=connect))
+        cfg = zenoh_config(params, mode="client" if tool else None, connect=connect, credential=credential)
+    except CredentialError as e:
+        raise ConnectionError(f"cannot open a Zenoh session to {', '.join(endpoints)}: {e}") from None
+    try:
+        return zenoh.open(cfg)
     except zenoh.ZError as e:
         reason = zenoh_reason(e)
         if reason.startswith("Unable to connect to any of"):
-            raise NoRouterError(endpoints, tool) from None
-        raise ConnectionError(f"cannot open a Zenoh session to {endpoints}: {reason}") from None
+            raise NoRouterError(", ".join(endpoints), tool) from None
+        hint = "" if credential else (" (a router with access control admits only the stack's credentials: "
+                                      "zenoh.credentials, docs/security.md)")
+        raise ConnectionError(f"cannot open a Zenoh session to {', '.join(endpoints)}: {reason}{hint}") from None
 
 
 class NoRouterError(ConnectionError):
@@ -100,15 +178,20 @@ def zenoh_reason(e: Exception) -> str:
 class Bus:
     """Typed publish/subscribe for one service on one vehicle's keys."""
 
-    def __init__(self, service: str, vehicle: str, session: zenoh.Session) -> None:
+    def __init__(self, service: str, vehicle: str, session: zenoh.Session, *, block: bool = True) -> None:
+        """`block`: a publisher whose message cannot be queued (a link congested or cut) waits for room (lockstep:
+        every message must arrive, in order); False drops it for that link instead, so a stalled link between
+        hosts never stops the publisher (the vehicle's sim and flight go on while the ground is unreachable)."""
         self.service = K.check_name("service", service)
+        self._congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         self.keys = K.Keys(vehicle)
         self.session = session
         self._publishers: dict[str, Any] = {}
         self._latched: dict[str, tuple[bytes, str]] = {}
         self._queryables: list[Any] = []
         self._subscribers: list[Any] = []
-        self._seq: dict[str, int] = defaultdict(int)
+        base = generation() * SEQ_GENERATION
+        self._seq: dict[str, int] = defaultdict(lambda: base)
         self.msgs_in: dict[str, int] = defaultdict(int)
         self.msgs_out: dict[str, int] = defaultdict(int)
         self.decode_errors: dict[str, int] = defaultdict(int)
@@ -119,9 +202,9 @@ class Bus:
     def publisher(self, key: str, encoding: str) -> Any:
         pub = self._publishers.get(key)
         if pub is None:
-            # BLOCK, not DROP: the lockstep runtime relies on every message arriving, in order
+            # BLOCK in lockstep: the runtime relies on every message arriving, in order (see __init__)
             pub = self.session.declare_publisher(
-                key, encoding=zenoh.Encoding(encoding), congestion_control=zenoh.CongestionControl.BLOCK)
+                key, encoding=zenoh.Encoding(encoding), congestion_control=self._congestion)
             self._publishers[key] = pub
         return pub
 
@@ -166,12 +249,43 @@ class Bus:
 
         self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
         if latched:
+            # Several may answer (the publisher and the supervisor's retained copy, docs/architecture.md): only the
+            # newest of each key is handed on, once the query is done, so an older copy never follows a newer one.
+            best: dict[str, tuple[tuple[float, int], zenoh.Sample]] = {}
+            lock = threading.Lock()
+
             def on_reply(reply: zenoh.Reply) -> None:
                 ok = reply.ok
                 if ok is not None:
-                    on_sample(ok)
+                    rank = stamp_and_seq(ok.payload.to_bytes())
+                    with lock:
+                        k = str(ok.key_expr)
+                        if k not in best or rank > best[k][0]:
+                            best[k] = (rank, ok)
 
-            self.session.get(key_expr, on_reply, timeout=2.0)
+            def on_done() -> None:
+                with lock:
+                    chosen = [smp for _, smp in best.values()]
+                for smp in chosen:
+                    on_sample(smp)
+
+            self.session.get(key_expr, zenoh.handlers.Callback(on_reply, on_done), timeout=2.0,
+                             consolidation=zenoh.ConsolidationMode.NONE)
+
+    def latest(self, key_expr: str, timeout: float = 2.0) -> list[tuple[str, bytes, str]]:
+        """The newest retained value of every key matching `key_expr` (key, payload, encoding), by asking the
+        latched publishers and the supervisor's retained copies; [] when nobody answers. Blocks until the
+        answers are in (at most `timeout` s)."""
+        best: dict[str, tuple[tuple[float, int], bytes, str]] = {}
+        for reply in self.session.get(key_expr, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
+            ok = reply.ok
+            if ok is None:
+                continue
+            k, payload = str(ok.key_expr), ok.payload.to_bytes()
+            rank = stamp_and_seq(payload)
+            if k not in best or rank > best[k][0]:
+                best[k] = (rank, payload, str(ok.encoding))
+        return [(k, p, e) for k, (_, p, e) in best.items()]
 
     def subscribe_polled(self, key: str, capacity: int = 65536) -> Callable[[], list[tuple[bytes, str]]]:
         """Subscribe to one key without a callback; returns `drain()`, which takes what has arrived since.

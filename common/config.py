@@ -22,6 +22,7 @@ from typing import Any
 REPO_ROOT = Path(__file__).resolve().parent.parent
 CONFIG_DIR = REPO_ROOT / "configs"
 DEFAULT_CONFIG = CONFIG_DIR / "default.toml"
+MAX_CONFIG_BYTES = 2**20  # a stack config is a few kB: anything larger is not one
 SERVICES_PACKAGE = "quadscout.services"  # services/ is installed as this package (pyproject's package-dir)
 
 
@@ -60,10 +61,17 @@ class StackParams:
                                   metadata={"doc": "per-service lag the sim allows (default lockstep_delay)", "unit": "s"})
     stall_timeout: float = field(default=10.0, metadata={"doc": "wall s without progress before a service is named",
                                                           "unit": "s", "min": 0.1})
+    restart_wait: float = field(default=60.0, metadata={
+        "doc": "wall s a service waits for a dead producer to come back (the supervisor restarts it in about a "
+               "second, plus its start-up: numba's cache and a busy machine can make that tens of seconds) before "
+               "it goes on without it; the sim waits for ever (on_stall)", "unit": "s", "min": 0.0})
     on_stall: str = field(default="wait", metadata={"doc": "when a service stalls: wait, or go on without it",
                                                     "choices": ("wait", "go_on")})
     producers: dict[str, str] = field(default_factory=dict,
                                       metadata={"doc": "topic → producing service, where it differs from keys.PRODUCERS"})
+    state_dir: str = field(default="", metadata={
+        "doc": "this stack's own folder for per-run state (snapshots, credentials); the supervisor sets it (explore: "
+               "the run folder's state/); empty: a folder named after the vehicle and the router endpoint"})
 
     def rtf_value(self) -> float:
         """The real-time factor as a number (inf for 'max')."""
@@ -89,6 +97,20 @@ class ZenohParams:
                                      metadata={"doc": "endpoints the supervisor's router listens on"})
     router_connect: list[str] = field(default_factory=list,
                                       metadata={"doc": "other routers to join (a stack split across machines)"})
+    auth: bool = field(default=True, metadata={
+        "doc": "access control: the supervisor's router admits only processes with this stack's credentials and "
+               "lets each publish only the keys it owns (common/access.py, docs/security.md)"})
+    credentials: str = field(default="", metadata={
+        "doc": "this process's credential file (JSON user and password); the supervisor gives each service its "
+               "own; a tool finds the stack's by router endpoint when empty"})
+    credentials_dir: str = field(default="", metadata={
+        "doc": "the stack's credentials (every role's file and the router's dictionary): made at start-up in the "
+               "state folder when empty; give one folder to the routers of a stack split over hosts"})
+    tls_root_ca: str = field(default="", metadata={"doc": "CA certificate (PEM) of tls/ endpoints"})
+    tls_certificate: str = field(default="", metadata={
+        "doc": "this process's certificate (PEM) on tls/ endpoints: the router's for listening, a client's "
+               "for connecting; with both a router requires client certificates (mutual TLS)"})
+    tls_private_key: str = field(default="", metadata={"doc": "the private key (PEM) of tls_certificate"})
 
 
 @dataclass
@@ -98,6 +120,9 @@ class SupervisorParams:
     restart_backoff: float = field(default=0.5, metadata={"doc": "first restart delay, doubled each time", "unit": "s",
                                                           "min": 0.0})
     grace_period: float = field(default=6.0, metadata={"doc": "SIGINT → SIGTERM → SIGKILL step", "unit": "s", "min": 0.1})
+    services: list[str] = field(default_factory=list, metadata={
+        "doc": "the services this supervisor starts, in stack.services order (default: all of them); a stack split "
+               "over hosts runs one supervisor per host, each with its share (docs/deployment.md)"})
 
 
 @dataclass
@@ -322,9 +347,20 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
         p = CONFIG_DIR / f"{p}.toml"
     source = str(p)
     try:
-        raw = tomllib.loads(p.read_text())
+        with open(p, "rb") as fh:
+            data = fh.read(MAX_CONFIG_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(source, "<file>", "no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(source, "<file>", "a TOML file, not a folder") from None
+    except OSError as e:
+        raise ConfigError(source, "<file>", f"a readable file ({e.strerror})") from None
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError(source, "<file>", f"a config of at most {MAX_CONFIG_BYTES} bytes (this is larger)")
+    try:
+        raw = tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ConfigError(source, "<file>", f"UTF-8 TOML text (byte {e.start} is not: a binary file?)") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(source, "<file>", f"not valid TOML ({e})") from None
     origins: dict[str, str] = {}
@@ -393,6 +429,29 @@ def _check_stack(cfg: Config, check_services: bool) -> None:
     missing = sorted(set(st.required) - set(st.services))
     if missing:
         raise ConfigError(cfg.source, "stack.required", f"{missing[0]!r} is not in stack.services")
+    extra = [s for s in cfg.supervisor.services if s not in st.services]
+    if extra:
+        raise ConfigError(cfg.source, "supervisor.services", f"{extra[0]!r} is not in stack.services")
+
+
+def service_state_dir(cfg: Config, service: str) -> Path:
+    """The folder of `service`'s per-run state (snapshots) in this stack, created (mode 0700).
+
+    `stack.state_dir`/<service> when the supervisor set one (every stack has its own); for a service started by
+    hand, <temp dir>/quadscout-<vehicle>-<router endpoint>/<service>: two stacks running at once never share it
+    (they cannot listen on the same endpoint)."""
+    st = cfg.stack
+    if st.state_dir:
+        root = Path(st.state_dir)
+    else:
+        import re
+        import tempfile
+
+        ep = re.sub(r"[^A-Za-z0-9.]+", "_", (cfg.zenoh.connect or ["none"])[0])
+        root = Path(tempfile.gettempdir()) / f"quadscout-{st.vehicle}-{ep}"
+    path = root / service
+    path.mkdir(parents=True, exist_ok=True, mode=0o700)
+    return path
 
 
 def add_config_args(parser: argparse.ArgumentParser) -> None:

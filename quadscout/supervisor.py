@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import json
 import logging
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -24,9 +26,11 @@ from typing import IO
 
 import zenoh
 
+from quadscout.common import access
 from quadscout.common import keys as K
-from quadscout.common.bus import zenoh_config
+from quadscout.common.bus import GENERATION_ENV, zenoh_config
 from quadscout.common.config import REPO_ROOT, Config, service_module
+from quadscout.retained import RetainedStore
 
 log = logging.getLogger("quadscout.supervisor")
 
@@ -67,7 +71,8 @@ class Supervisor:
         self.log_dir = Path(log_dir) if log_dir else None
         self.out = out or sys.stdout
         self.color = self.out.isatty() if color is None else color
-        self.children: dict[str, _Child] = {n: _Child(n) for n in cfg.stack.services}
+        mine = set(cfg.supervisor.services or cfg.stack.services)  # a stack split over hosts: this host's share
+        self.children: dict[str, _Child] = {n: _Child(n) for n in cfg.stack.services if n in mine}
         self.keys = K.Keys(cfg.stack.vehicle)
         self._alive: set[str] = set()
         self._alive_cv = threading.Condition()
@@ -75,7 +80,22 @@ class Supervisor:
         self._stopping = False
         self.session: zenoh.Session | None = None
         self._liveliness_sub = None
+        self.retained: RetainedStore | None = None
         self.failure: str | None = None
+        self.state_dir, self._own_state_dir = self._state_dir(cfg)
+        self.credentials_dir: Path | None = None  # the stack's credentials (zenoh.auth)
+        self._own_credentials = False
+        self._registered: list[Path] = []
+
+    @staticmethod
+    def _state_dir(cfg: Config) -> tuple[Path, bool]:
+        """This stack's folder for per-run state (stack.state_dir, else a new one of its own under the temp dir,
+        removed at stop); (folder, made by us)."""
+        if cfg.stack.state_dir:
+            return Path(cfg.stack.state_dir), False
+        import tempfile
+
+        return Path(tempfile.mkdtemp(prefix=f"quadscout-{cfg.stack.vehicle}-stack-")), True
 
     # --- output -------------------------------------------------------------------------------------
     def _prefix(self, name: str) -> str:
@@ -103,12 +123,36 @@ class Supervisor:
                 logf.close()
 
     # --- router and liveliness ----------------------------------------------------------------------
+    def _credentials(self) -> Path:
+        """The stack's credentials: zenoh.credentials_dir when it holds a set (a stack split over hosts shares
+        one), else a fresh set made now (in credentials_dir, or the state folder) readable only by this user."""
+        z, st = self.cfg.zenoh, self.cfg.stack
+        folder = Path(z.credentials_dir) if z.credentials_dir else self.state_dir / "credentials"
+        if not access.has_credentials(folder):
+            access.make_credentials(folder, access.roles(st.services))
+            self._own_credentials = not z.credentials_dir
+        return folder
+
+    def credential(self, role: str) -> str:
+        """The credential file of `role` ('' without access control)."""
+        return str(access.credential_file(self.credentials_dir, role)) if self.credentials_dir else ""
+
     def _open_router(self) -> None:
-        z = self.cfg.zenoh
+        z, st = self.cfg.zenoh, self.cfg.stack
+        acl = dictionary = None
+        if z.auth:
+            self.credentials_dir = self._credentials()
+            acl = access.acl_config(st.vehicle, st.services, st.producers)
+            dictionary = str(self.credentials_dir / access.DICTIONARY)
         try:
-            self.session = zenoh.open(zenoh_config(z, mode="router", connect=z.router_connect, listen=z.router_listen))
-        except zenoh.ZError as e:
+            # joining another router of the stack (zenoh.router_connect), it authenticates as the router role
+            cred = self.credential(access.ROUTER) if z.router_connect else ""
+            self.session = zenoh.open(zenoh_config(z, mode="router", connect=z.router_connect, listen=z.router_listen,
+                                                   credential=cred, access=acl, dictionary=dictionary))
+        except (zenoh.ZError, access.CredentialError) as e:
             raise StackError(f"cannot start the Zenoh router on {', '.join(z.router_listen)}: {e}") from None
+        if self.credentials_dir is not None:  # the same user's tools find theirs by endpoint
+            self._registered = access.register(z.router_listen, self.credentials_dir)
 
         def on_token(sample: zenoh.Sample) -> None:
             name = K.service_of_liveliness(str(sample.key_expr))
@@ -118,6 +162,8 @@ class Supervisor:
 
         self._liveliness_sub = self.session.liveliness().declare_subscriber(
             self.keys.liveliness_all(), on_token, history=True)
+        # the last message of each retained topic outlives its publisher (a restarted service resumes from it)
+        self.retained = RetainedStore(self.session, self.cfg.stack.vehicle)
 
     def is_alive(self, name: str) -> bool:
         with self._alive_cv:
@@ -128,10 +174,15 @@ class Supervisor:
         cmd = [sys.executable, "-m", service_module(name), "--config", str(self.config_path)]
         for o in self.overrides:
             cmd += ["--set", o]
+        if self._own_state_dir:
+            cmd += ["--set", f"stack.state_dir={json.dumps(str(self.state_dir))}"]
+        if self.credentials_dir is not None:  # each service authenticates as itself (common/access.py)
+            cmd += ["--set", f"zenoh.credentials={json.dumps(self.credential(name))}"]
         return cmd
 
     def _spawn(self, child: _Child) -> None:
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # the start number: a restarted service's message seqs continue above its earlier run's (common/bus.py)
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **{GENERATION_ENV: str(child.restarts)})
         child.proc = subprocess.Popen(
             self._command(child.name), cwd=REPO_ROOT, env=env, stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=_die_with_parent)
@@ -250,6 +301,15 @@ class Supervisor:
         if self._liveliness_sub is not None:
             self._liveliness_sub.undeclare()
             self._liveliness_sub = None
+        if self.retained is not None:
+            self.retained.close()
+            self.retained = None
         if self.session is not None:
             self.session.close()
             self.session = None
+        access.unregister(self._registered)
+        self._registered = []
+        if self._own_credentials and self.credentials_dir is not None:
+            shutil.rmtree(self.credentials_dir, ignore_errors=True)  # a stack's secrets end with it
+        if self._own_state_dir:
+            shutil.rmtree(self.state_dir, ignore_errors=True)

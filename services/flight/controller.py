@@ -24,6 +24,7 @@ for longer than pose_timeout the command is hover (zero velocities) whatever the
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -39,7 +40,7 @@ from quadscout.common.protocol import (
 )
 from quadscout.services.flight.params import FlightParams
 from quadscout.services.flight.pid import PID
-from quadscout.services.flight.safety import limit_velocity
+from quadscout.services.flight.safety import BlindSectorMemory, limit_velocity
 
 _AIRBORNE = (
     fi.ASCENDING,
@@ -49,6 +50,28 @@ _AIRBORNE = (
     fi.FOLLOWING_VELOCITY,
 )
 _MAX_DT = 0.5  # s; a longer gap between steps is not integrated (e.g. after a pause)
+
+_AIRBORNE_STATES = (*_AIRBORNE, fi.LANDING)  # a restart takes these over armed
+
+
+@dataclass(frozen=True)
+class Resume:
+    """What a restarted flight controller takes over (FlightController.resume): the earlier run's last
+    flight/status (state, mode, mission_seq, goal_id and outcome, armed) and the path it was flying (the
+    mission's goto or the navigator's goal, world m), altitude (m) of that path or None."""
+
+    state: str
+    mode: str
+    mission_seq: int
+    armed: bool
+    goal_id: int | None = None
+    outcome: str = ""
+    path: tuple[tuple[float, float], ...] = ()
+    altitude: float | None = None
+
+    @property
+    def airborne(self) -> bool:
+        return self.armed and self.state in _AIRBORNE_STATES
 
 
 def _clamp(v: float, limit: float) -> float:
@@ -83,6 +106,9 @@ class FlightController:
         self._last_stamp: float | None = None
         self._speed_limit = math.inf
         self._land_ref: tuple[float, float, float] | None = None  # Landing: (stamp, z) of the last descent, t due
+        self._rejoin = False  # a resumed path: pick the waypoint to go on from at the first pose
+        self._blind = BlindSectorMemory()
+        self._with_memory: tuple[object, tuple[np.ndarray, np.ndarray]] = (None, (np.zeros(0), np.zeros(0)))
         self.pid_x = PID(self.p.horizontal)
         self.pid_z = PID(self.p.vertical)
         self.pid_yaw = PID(self.p.yaw)
@@ -111,6 +137,9 @@ class FlightController:
         if r.shape != a.shape:
             raise ValueError(f"ranges {r.shape} and angles {a.shape} differ in shape")
         self._scan = (stamp, r, a, float(range_min), float(range_max))
+        if self._pose is not None and len(a):  # remembered for the sector the LIDAR cannot see (safety.py)
+            _, x, y, _, yaw = self._pose
+            self._blind.add(self._pose[0] if stamp is None else stamp, (x, y, yaw), r, a, range_min, range_max)
 
     def on_goal(self, goal: Goal) -> None:
         """nav/goal: followed only in navigation mode; an empty path cancels (hover).
@@ -142,14 +171,18 @@ class FlightController:
         if all(math.isfinite(v) for v in vals):
             self._vel = (float(stamp), request)
 
-    def on_mission_command(self, cmd: MissionOrder) -> None:
-        """mission/command; a command whose seq is not newer than the last accepted one is ignored."""
+    def on_mission_command(self, cmd: MissionOrder) -> str:
+        """mission/command. Returns "taken", "repeat" (a seq not newer than the last taken: the mission's periodic
+        resend) or "rejected" (a seq more than mission_seq_window ahead of the last taken, or of 0 before any:
+        adopting it would make every genuine later command look old)."""
         if cmd.kind not in fi.MISSION_COMMAND_KINDS:
             raise ValueError(
                 f"unknown mission command {cmd.kind!r}; expected one of {fi.MISSION_COMMAND_KINDS}"
             )
         if cmd.seq <= self._mission_seq:
-            return
+            return "repeat"
+        if cmd.seq > max(self._mission_seq, 0) + self.p.mission_seq_window:
+            return "rejected"
         self._mission_seq = cmd.seq
         airborne = self.state in _AIRBORNE
         if cmd.kind == "takeoff":
@@ -176,6 +209,59 @@ class FlightController:
                 self._go(fi.LANDING, "land command")
             elif self.state == fi.GROUND_AT_REST:
                 self.armed = False
+        return "taken"
+
+    def resume(self, previous: Resume) -> None:
+        """Take the vehicle over from an earlier run of this controller (the service was restarted mid-mission).
+
+        Airborne means airborne: the motors stay armed and the vehicle hovers where it is (the hold point is
+        taken at the first pose) — or goes on landing or climbing — never a disarm. The mission seq, the mode and
+        the goal come back, so the repeats of what was already taken are ignored as before; a goto (the way home)
+        or a navigation goal that was being flown is flown again from the waypoint nearest the vehicle. A later
+        mission command not yet taken is then taken as usual (`on_mission_command`).
+        """
+        pv = previous
+        self._mission_seq = max(self._mission_seq, int(pv.mission_seq))
+        self.mode = pv.mode if pv.mode in (fi.MODE_MISSION, fi.MODE_NAVIGATION) else self.mode
+        if pv.altitude is not None and math.isfinite(pv.altitude) and pv.altitude > 0:
+            self.target_altitude = float(pv.altitude)
+        if not pv.airborne:
+            if pv.state == fi.LANDED:
+                self._go(fi.LANDED, "resumed after a restart: landed")
+            return
+        self.armed = True
+        self._hold = None  # the first pose's position
+        if pv.state == fi.LANDING:
+            self._go(fi.LANDING, "resumed after a restart: landing")
+            return
+        if pv.state == fi.ASCENDING:
+            self._go(fi.ASCENDING, "resumed after a restart: climbing")
+            return
+        self._go(fi.HOVERING, "resumed after a restart")
+        path = pv.path
+        if path and pv.outcome != fi.DESTINATION_REACHED:
+            self._set_path(list(path), pv.goal_id, from_nav=pv.goal_id is not None, altitude=pv.altitude)
+            self._rejoin = True
+        elif pv.goal_id is not None:
+            # the goal in hand was reached: its repeats stay repeats
+            self._goal_id, self._goal_from_nav, self.outcome = pv.goal_id, True, pv.outcome or self.outcome
+
+    def _rejoin_path(self, x: float, y: float) -> None:
+        """A resumed path: go on from the waypoint after the segment nearest (x, y), not from its start."""
+        self._rejoin = False
+        pts = self._path
+        if len(pts) < 2:
+            return
+        best, k_best = math.inf, 0
+        for k in range(len(pts) - 1):
+            (ax, ay), (bx, by) = pts[k], pts[k + 1]
+            dx, dy = bx - ax, by - ay
+            L2 = dx * dx + dy * dy
+            u = 0.0 if L2 == 0 else min(1.0, max(0.0, ((x - ax) * dx + (y - ay) * dy) / L2))
+            d = math.hypot(ax + u * dx - x, ay + u * dy - y)
+            if d < best:
+                best, k_best = d, k
+        self._wp = k_best + 1
 
     # ------------------------------------------------------------------ helpers
     def _go(self, state: str, reason: str) -> None:
@@ -279,6 +365,8 @@ class FlightController:
                 pid.reset()
         else:
             _, x, y, z, yaw = self._pose
+            if self._rejoin:
+                self._rejoin_path(x, y)
             vz = self.pid_z.update(self._altitude_setpoint(stamp) - z, dt)
             if self.state == fi.ASCENDING:
                 vx, vy = self._hold_xy(x, y, yaw, dt)
@@ -389,10 +477,25 @@ class FlightController:
                 s = p.blind_speed_limit / speed
                 return vx * s, vy * s, p.blind_speed_limit
             return vx, vy, p.blind_speed_limit
-        _, r, a, rmin, rmax = scan
+        r, a = self.scan_with_memory()
+        _, _, _, rmin, rmax = scan
         return limit_velocity(
             vx, vy, r, a, p.max_deceleration, p.reaction_time, p.vehicle_radius, p.safety_margin, rmin, rmax
         )
+
+    def scan_with_memory(self) -> tuple[np.ndarray, np.ndarray]:
+        """The latest scan's (ranges, angles), body frame, with the recently seen points that now lie in the
+        LIDAR's blind sector (BlindSectorMemory): what the stopping limits look at."""
+        st, r, a, _, _ = self._scan
+        if self._pose is None or not len(a):
+            return r, a
+        key = (st, self._pose, id(r))
+        if self._with_memory[0] != key:  # once per new scan or pose (the drift limit asks again in the same tick)
+            _, x, y, _, yaw = self._pose
+            br, ba = self._blind.blind_points((x, y, yaw), float(a.min()), float(a.max()))
+            both = (r, a) if not len(br) else (np.concatenate([r, br]), np.concatenate([a, ba]))
+            self._with_memory = (key, both)
+        return self._with_memory[1]
 
     def _status(self, stamp: float, stale: bool) -> ControllerStatus:
         dest = None

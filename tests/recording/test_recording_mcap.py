@@ -15,7 +15,7 @@ import zenoh
 from mcap.reader import make_reader
 
 from quadscout.common import messages as M
-from quadscout.common.bus import zenoh_config
+from quadscout.common.bus import open_session, zenoh_config
 from quadscout.common.config import load_config
 from quadscout.common.messages import json_schema
 from quadscout.recording import schema_name
@@ -44,8 +44,9 @@ def open_router(port: int) -> zenoh.Session:
 
 
 def client(port: int) -> zenoh.Session:
+    """A tool's session: with the reader credential a `quadscout up` stack registered for this port, if any."""
     cfg = load_config("configs/demo.toml", endpoint_overrides(port), check_services=False)
-    return zenoh.open(zenoh_config(cfg.zenoh, mode="client"))
+    return open_session(cfg.zenoh, tool=True)
 
 
 class Collector:
@@ -125,7 +126,7 @@ def client_when_up(port: int, timeout: float = 30.0) -> zenoh.Session:
     while True:
         try:
             return client(port)
-        except zenoh.ZError:
+        except (zenoh.ZError, ConnectionError):  # the stack is not up yet (or has not registered its credentials)
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.2)
