@@ -70,10 +70,11 @@ class Truths:
         self.sub3 = session.declare_subscriber(keys.heartbeat("mapper"), self._on_beat)
 
     def _on(self, s) -> None:
-        m = M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), M.Truth)
-        _, _, yaw = quat_to_rpy(m.orientation)
-        with self.lock:
-            self.by_stamp[round(m.header.stamp, 6)] = (float(m.position[0]), float(m.position[1]), yaw)
+        batch = M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), M.TruthBatch)
+        for m in batch.samples():
+            _, _, yaw = quat_to_rpy(m.orientation)
+            with self.lock:
+                self.by_stamp[round(m.header.stamp, 6)] = (float(m.position[0]), float(m.position[1]), yaw)
 
     def _on_slam(self, s) -> None:
         m = M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), M.SlamPose)

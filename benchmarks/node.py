@@ -6,8 +6,8 @@ The node runs on an in-process stand-in for the Zenoh session, so what is timed 
 sample in (the Zenoh callback or the polled queue), decoding it, ordering it by release stamp, the watermark,
 the handler call, progress reports. Two roles, as in the stack:
 
-- `flight`: a consumer in lockstep. Per 5 ms of sim time: one sim/truth sample (polled, as a tracked
-  producer's data is) and the sim's progress report; spin_once; a 50 Hz timer publishes cmd/vel.
+- `flight`: a consumer in lockstep. Per 5 ms of sim time: one sim/truth batch of one state, carrying the
+  sim's progress report (as batches do); spin_once; a 50 Hz timer publishes cmd/vel.
 - `sim`: the time source. Per step: pump, watermark, process_until, publish sim/truth, report_progress, with
   flight's cmd/vel (delayed edge) coming back at 50 Hz.
 
@@ -54,7 +54,8 @@ class _Entity:
         self.session.sent.append((self.key, payload))
 
     def undeclare(self) -> None:
-        pass
+        if self.session.subs.get(self.key) is self:
+            del self.session.subs[self.key]
 
 
 class FakeSession:
@@ -112,16 +113,17 @@ def bench_flight(cfg, steps: int) -> float:
     node.subscribe(K.SIM_TRUTH, lambda m: last.__setitem__("x", float(m.position[0])))
     node.timer(0.02, lambda stamp: node.publish(K.CMD_VEL, M.VelocityCommand(node.header("body"), last["x"],
                                                                              0.0, 0.0, 0.0)))
-    truth_key, progress_key = node.keys.data(K.SIM_TRUTH), node.keys.progress("sim")
+    truth_key = node.keys.data(K.SIM_TRUTH)
     samples = []
     for i in range(steps):
         t = round(0.005 * i, 9)
-        samples.append((M.encode(M.Truth(M.Header(t, i + 1), np.array([t, 0.0, 0.0]))),
-                        M.encode(M.Progress(M.Header(t), "sim", {K.SIM_TRUTH: i + 1}))))
+        # a report every step: one state per batch, the sim's report riding on it (Bus.flush)
+        truth = M.TruthBatch.of([M.Truth(M.Header(t), np.array([t, 0.0, 0.0]))])
+        truth.header.seq, truth.progress, truth.seqs = i + 1, t, {K.SIM_TRUTH: i + 1}
+        samples.append(M.encode(truth))
     t0 = time.process_time()
-    for (truth, enc), (report, penc) in samples:
+    for truth, enc in samples:
         session.deliver(truth_key, truth, enc)
-        session.deliver(progress_key, report, penc)
         node.spin_once(0.0)
     cpu = time.process_time() - t0
     handled, ticks = node.bus.msgs_in[K.SIM_TRUTH], node.bus.msgs_out[K.CMD_VEL]

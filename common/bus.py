@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import os
 import threading
 from collections import defaultdict
@@ -90,6 +91,12 @@ class Bus:
         self.decode_errors: dict[str, int] = defaultdict(int)
         self._token = None
         self._lock = threading.Lock()
+        self.cpu: Any = None  # a common.profiling.CpuParts when the node measures its CPU by part
+        # With `batching` (lockstep), samples published on a batch topic (messages.batch) wait here until
+        # flush(), which the node calls before each progress report; without, each goes out as a batch of one.
+        self.batching = False
+        self._pending: dict[str, list] = {}
+        self._data_keys: dict[str, str] = {}
 
     # --- publishing ---------------------------------------------------------------------------------
     def publisher(self, key: str, encoding: str) -> Any:
@@ -102,12 +109,64 @@ class Bus:
         return pub
 
     def publish(self, topic: str, msg: Any, *, latched: bool = False) -> None:
-        """Publish a message on this vehicle's `topic`. A latched topic also answers late joiners' queries."""
+        """Publish a message on this vehicle's `topic`. A latched topic also answers late joiners' queries.
+
+        On a batch topic `msg` may be one sample (an Imu on sensor/imu): it goes out with the others of the
+        same frame at the next flush() (batching on), or at once as a batch of one."""
+        kind = messages.TOPIC_TYPES.get(topic)
+        if kind is not None and type(msg) is getattr(kind, "SAMPLE", None):
+            if not self.batching:
+                msg = kind.of([msg])
+            else:
+                pending = self._pending.setdefault(topic, [])
+                if pending and (pending[-1].header.frame != msg.header.frame
+                                or not msg.header.stamp > pending[-1].header.stamp):
+                    self.flush(topic)  # a batch has one frame and increasing stamps
+                pending.append(kind.snapshot(msg))
+                return
         self._seq[topic] += 1
         msg.header.seq = self._seq[topic]  # the lockstep runtime matches progress reports against these
+        cpu = self.cpu
+        prev = cpu.switch("codec") if cpu else ""
         payload, encoding = messages.encode(msg)
-        self.publish_raw(self.keys.data(topic), payload, encoding, latched=latched)
+        if cpu:
+            cpu.switch("zenoh")
+        self.publish_raw(self._data_key(topic), payload, encoding, latched=latched)
+        if cpu:
+            cpu.switch(prev)
         self.msgs_out[topic] += 1
+
+    def flush(self, topic: str | None = None, progress: float = math.nan) -> None:
+        """Publish the samples waiting on batch topics (or on `topic`), one batch message per topic.
+
+        With a `progress` (a lockstep report, from Node.report_progress) every batch topic published so far
+        goes out, empty if nothing waits, carrying the report: `progress` and the seq of the last message on
+        each topic, these batches counted. A consumer that takes one of them needs no sync/<service>."""
+        report = math.isfinite(progress)
+        topics = [t for t, pending in self._pending.items() if (pending or report) and topic in (None, t)]
+        for t in topics:
+            self._seq[t] += 1
+        seqs = dict(self._seq) if report else {}
+        cpu = self.cpu
+        for t in topics:
+            pending = self._pending[t]
+            batch = messages.TOPIC_TYPES[t].of(pending, progress)
+            pending.clear()
+            batch.header.seq, batch.progress, batch.seqs = self._seq[t], progress, seqs
+            prev = cpu.switch("codec") if cpu else ""
+            payload, encoding = messages.encode(batch)
+            if cpu:
+                cpu.switch("zenoh")
+            self.publish_raw(self._data_key(t), payload, encoding)
+            if cpu:
+                cpu.switch(prev)
+            self.msgs_out[t] += 1
+
+    def _data_key(self, topic: str) -> str:
+        key = self._data_keys.get(topic)
+        if key is None:
+            key = self._data_keys[topic] = self.keys.data(topic)  # checked once per topic, not per message
+        return key
 
     def last_seqs(self) -> dict[str, int]:
         """topic → seq of the last message published on it."""
@@ -131,16 +190,18 @@ class Bus:
 
     # --- subscribing --------------------------------------------------------------------------------
     def subscribe_raw(self, key_expr: str, callback: Callable[[str, bytes, str], None], *,
-                      latched: bool = False) -> None:
+                      latched: bool = False) -> Any:
         """Call `callback(key, payload, encoding)` for every sample on `key_expr` (on a Zenoh thread).
 
         With `latched`, first ask the publishers' queryables for the latest value (for late joiners).
+        Returns the subscriber (for `unsubscribe`).
         """
 
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding))
 
-        self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
+        sub = self.session.declare_subscriber(key_expr, on_sample)
+        self._subscribers.append(sub)
         if latched:
             def on_reply(reply: zenoh.Reply) -> None:
                 ok = reply.ok
@@ -148,6 +209,14 @@ class Bus:
                     on_sample(ok)
 
             self.session.get(key_expr, on_reply, timeout=2.0)
+        return sub
+
+    def unsubscribe(self, sub: Any) -> None:
+        """Undeclare a subscriber `subscribe_raw` returned."""
+        if sub in self._subscribers:
+            self._subscribers.remove(sub)
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
 
     def subscribe_polled(self, key: str, capacity: int = 65536) -> Callable[[], list[tuple[bytes, str]]]:
         """Subscribe to one key without a callback; returns `drain()`, which takes what has arrived since.
@@ -171,6 +240,8 @@ class Bus:
 
     def decode(self, key: str, payload: bytes, encoding: str, expected: type | None = None) -> Any | None:
         """Decode a sample, or count and log (once per key) a bad one and return None."""
+        cpu = self.cpu
+        prev = cpu.switch("codec") if cpu else ""
         try:
             return messages.decode(key, payload, encoding, expected)
         except messages.DecodeError as e:
@@ -181,6 +252,9 @@ class Bus:
                 log.warning("%s: dropped a bad message (further ones on this key are only counted): %s",
                             self.service, e)
             return None
+        finally:
+            if cpu:
+                cpu.switch(prev)
 
     # --- liveliness and health ----------------------------------------------------------------------
     def declare_alive(self) -> None:

@@ -32,6 +32,7 @@ class Subscription:
     latest_only: bool
     pending: int = 0  # arrival number of the newest queued message (latest-only mode)
     last_seq: int = 0  # header.seq of the newest message received
+    batch: bool = False  # a batch topic: each message is handled as its samples, one at a time
 
 
 class Event(NamedTuple):
@@ -90,14 +91,25 @@ class EventQueue:
     def messages_queued(self) -> int:
         return len(self.events) - len(self.timers)
 
-    def take(self, sub: Subscription, payload: bytes, encoding: str) -> None:
-        """Decode one data sample of `sub` and queue it at its release stamp (a bad one is dropped)."""
+    def take(self, sub: Subscription, payload: bytes, encoding: str) -> Any:
+        """Decode one data sample of `sub` and queue it at its release stamp; returns the message (None for
+        a bad one, dropped). A batch is queued as its samples, each at its own release stamp, as if each had
+        come on its own."""
         msg = self._decode(sub.key, payload, encoding, sub.cls)
         if msg is None:
-            return
+            return None
         self._msgs_in[sub.topic] += 1
         if msg.header.seq > sub.last_seq:
             sub.last_seq = msg.header.seq
+        if not sub.batch:
+            self._queue(sub, msg)
+            return msg
+        samples = msg.samples()
+        for s in samples[-1:] if sub.latest_only else samples:
+            self._queue(sub, s)
+        return msg
+
+    def _queue(self, sub: Subscription, msg: Any) -> None:
         stamp = msg.header.stamp
         if stamp > self.latest_stamp:
             self.latest_stamp = stamp

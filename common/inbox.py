@@ -18,10 +18,14 @@ class Inbox:
     def __init__(self) -> None:
         self._items: deque = deque()
         self.woken = threading.Event()
+        # Keys whose samples wait in the inbox without waking the loop (the loop sets them before it sleeps:
+        # the progress reports of producers that do not limit its watermark cannot let it go further).
+        self.quiet: frozenset[str] = frozenset()
 
     def on_sample(self, key: str, payload: bytes, encoding: str) -> None:  # Zenoh thread: no work here
         self._items.append((key, payload, encoding))
-        self.woken.set()
+        if key not in self.quiet:
+            self.woken.set()
 
     def on_liveliness(self, service: str, alive: bool) -> None:  # Zenoh thread
         self._items.append((LIVELINESS, service, alive))
@@ -35,11 +39,11 @@ class Inbox:
     def wake(self) -> None:
         self.woken.set()
 
-    def wait(self, timeout: float) -> None:
-        """Sleep until something arrives (or `wake`) or `timeout` wall seconds pass."""
-        if not self._items:
-            self.woken.wait(timeout)
+    def wait(self, timeout: float) -> bool:
+        """Sleep until something arrives (or `wake`) or `timeout` wall seconds pass; True unless it timed out."""
+        woken = True if self._items else self.woken.wait(timeout)
         self.woken.clear()
+        return woken
 
     def __len__(self) -> int:
         return len(self._items)

@@ -8,7 +8,13 @@ Zenoh encoding: ``application/msgpack;quadscout.LaserScan/1``.
 `decode` validates everything a receiver relies on — msgpack well-formed, the type the key carries, the
 version, every field present and no unknown one, scalar types, array dtype and shape, finiteness — and raises
 one `DecodeError` naming the key, the type and the field. Units are SI, angles in radians, frames as in
-common/geometry.py; each field's docstring line says which.
+common/geometry.py; each field's docstring line says which. Arrays decode to numpy views on the payload's
+bytes (read-only, no copy).
+
+Versioning: a type whose fields change (added, removed, renamed, retyped) takes the next version, and a
+decoder reads exactly its own version (another is a DecodeError that names both); a new kind of message is a
+new type name at version 1. A batch type (`batch`) carries the samples of a record type (`sample`) as rows:
+`sim/truth` and `sensor/imu` go out once per progress report, as a real IMU driver batches its samples.
 """
 
 from __future__ import annotations
@@ -58,6 +64,13 @@ class ArraySpec:
     def check_finite(self) -> bool:
         return self.finite and self.np_dtype.kind == "f"
 
+    def fits(self, shape: list) -> bool:
+        """Whether a wire shape (list of sizes) is this field's: equal on the fixed axes, any size on a free one."""
+        if self.size is not None:
+            return tuple(shape) == self.shape
+        return len(shape) == len(self.shape) and all(
+            type(n) is int and n >= 0 and (w is None or w == n) for w, n in zip(self.shape, shape, strict=True))
+
 
 def array(dtype: str, shape: tuple[int | None, ...], *, finite: bool = True, compress: bool = False) -> Any:
     """A numpy-array field of fixed dtype and shape (None = any size on that axis)."""
@@ -85,15 +98,25 @@ def message(type_name: str, version: int = 1):
     """Class decorator: register a dataclass as a message type."""
 
     def wrap(cls: type) -> type:
-        cls = dataclass(cls)
-        cls.TYPE = type_name
-        cls.VERSION = version
-        cls.ENCODING = f"{ENCODING_PREFIX}{type_name}/{version}"
-        cls._FIELDS = _compile(cls)
-        REGISTRY[type_name] = cls
-        return cls
+        return _register(dataclass(cls), type_name, version)
 
     return wrap
+
+
+def _register(cls: type, type_name: str, version: int) -> type:
+    cls.TYPE = type_name
+    cls.VERSION = version
+    cls.ENCODING = f"{ENCODING_PREFIX}{type_name}/{version}"
+    cls._FIELDS = _compile(cls)
+    REGISTRY[type_name] = cls
+    return cls
+
+
+def sample(cls: type) -> type:
+    """Class decorator: a record that travels as one row of a batch message (`batch`), not as a message."""
+    cls = dataclass(cls)
+    cls._FIELDS = _compile(cls)
+    return cls
 
 
 # field kinds of the compiled schema
@@ -186,11 +209,13 @@ def _decode_array(raw: Any, spec: ArraySpec, err) -> np.ndarray:
     # same size and finiteness checks. `err(reason)` makes the DecodeError (only called on failure).
     usual = (type(raw) is dict and len(raw) == 3 and raw.get("dtype") == spec.dtype
              and type(shape := raw.get("shape")) is list and type(data := raw.get("data")) is bytes
-             and tuple(shape) == spec.shape)
+             and spec.fits(shape))
     if not usual:
         data, shape = _checked_array_map(raw, spec, err)
-    a = np.frombuffer(data, dtype=spec.np_dtype)  # flat
-    if a.size != (spec.size if usual else math.prod(shape)):
+    if len(data) % spec.np_dtype.itemsize:
+        raise err(f"{len(data)} bytes is not a whole number of {spec.dtype} elements (truncated?)")
+    a = np.frombuffer(data, dtype=spec.np_dtype)  # flat: a view on the payload's bytes, no copy
+    if a.size != (spec.size if usual and spec.size is not None else math.prod(shape)):
         raise err(f"{a.size} elements for shape {tuple(shape)} (truncated?)")
     if spec.check_finite and not (all(map(math.isfinite, a.tolist())) if a.size <= SMALL_ARRAY
                                   else np.isfinite(a).all()):
@@ -392,6 +417,99 @@ def from_json(cls: type, obj: dict, key: str = "<json>") -> Any:
     return from_dict(cls, d, key)
 
 
+# --- batches ---------------------------------------------------------------------------------------
+
+
+def batch(type_name: str, sample_cls: type, doc: str, version: int = 1) -> type:
+    """A message type carrying samples of `sample_cls` as rows, oldest first.
+
+    Its fields: `header` (stamp = the newest sample's, the samples' frame), `stamps` (sim time of each sample,
+    s, increasing) and one field per field of the sample with one row per sample (a float, bool or int
+    becomes an array of N). The lockstep runtime publishes a producer's samples of a batch topic as one such
+    message per progress report and hands them to subscribers one sample at a time (common/node.py): a
+    sensor still samples at its rate, and its consumer still handles every sample at its own stamp.
+    """
+    frame = sample_cls().header.frame
+    fields: list[tuple[str, type, Any]] = [
+        ("header", Header, field(default_factory=lambda: Header(frame=frame))),
+        ("stamps", np.ndarray, array("<f8", (None,)))]
+    columns = []
+    for name, kind, spec in sample_cls._FIELDS:
+        if kind == _HEADER:
+            continue
+        if kind == _ARRAY:
+            col = array(spec.dtype, (None, *spec.shape), finite=spec.finite)
+        elif kind in (_FLOAT, _FLOAT_ANY):
+            col = array("<f8", (None,), finite=kind == _FLOAT)
+        elif kind == _BOOL:
+            col = array("|b1", (None,))
+        elif kind == _INT:
+            col = array("<i8", (None,))
+        else:
+            raise TypeError(f"{sample_cls.__name__}.{name}: a batch cannot carry this field")
+        fields.append((name, np.ndarray, col))
+        columns.append((name, kind == _ARRAY))
+    # The producer's progress report rides on the batch it publishes at each report (lockstep): every input
+    # stamped ≤ `progress` (s) is finished, and `seqs` holds the seq of its last message on each topic, as in
+    # Progress. NaN and {} on a batch that goes out between reports (or without lockstep).
+    fields += [("progress", float, nonfinite()), ("seqs", dict[str, Any], field(default_factory=dict))]
+    cls = dataclasses.make_dataclass(type_name, fields, namespace={
+        "__doc__": doc, "__module__": __name__, "check": _check_batch, "samples": _samples_of_batch,
+        "of": classmethod(_batch_of), "snapshot": classmethod(_snapshot)})
+    cls.SAMPLE = sample_cls
+    cls._COLUMNS = tuple(columns)  # (field, is an array in the sample)
+    return _register(cls, type_name, version)
+
+
+def each_sample(msg: Any) -> list:
+    """The samples of a batch message, or [msg] for any other (for tools that show samples one by one)."""
+    return msg.samples() if hasattr(msg, "SAMPLE") else [msg]
+
+
+def _check_batch(self: Any) -> None:
+    n = len(self.stamps)
+    if n == 0 and not math.isfinite(self.progress):
+        raise ValueError("stamps: an empty batch that carries no progress report")
+    for name, _ in self._COLUMNS:
+        rows = len(getattr(self, name))
+        if rows != n:
+            raise ValueError(f"{name}: {rows} rows for {n} stamps")
+    if n > 1 and not (self.stamps[1:] > self.stamps[:-1]).all():
+        raise ValueError("stamps: not increasing")
+    if n and self.stamps[-1] != self.header.stamp:
+        raise ValueError(f"stamps: the newest ({self.stamps[-1]}) is not header.stamp ({self.header.stamp})")
+
+
+def _samples_of_batch(self: Any) -> list:
+    """The samples, oldest first: each with a header (its stamp, the batch's seq and frame); its arrays are
+    rows of the batch's (read-only views, no copies)."""
+    seq, frame = self.header.seq, self.header.frame
+    cols = [getattr(self, name) if is_array else getattr(self, name).tolist() for name, is_array in self._COLUMNS]
+    make = self.SAMPLE
+    return [make(Header(t, seq, frame), *row) for t, *row in zip(self.stamps.tolist(), *cols, strict=True)]
+
+
+def _snapshot(cls: type, sample: Any) -> Any:
+    """A copy of `sample` to keep until its batch goes out: its arrays copied, so the publisher may go on
+    changing its own (a sample is taken as it is when published, as an encoded message would be)."""
+    h = sample.header
+    values = [np.array(getattr(sample, name)) if is_array else getattr(sample, name) for name, is_array in cls._COLUMNS]
+    return cls.SAMPLE(Header(h.stamp, 0, h.frame), *values)
+
+
+def _batch_of(cls: type, samples: list, stamp: float | None = None) -> Any:
+    """The batch of `samples` (oldest first, one frame); with none, an empty batch stamped `stamp`."""
+    specs = cls._FIELDS[2:2 + len(cls._COLUMNS)]
+    cols = {}
+    for (name, _), (_, _, spec) in zip(cls._COLUMNS, specs, strict=True):
+        rows = [getattr(s, name) for s in samples]
+        cols[name] = np.array(rows, dtype=spec.np_dtype) if rows else np.zeros((0, *spec.shape[1:]), spec.np_dtype)
+    if not samples:
+        return cls(Header(float(stamp), 0, cls().header.frame), np.zeros(0), **cols)
+    last = samples[-1].header
+    return cls(Header(float(last.stamp), 0, last.frame), np.array([s.header.stamp for s in samples], float), **cols)
+
+
 # --- the message types ------------------------------------------------------------------------------
 
 
@@ -447,9 +565,9 @@ class VelocityCommand:
             raise ValueError(f"header.frame: {self.header.frame!r}, expected 'body' or 'world'")
 
 
-@message("Truth")
+@sample
 class Truth:
-    """sim/truth (ground truth, read by sensors and metrics only)."""
+    """One state of the simulated vehicle (ground truth, read by sensors and metrics only)."""
 
     header: Header = field(default_factory=Header)
     position: np.ndarray = _vec(3)  # world, m
@@ -471,9 +589,9 @@ class Collision:
     count: int = 0  # collisions so far in this run
 
 
-@message("Imu")
+@sample
 class Imu:
-    """sensor/imu: specific force (m/s², body FLU) and angular rate (rad/s, body FLU), plus AHRS attitude (rad)."""
+    """One IMU sample: specific force (m/s², body FLU) and angular rate (rad/s, body FLU), plus AHRS attitude (rad)."""
 
     header: Header = field(default_factory=lambda: Header(frame="body"))
     specific_force: np.ndarray = _vec(3)
@@ -481,6 +599,14 @@ class Imu:
     roll: float = 0.0
     pitch: float = 0.0
     yaw: float = 0.0  # AHRS yaw: drifts
+
+
+TruthBatch = batch("TruthBatch", Truth, """sim/truth: the sim's ground-truth states since its last progress report
+(Truth's fields, one row per state at `truth_hz`); read by sensors and metrics only.""")
+
+ImuBatch = batch("ImuBatch", Imu, """sensor/imu: the IMU samples since the sensors' last progress report (Imu's
+fields, one row per sample at the IMU's rate: specific force m/s² and angular rate rad/s in body FLU, AHRS roll,
+pitch and yaw in rad), as autopilots publish their IMU samples in batches.""")
 
 
 @message("LaserScan")
@@ -702,10 +828,10 @@ class MetricsReport:
 TOPIC_TYPES: dict[str, type] = {
     keys.CMD_VEL: VelocityCommand,
     keys.CMD_ARM: ArmCommand,
-    keys.SIM_TRUTH: Truth,
+    keys.SIM_TRUTH: TruthBatch,
     keys.SIM_CLOCK: Clock,
     keys.SIM_COLLISION: Collision,
-    keys.SENSOR_IMU: Imu,
+    keys.SENSOR_IMU: ImuBatch,
     keys.SENSOR_SCAN: LaserScan,
     keys.SENSOR_SONAR: Range,
     keys.SENSOR_UWB: UwbRanges,
@@ -759,7 +885,10 @@ def markdown_reference() -> str:
            "Every message is a msgpack map of its fields with a `header` {stamp (sim s), seq, frame}; arrays",
            "are {dtype, shape, data} with little-endian `data` (zlib-compressed where marked). The Zenoh",
            "encoding is `application/msgpack;quadscout.<Type>/<version>`. Floats and arrays must be finite",
-           "unless marked. Units SI, angles rad, frames as in common/geometry.py.", "",
+           "unless marked. Units SI, angles rad, frames as in common/geometry.py. A type whose fields change",
+           "takes the next version (a decoder reads only its own); a new kind of message is a new type. A",
+           "batch (`…Batch`) carries samples as rows: `stamps` (sim s) increasing, the newest = header.stamp,",
+           "every other array one row per sample; subscribers get the samples one at a time.", "",
            "| topic | type | producer |", "|---|---|---|"]
     out += [f"| `{t}` | {c.TYPE} | {keys.PRODUCERS.get(t, '—')} |" for t, c in TOPIC_TYPES.items()]
     out += [f"| `{g}/<name>` | {c.TYPE} | {'every service' if g in ('status', 'sync') else 'metrics'} |"

@@ -29,6 +29,7 @@ common/heartbeat.py and common/profiling.py. `Node` wires them to the bus.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import os
@@ -61,7 +62,7 @@ from quadscout.common.lockstep import (
     edge_delay,
     sim_time,
 )
-from quadscout.common.profiling import profiled
+from quadscout.common.profiling import cpu_parts, profiled
 
 # sim_time and edge_delay are part of the runtime's interface (tests, docs/architecture.md): re-exported here
 __all__ = ["Node", "edge_delay", "run_service", "service_arg_parser", "setup_logging", "sim_time"]
@@ -87,6 +88,7 @@ class Node:
         self.lockstep = st.lockstep
         self.order = list(st.services)
         self.bus = Bus(service, st.vehicle, session if session is not None else open_session(cfg.zenoh))
+        self.bus.batching = self.lockstep  # batch topics go out once per progress report (Bus.publish)
         self.counters: dict[str, Any] = defaultdict(int)
         self.now = 0.0
         self.progress_wait = 1.0  # wall s to wait for the messages a progress report announces
@@ -97,12 +99,20 @@ class Node:
         self._queue = EventQueue(self.lockstep, self._upstreams, self.bus.decode, self.bus.msgs_in, self.counters,
                                  self._on_late)
         self._progress = ProgressReports(st.sync_period)
+        self._progress_key = self.keys.progress(self.service)
         self._stall = StallWatch(st.stall_timeout)
         self._subs: dict[str, Subscription] = {}
         self._polled: list[tuple[Subscription, Callable[[], list[tuple[bytes, str]]]]] = []  # see subscribe
         self._errors_logged: set[tuple[str, str]] = set()
+        self._quiet: dict[str, frozenset[str]] = {}  # limiting producer → the report keys that need not wake
+        # producer → the key its progress reports come on: sync/<producer>, or the data key of a batch topic of
+        # it this node takes (a carrier: each batch carries the producer's report, see Bus.flush)
+        self._report_keys: dict[str, str] = {}
+        self._report_subs: dict[str, Any] = {}  # producer → its sync/<producer> subscriber, while taken
+        self._carriers: dict[str, Subscription] = {}  # data key → the carrier subscription
         self._started = time.monotonic()
         self._heartbeat = HeartbeatThread(self._publish_heartbeat, self._stop)
+        self.cpu = self.bus.cpu = cpu_parts()  # QUADSCOUT_CPU_PARTS: this thread's CPU by part (profiling.py)
         self.bus.subscribe_liveliness(self._inbox.on_liveliness)
 
     # --- configuration of the node ------------------------------------------------------------------
@@ -127,14 +137,26 @@ class Node:
                     up.progress = max(up.progress, sim_time(prog.header.stamp))
                     up.baseline = {t: int(v) for t, v in prog.seqs.items()}
         self._producers.add(up)
+        self._quiet.clear()
         for sub in self._subs.values():
             if sub.producer == producer:
                 sub.last_seq = max(sub.last_seq, up.baseline.get(sub.topic, 0))
-        self.bus.subscribe_raw(key, self._inbox.on_sample)
+        self._report_keys[producer] = key
+        self._report_subs[producer] = self.bus.subscribe_raw(key, self._inbox.on_sample)
+
+    def _carried(self, producer: str, key: str) -> None:
+        """`producer`'s reports ride on its batches on `key`, which this node takes: sync/ is not needed."""
+        sub = self._report_subs.pop(producer, None)
+        if sub is not None:
+            self.bus.unsubscribe(sub)
+        self._report_keys[producer] = key
+        self._quiet.clear()
 
     def untrack(self, producer: str) -> None:
         """Stop waiting for `producer` (the sim's on_stall = "go_on")."""
         self._producers.untrack(producer)
+        self._report_keys.pop(producer, None)
+        self._quiet.clear()
 
     def watch(self, service: str) -> None:
         """Hold this node's watermark while `service`, once it has come up, is gone (lockstep only).
@@ -157,15 +179,22 @@ class Node:
             raise ValueError(f"queue must be 'latest' or 'fifo', not {queue!r}")
         key = self.keys.data(topic)
         producer = self.producer_of(topic)
-        sub = Subscription(len(self._subs), topic, key, M.expected_type(topic), handler, producer,
-                           queue == "latest" and not self.lockstep)
+        cls = M.expected_type(topic)
+        sub = Subscription(len(self._subs), topic, key, cls, handler, producer,
+                           queue == "latest" and not self.lockstep, batch=hasattr(cls, "SAMPLE"))
         self._subs[key] = sub
         if producer is not None:
             self.track(producer)
             up = self._upstreams.get(producer)
             if up is not None:
                 sub.last_seq = up.baseline.get(topic, 0)
-        if producer in self._upstreams and not latched:
+        if producer in self._upstreams and not latched and sub.batch:
+            # a batch carries its producer's progress report: it wakes the loop as the report would, and the
+            # report itself (sync/<producer>) is not taken (docs/architecture.md, "Time and lockstep")
+            self._carriers[key] = sub
+            self.bus.subscribe_raw(key, self._inbox.on_sample)
+            self._carried(producer, key)
+        elif producer in self._upstreams and not latched:
             # In lockstep a tracked producer's message waits for that producer's progress report, and the
             # report wakes the loop: the message itself needs no callback and no wake-up (docs/architecture.md).
             self._polled.append((sub, self.bus.subscribe_polled(key)))
@@ -195,8 +224,16 @@ class Node:
         delivered = self._inbox.take()
         n = len(delivered)
         take = self._queue.take
-        for sub, drain in self._polled:
-            for payload, encoding in drain():
+        cpu = self.cpu
+        # Polled data waits for its producer's report, which comes through the inbox: with nothing delivered
+        # and no report waiting for its data, the queues hold nothing that could be handled yet.
+        polled = self._polled if delivered or self._producers.reports_pending() else ()
+        for sub, drain in polled:
+            prev = cpu.switch("zenoh") if cpu else ""
+            samples = drain()
+            if cpu:
+                cpu.switch(prev)
+            for payload, encoding in samples:
                 n += 1
                 take(sub, payload, encoding)
         for key, payload, encoding in delivered:
@@ -206,8 +243,11 @@ class Node:
             sub = self._subs.get(key)
             if sub is None:
                 self._on_progress_or_clock(key, payload, encoding)
-            else:
-                take(sub, payload, encoding)
+                continue
+            msg = take(sub, payload, encoding)
+            if msg is not None and key in self._carriers and math.isfinite(msg.progress):
+                self._producers.on_report(sub.producer, msg.progress, msg.seqs, time.monotonic())
+                self._queue.saw_stamp(msg.progress)
         self.counters["samples_in"] += n
         self._apply_reports()
         return n
@@ -270,6 +310,8 @@ class Node:
     def _call(self, now: float, handler: Callable, arg: Any, what: str) -> None:
         """Run one handler at sim time `now` (s), surviving whatever it raises."""
         self.now = now
+        cpu = self.cpu
+        prev = cpu.switch("work") if cpu else ""
         try:
             handler(arg)
         except Exception as e:  # a service must survive any input: log once per kind of failure, count
@@ -279,20 +321,47 @@ class Node:
                 self._errors_logged.add(sig)
                 log.exception("%s: handler for %s failed (counted; further ones only counted): %s",
                               self.service, what, e)
+        finally:
+            if cpu:
+                cpu.switch(prev)
 
-    def report_progress(self, done: float) -> None:
-        """Tell the stack this node has finished every input stamped ≤ `done` (lockstep)."""
-        if self.lockstep and self._progress.advance(done):
-            msg = M.Progress(M.Header(self._progress.done, 0, "world"), self.service, self.bus.last_seqs())
-            payload, enc = M.encode(msg)
-            self.bus.publish_raw(self.keys.progress(self.service), payload, enc, latched=True)
+    def report_progress(self, done: float) -> bool:
+        """Tell the stack this node has finished every input stamped ≤ `done` (lockstep); True when a report
+        went out (at most one per stack.sync_period of sim time)."""
+        if not (self.lockstep and self._progress.advance(done)):
+            return False
+        # the samples of batch topics stamped ≤ done, in batches that carry this report too
+        self.bus.flush(progress=self._progress.done)
+        msg = M.Progress(M.Header(self._progress.done, 0, "world"), self.service, self.bus.last_seqs())
+        cpu = self.cpu
+        prev = cpu.switch("codec") if cpu else ""
+        payload, enc = M.encode(msg)
+        if cpu:
+            cpu.switch("zenoh")
+        self.bus.publish_raw(self._progress_key, payload, enc, latched=True)
+        if cpu:
+            cpu.switch(prev)
+        return True
 
     def wait(self, timeout: float) -> None:
         """Sleep until something arrives or `timeout` wall seconds pass."""
         # a report left waiting (see _apply_reports) came before its data, and polled data wakes nobody: look again soon
         if self._producers.reports_pending():
             timeout = min(timeout, 0.002)
-        self._inbox.wait(timeout)
+        if self.lockstep:
+            # only the producer that limits the watermark can let this node go on: the others' reports wait in
+            # the inbox for the next wake-up instead of waking it (docs/architecture.md, "Time and lockstep")
+            limiter = self._producers.waiting_on()
+            quiet = self._quiet.get(limiter)
+            if quiet is None:
+                quiet = self._quiet[limiter] = frozenset(
+                    k for n, k in self._report_keys.items() if n != limiter and n in self._upstreams)
+            self._inbox.quiet = quiet
+        cpu = self.cpu
+        prev = cpu.switch("wake") if cpu else ""
+        self.counters["wakeups" if self._inbox.wait(timeout) else "timeouts"] += 1
+        if cpu:
+            cpu.switch(prev)
 
     def spin_once(self, timeout: float = 0.05) -> int:
         self._inbox.woken.clear()
@@ -314,7 +383,13 @@ class Node:
         name = self._producers.waiting_on()
         up = self._upstreams.get(name)
         idle = self._stall.check(up, time.monotonic())
-        if idle is not None:
+        if idle is None:
+            return
+        if up.progress < 0:  # it has not reported yet (a producer starts at -inf, a feedback edge at -delay)
+            state = "up, still starting" if name in self._producers.alive else "not up yet"
+            log.warning("%s: waiting for %s, which has not reported any progress yet (%s), for %.1f s",
+                        self.service, name, state, idle)
+        else:
             log.warning("%s: waiting for %s: no progress past t=%.3f for %.1f s", self.service, name,
                         up.progress, idle)
 
@@ -350,6 +425,8 @@ class Node:
 
     def heartbeat(self) -> M.Heartbeat:
         counters = dict(self.counters)
+        if self.cpu is not None:
+            counters.update(self.cpu.counters())
         if self.lockstep:
             w = self.watermark()
             counters["watermark"] = w if math.isfinite(w) else -1.0
@@ -366,6 +443,8 @@ class Node:
     def close(self) -> None:
         self.stop()
         self._heartbeat.join(2.0)
+        with contextlib.suppress(Exception):  # the last samples of batch topics (the session may be gone)
+            self.bus.flush()
         self.bus.close()
 
     def __enter__(self) -> Node:

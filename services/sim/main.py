@@ -1,7 +1,8 @@
 """The sim service: owns sim time; steps the vehicle as far as the stack's progress allows.
 
 Reads cmd/vel and cmd/arm (from flight; a feedback edge, so a command stamped t acts at t + lockstep_delay).
-Writes sim/truth at truth_hz, sim/clock at every truth step, sim/collision per contact, and its progress.
+Writes sim/truth at truth_hz (in batches, one per progress report), sim/clock (with each progress report in
+lockstep, else at clock_hz), sim/collision per contact, and its progress.
 
 Lockstep: the sim takes the progress reports of the producers of its inputs (flight) and of every service
 with an allowed lag in `stack.lag` (metrics), and never runs further ahead of one than that lag (default
@@ -54,9 +55,9 @@ class SimService:
         tr = self.sim.truth()
         node = self.node
         node.now = tr.stamp
-        node.publish(K.SIM_TRUTH, M.Truth(
-            node.header(), np.array(tr.position), np.array(tr.orientation), np.array(tr.velocity),
-            np.array(tr.acceleration), np.array(tr.angular_rate), tr.armed))
+        # the sample is copied when published (Bus.publish): the sim's own arrays go on changing
+        node.publish(K.SIM_TRUTH, M.Truth(node.header(), tr.position, tr.orientation, tr.velocity, tr.acceleration,
+                                          tr.angular_rate, tr.armed))
         for ev in self.sim.pop_collisions():
             self.collisions += 1
             node.publish(K.SIM_COLLISION, M.Collision(node.header(stamp=ev.stamp), np.array(ev.position),
@@ -99,7 +100,8 @@ def loop(node: Node, svc: SimService) -> None:
                 stalled.setdefault(name, time.monotonic())
                 idle = time.monotonic() - stalled[name]
                 if idle > st.stall_timeout:
-                    log.warning("waiting for %s: no progress for %.0f s at t=%.3f", name, idle, sim.time)
+                    why = "no progress" if name in node.alive() else "not up (or gone)"
+                    log.warning("waiting for %s: %s for %.0f s at t=%.3f", name, why, idle, sim.time)
                     stalled[name] = time.monotonic()
                     if st.on_stall == "go_on":
                         log.warning("going on without %s", name)
@@ -114,17 +116,21 @@ def loop(node: Node, svc: SimService) -> None:
                 node.wait(min(ahead, 0.05))
                 continue
         node.process_until(sim.time)
+        prev = node.cpu.switch("work") if node.cpu else ""
         sim.step_until(t_next)
         svc.publish_state()
+        if node.cpu:
+            node.cpu.switch(prev)
         now = time.monotonic()
         if now - rate_window[0] >= 1.0:
             achieved = (sim.time - rate_window[1]) / (now - rate_window[0])
             rate_window = (now, sim.time)
             node.counters["real_time_factor"] = round(achieved, 2)
             node.counters.update(sim.counters)
-        if sim.steps % clock_every == 0:
+        # In lockstep the clock goes out with each progress report (every stack.sync_period): nothing in the
+        # stack times itself by it then, and the tools that show it need no more. Without, at clock_hz.
+        if node.report_progress(sim.time) if st.lockstep else sim.steps % clock_every == 0:
             node.publish(K.SIM_CLOCK, M.Clock(node.header(), achieved))
-        node.report_progress(sim.time)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -137,7 +137,8 @@ class SimParams:
     clock_hz: float = field(
         default=50.0,
         metadata={
-            "doc": "rate of sim/clock (must divide truth_hz); lockstep services follow sync/sim instead",
+            "doc": "rate of sim/clock without lockstep (must divide truth_hz); in lockstep the clock goes out "
+                   "with each progress report, every stack.sync_period of sim time",
             "unit": "Hz",
             "min": 1.0,
             "max": 1000.0,

@@ -64,11 +64,11 @@ class Bus:
             key = str(sample.key_expr)
             topic = self.keys.topic_of(key)
             try:
-                msg = M.decode(key, sample.payload.to_bytes(), str(sample.encoding))
+                msgs = M.each_sample(M.decode(key, sample.payload.to_bytes(), str(sample.encoding)))
             except M.DecodeError as e:
-                msg = e
+                msgs = [e]
             with self.lock:
-                self.got[topic].append((time.monotonic(), msg))
+                self.got[topic] += [(time.monotonic(), m) for m in msgs]  # sensor/imu: one sample per batch
 
         self.sub = self.session.declare_subscriber(self.keys.all_data(), on_sample)
 

@@ -47,6 +47,8 @@ def sample(cls: type) -> object:
         msg.range_min, msg.range_max, msg.angle_increment = 0.1, 30.0, 0.01
     if cls is M.OccupancyGrid:
         msg.data = rng.integers(-1, 101, size=(4, 5)).astype(np.int8)
+    if hasattr(cls, "SAMPLE"):  # a batch: increasing stamps, the newest the header's
+        msg.stamps = np.array([12.3, 12.4, 12.5])
     return msg
 
 

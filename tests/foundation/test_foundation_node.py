@@ -169,26 +169,52 @@ def test_data_that_comes_after_its_progress_report_is_taken_at_once(stack) -> No
     within milliseconds instead of sleeping until the next report (which, at the end of a run, never comes)."""
     node = Node("flight", stack)
     handled: list[float] = []
-    node.subscribe(K.SIM_TRUTH, lambda m: handled.append(time.monotonic()))
+    node.subscribe(K.SIM_COLLISION, lambda m: handled.append(time.monotonic()))
     node.start()
     pub = zenoh.open(zenoh_config(stack.zenoh))
     try:
         time.sleep(0.3)
-        report, enc = M.encode(M.Progress(M.Header(0.1), "sim", {K.SIM_TRUTH: 1}))
+        report, enc = M.encode(M.Progress(M.Header(0.1), "sim", {K.SIM_COLLISION: 1}))
         pub.put(node.keys.progress("sim"), report, encoding=zenoh.Encoding(enc))
         end = time.monotonic() + 0.3
         while time.monotonic() < end:
             node.spin_once(1.0)
         assert handled == []  # announced, not yet arrived
-        truth, enc = M.encode(M.Truth(M.Header(0.1, 1), np.array([1.0, 0.0, 0.0])))
+        hit, enc = M.encode(M.Collision(M.Header(0.1, 1), np.array([1.0, 0.0, 0.5]), "wall 3", 0.4, 1))
         sent = time.monotonic()
-        pub.put(node.keys.data(K.SIM_TRUTH), truth, encoding=zenoh.Encoding(enc))
+        pub.put(node.keys.data(K.SIM_COLLISION), hit, encoding=zenoh.Encoding(enc))
         end = time.monotonic() + 3.0
         while not handled and time.monotonic() < end:
             node.spin_once(1.0)
-        assert handled, "the truth message was never handled"
+        assert handled, "the collision message was never handled"
         assert handled[0] - sent < 0.25  # not the 1 s the loop would sleep without a wake-up
         assert node.watermark() == 0.1
+    finally:
+        pub.close()
+        node.close()
+
+
+def test_a_batch_carries_its_producers_report_and_sync_is_not_taken(stack) -> None:
+    """sim/truth's batches carry the sim's report: a node taking them handles them without sync/sim, which it
+    does not subscribe to (a report there changes nothing)."""
+    node = Node("sensors", stack)
+    handled: list[float] = []
+    node.subscribe(K.SIM_TRUTH, lambda m: handled.append(m.header.stamp))
+    node.start()
+    pub = zenoh.open(zenoh_config(stack.zenoh))
+    try:
+        time.sleep(0.3)
+        report, enc = M.encode(M.Progress(M.Header(0.2), "sim", {}))
+        pub.put(node.keys.progress("sim"), report, encoding=zenoh.Encoding(enc))
+        batch = M.TruthBatch.of([M.Truth(M.Header(t), np.array([t, 0.0, 0.0])) for t in (0.095, 0.1)])
+        batch.header.seq, batch.progress, batch.seqs = 1, 0.1, {K.SIM_TRUTH: 1}
+        payload, enc = M.encode(batch)
+        pub.put(node.keys.data(K.SIM_TRUTH), payload, encoding=zenoh.Encoding(enc))
+        end = time.monotonic() + 3.0
+        while len(handled) < 2 and time.monotonic() < end:
+            node.spin_once(0.1)
+        assert handled == [0.095, 0.1]
+        assert node.watermark() == 0.1  # the batch's report, not sync/sim's 0.2
     finally:
         pub.close()
         node.close()

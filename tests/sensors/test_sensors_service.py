@@ -57,7 +57,7 @@ class Listener:
         def on_sample(s: zenoh.Sample) -> None:
             msg = M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding))
             with self.lock:
-                self.msgs[topic].append(msg)
+                self.msgs[topic].extend(M.each_sample(msg))  # sensor/imu comes in batches
         return on_sample
 
     def _on_beat(self, s: zenoh.Sample) -> None:
