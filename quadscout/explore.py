@@ -2,8 +2,10 @@
 
     quadscout explore [--map map1] [--algorithm target] [--start 0] [--seed 0] [--rtf max] [--out DIR]
 
-The stack runs as separate processes under the supervisor; this command is a client of its router that
-shows progress (sim time, coverage, phase, real-time factor) and waits for the mission to end. The metrics
+The stack runs as separate processes under the supervisor, whose router takes a free port (`--port` or a
+`--set zenoh.router_listen=...` chooses one; a port in use is an error), so runs on one machine never meet;
+this command is a client of its router that shows each service as it comes up, then progress (sim time,
+coverage, phase, real-time factor), and waits for the mission to end. The metrics
 service writes the run folder (report.json, trajectory.png, heatmap.png, coverage.png, map.pgm + map.yaml);
 services' output goes to DIR/logs/. Exit code 0 only when the mission completed.
 """
@@ -42,12 +44,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=3600.0, help="wall-clock limit, s")
     p.add_argument("--record", action="store_true", help="also record every message into DIR/run.mcap")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--port", type=int, default=None,
+                   help="the router's TCP port on 127.0.0.1 (default: a free one; a port in use is an error)")
     add_config_args(p)
     return p
 
 
+ENDPOINT_KEYS = ("zenoh.router_listen", "zenoh.connect")
+
+
+def endpoints_given(args: argparse.Namespace) -> bool:
+    """Whether the command line chooses the router's endpoints (--port, or a --set of zenoh.router_listen or
+    zenoh.connect); otherwise the supervisor takes a free port."""
+    return args.port is not None or any(o.split("=", 1)[0].strip() in ENDPOINT_KEYS for o in args.overrides)
+
+
+def check_port(args: argparse.Namespace, base: Config) -> None:
+    """A router endpoint chosen on the command line must be free (before anything starts). Raises ConfigError."""
+    from quadscout.supervisor import port_in_use
+
+    if not endpoints_given(args):
+        return
+    listen = [f"tcp/127.0.0.1:{args.port}"] if args.port is not None else base.zenoh.router_listen
+    busy = [ep for ep in listen if port_in_use(ep)]
+    if busy:
+        raise ConfigError("--port" if args.port is not None else "--set", "zenoh.router_listen",
+                          f"{', '.join(busy)} is already in use (another stack or router?): choose another "
+                          "port, or leave it out and explore takes a free one")
+
+
 def run_overrides(args: argparse.Namespace, out: Path) -> list[str]:
     o = list(args.overrides)
+    if args.port is not None:
+        ep = json.dumps([f"tcp/127.0.0.1:{args.port}"])
+        o += [f"zenoh.router_listen={ep}", f"zenoh.connect={ep}"]
     if args.map is not None:
         o.append(f"stack.map={json.dumps(args.map)}")
     if args.start is not None:
@@ -129,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
 def prepare_run(args: argparse.Namespace) -> tuple[Config, str, Path, list[str]]:
     """The run's config, algorithm, run folder (created) and config overrides. Raises ConfigError."""
     base = load_config(args.config, args.overrides)
+    check_port(args, base)
     st = base.stack
     algorithm = args.algorithm or getattr(base.service("navigation"), "algorithm", "target")
     stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
@@ -145,11 +176,16 @@ def fly(args: argparse.Namespace, cfg: Config, algorithm: str, out: Path, overri
     Returns the mission's end (None if it did not end), the report if one was written, and why it stopped
     early ('' when the mission ended).
     """
-    from quadscout.supervisor import StackError, Supervisor
+    from quadscout.supervisor import StackError, StartInterruptedError, Supervisor
 
     stack_log = open(out / "stack.log", "w")  # noqa: SIM115 - closed in finally
+
+    def on_up(name: str, seconds: float) -> None:
+        if not args.quiet:
+            print(f"  {name} up ({seconds:.1f} s)", flush=True)
+
     sup = Supervisor(cfg, config_path=cfg.source, overrides=overrides, log_dir=out / "logs", out=stack_log,
-                     color=False)
+                     color=False, on_up=on_up, pick_port=not endpoints_given(args))
     progress = Progress()
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -159,8 +195,11 @@ def fly(args: argparse.Namespace, cfg: Config, algorithm: str, out: Path, overri
     try:
         print(f"quadscout explore: {cfg.stack.map}, {algorithm}, start {cfg.stack.start}, seed {cfg.stack.seed}, "
               f"rtf {cfg.stack.rtf} → {out}", flush=True)
-        sup.start()
-        session = open_session(cfg.zenoh, tool=True)
+        t_start = time.monotonic()
+        sup.start(stop)
+        if not args.quiet:
+            print(f"stack up in {time.monotonic() - t_start:.1f} s (router {sup.endpoint}); flying", flush=True)
+        session = open_session(cfg.zenoh, connect=[sup.endpoint], tool=True)
         k = K.Keys(cfg.stack.vehicle)
         subs = [session.declare_subscriber(k.data(t), progress.on_sample)
                 for t in (K.SIM_CLOCK, K.MISSION_STATUS, K.METRICS_SUMMARY)]
@@ -172,6 +211,9 @@ def fly(args: argparse.Namespace, cfg: Config, algorithm: str, out: Path, overri
         for s in subs:
             s.undeclare()
         report = wait_for_report(out, 60.0) if progress.ended is not None else None
+    except StartInterruptedError:
+        reason = "interrupted"
+        report = None
     except StackError as e:
         reason = str(e)
         report = None

@@ -1,16 +1,20 @@
 """`quadscout up`: a Zenoh router, then every service of the stack as its own OS process.
 
-Services start in the config's order; each must show its liveliness token before the next one starts.
-Output lines are prefixed with the service's name. A service that dies is restarted with exponential
-backoff up to a limit; a required one that keeps dying stops the stack. Stopping goes in reverse order:
-SIGINT, then SIGTERM after the grace period, then SIGKILL. Children get PR_SET_PDEATHSIG, so they die with
-the supervisor even when it is killed with SIGKILL.
+Every service starts at once, and the supervisor waits for all their liveliness tokens together, saying
+each as it comes up (lockstep makes the order of start-up irrelevant: a service waits for the producers it
+has not seen yet, and the sim for every service). A service that exits before it came up stops the start
+with the last lines of its output. Output lines are prefixed with the service's name. A service that dies
+later is restarted with exponential backoff up to a limit; a required one that keeps dying stops the stack.
+Stopping signals every service at once: SIGINT, then SIGTERM after the grace period, then SIGKILL; a stop
+requested while the stack is starting (Ctrl-C) does the same at once. Children get PR_SET_PDEATHSIG, so
+they die with the supervisor even when it is killed with SIGKILL.
 """
 
 from __future__ import annotations
 
 import contextlib
 import ctypes
+import errno
 import logging
 import os
 import signal
@@ -18,6 +22,8 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -32,10 +38,34 @@ log = logging.getLogger("quadscout.supervisor")
 
 _COLORS = ["36", "32", "33", "35", "34", "31", "96", "92", "93", "95", "94"]
 _PR_SET_PDEATHSIG = 1
+TAIL_LINES = 15  # lines of a service's output kept to show when it dies at start-up
+STARTUP_GRACE = 1.0  # s between signals when the start fails or is interrupted
 
 
 class StackError(RuntimeError):
     """The stack could not start or had to stop (the message says which service and why)."""
+
+
+class StartInterruptedError(StackError):
+    """A stop was requested (Ctrl-C) while the stack was starting; everything started has been stopped."""
+
+
+def port_in_use(endpoint: str) -> bool:
+    """Whether a tcp/HOST:PORT endpoint's port is taken on this machine (False for other endpoint kinds)."""
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto != "tcp" or not port.isdigit() or int(port) == 0:
+        return False
+    import socket
+
+    with socket.socket(socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET) as s:
+        # as a listener binds: a closed connection's TIME_WAIT does not count, a listening socket does
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host.strip("[]") or "0.0.0.0", int(port)))
+        except OSError as e:
+            return e.errno == errno.EADDRINUSE
+    return False
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
@@ -54,13 +84,19 @@ class _Child:
     started_at: float = 0.0
     gave_up: bool = False
     readers: list[threading.Thread] = field(default_factory=list)
+    tail: deque = field(default_factory=lambda: deque(maxlen=TAIL_LINES))  # its last lines of output
 
 
 class Supervisor:
     """Runs one stack. Use start(), then poll() in a loop (or run()), then stop()."""
 
     def __init__(self, cfg: Config, *, config_path: str | None = None, overrides: list[str] | None = None,
-                 log_dir: str | Path | None = None, out: IO[str] | None = None, color: bool | None = None) -> None:
+                 log_dir: str | Path | None = None, out: IO[str] | None = None, color: bool | None = None,
+                 on_up: Callable[[str, float], None] | None = None, pick_port: bool = False) -> None:
+        """`on_up(service, seconds)` is called as each service comes up during start(), `seconds` after the
+        start began (explore shows it on the terminal while the supervisor's own output goes to a log).
+        `pick_port`: the router takes a free port on 127.0.0.1 instead of `zenoh.router_listen`, and the
+        services connect to it (`endpoint` says which, once started)."""
         self.cfg = cfg
         self.config_path = config_path or cfg.source
         self.overrides = list(overrides or [])
@@ -76,6 +112,8 @@ class Supervisor:
         self.session: zenoh.Session | None = None
         self._liveliness_sub = None
         self.failure: str | None = None
+        self.on_up = on_up
+        self.pick_port = pick_port
 
     # --- output -------------------------------------------------------------------------------------
     def _prefix(self, name: str) -> str:
@@ -90,26 +128,63 @@ class Supervisor:
         with self._print_lock:
             print(f"{self._prefix(name)} {line}", file=self.out, flush=True)
 
-    def _pipe_reader(self, name: str, stream: IO[bytes]) -> None:
+    def _pipe_reader(self, child: _Child, stream: IO[bytes]) -> None:
+        name = child.name
         logf = open(self.log_dir / f"{name}.log", "ab") if self.log_dir else None  # noqa: SIM115
         try:
             for raw in iter(stream.readline, b""):
                 if logf:
                     logf.write(raw)
                     logf.flush()
-                self.say(name, raw.decode("utf-8", "replace").rstrip("\n"))
+                line = raw.decode("utf-8", "replace").rstrip("\n")
+                child.tail.append(line)
+                self.say(name, line)
         finally:
             if logf:
                 logf.close()
 
     # --- router and liveliness ----------------------------------------------------------------------
+    @property
+    def endpoint(self) -> str:
+        """The endpoint the services connect to."""
+        return self.cfg.zenoh.connect[0] if self.cfg.zenoh.connect else ""
+
+    def _open_free_router(self) -> zenoh.Session:
+        """A router on a free port of 127.0.0.1 (another process may take a port between the probe and the
+        router's bind: then another one), the services pointed at it."""
+        import socket
+
+        z = self.cfg.zenoh
+        for _ in range(5):
+            with socket.socket() as probe:
+                probe.bind(("127.0.0.1", 0))
+                ep = f"tcp/127.0.0.1:{probe.getsockname()[1]}"
+            try:
+                session = zenoh.open(zenoh_config(z, mode="router", connect=z.router_connect, listen=[ep]))
+            except zenoh.ZError:
+                continue
+            z.router_listen, z.connect = [ep], [ep]
+            self.overrides += [f'zenoh.router_listen=["{ep}"]', f'zenoh.connect=["{ep}"]']
+            return session
+        raise StackError("cannot start the Zenoh router: no free port on 127.0.0.1 after 5 tries")
+
     def _open_router(self) -> None:
         z = self.cfg.zenoh
+        if self.pick_port:
+            self.session = self._open_free_router()
+            self._watch_liveliness()
+            return
+        busy = [ep for ep in z.router_listen if port_in_use(ep)]
+        if busy:
+            raise StackError(f"cannot start the Zenoh router: {', '.join(busy)} is already in use (another stack "
+                             "or router?); give another port in zenoh.router_listen and zenoh.connect")
         try:
             self.session = zenoh.open(zenoh_config(z, mode="router", connect=z.router_connect, listen=z.router_listen))
         except zenoh.ZError as e:
             raise StackError(f"cannot start the Zenoh router on {', '.join(z.router_listen)}: {e}") from None
+        self._watch_liveliness()
 
+    def _watch_liveliness(self) -> None:
         def on_token(sample: zenoh.Sample) -> None:
             name = K.service_of_liveliness(str(sample.key_expr))
             with self._alive_cv:
@@ -136,38 +211,70 @@ class Supervisor:
             self._command(child.name), cwd=REPO_ROOT, env=env, stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=_die_with_parent)
         child.started_at = time.monotonic()
-        t = threading.Thread(target=self._pipe_reader, args=(child.name, child.proc.stdout), daemon=True)
+        child.tail.clear()
+        t = threading.Thread(target=self._pipe_reader, args=(child, child.proc.stdout), daemon=True)
         t.start()
         child.readers = [t]
 
-    def _wait_alive(self, child: _Child, timeout: float) -> None:
-        deadline = time.monotonic() + timeout
-        with self._alive_cv:
-            while child.name not in self._alive:
-                if child.proc is not None and child.proc.poll() is not None:
-                    raise StackError(f"{child.name} exited with code {child.proc.returncode} before it came up "
-                                     f"(see its output above)")
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise StackError(f"{child.name} did not come up within {timeout:.0f} s "
-                                     f"(no liveliness token {self.keys.liveliness(child.name)})")
-                self._alive_cv.wait(min(left, 0.1))
+    def _died_at_start(self, child: _Child) -> StackError:
+        """The error for a service that exited before it came up, with the last lines it printed."""
+        for t in child.readers:  # its output up to the exit (the reader ends at the pipe's end)
+            t.join(timeout=2.0)
+        code = child.proc.returncode if child.proc is not None else None
+        where = f" (all of it in {self.log_dir / (child.name + '.log')})" if self.log_dir else ""
+        if child.tail:
+            lines = "\n".join(f"  {child.name} | {line}" for line in child.tail)
+            return StackError(f"{child.name} exited with code {code} before it came up; its last lines{where}:\n"
+                              f"{lines}")
+        return StackError(f"{child.name} exited with code {code} before it came up, printing nothing")
 
-    def start(self) -> None:
-        """Start the router and the services in order. Raises StackError (after stopping what started)."""
+    def _wait_all_alive(self, timeout: float, stop: threading.Event | None, t0: float) -> None:
+        """Wait for every child's liveliness token, saying each as it comes; raises StackError."""
+        pending = list(self.children.values())
+        deadline = t0 + timeout
+        while pending:
+            with self._alive_cv:
+                up = [c for c in pending if c.name in self._alive]
+            for child in up:
+                pending.remove(child)
+                took = time.monotonic() - t0
+                self.say("supervisor", f"{child.name} is up (pid {child.proc.pid}, {took:.1f} s)")
+                if self.on_up is not None:
+                    self.on_up(child.name, took)
+            if not pending:
+                return
+            for child in pending:
+                if child.proc is not None and child.proc.poll() is not None:
+                    raise self._died_at_start(child)
+            if stop is not None and stop.is_set():
+                raise StartInterruptedError(f"interrupted while starting ({', '.join(c.name for c in pending)} not "
+                                       "up yet); stopped everything")
+            if time.monotonic() > deadline:
+                names = ", ".join(c.name for c in pending)
+                raise StackError(f"{names} did not come up within {timeout:.0f} s (no liveliness token "
+                                 f"{self.keys.liveliness(pending[0].name)}"
+                                 f"{' and the others' if len(pending) > 1 else ''})")
+            with self._alive_cv:
+                self._alive_cv.wait(0.05)
+
+    def start(self, stop: threading.Event | None = None) -> None:
+        """Start the router and every service at once, and wait until all are up. Raises StackError (after
+        stopping what started), StartInterruptedError when `stop` is set meanwhile."""
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
         self._open_router()
         self.say("supervisor", f"router listening on {', '.join(self.cfg.zenoh.router_listen)}; "
-                                f"vehicle {self.cfg.stack.vehicle}")
+                                f"vehicle {self.cfg.stack.vehicle}; starting {', '.join(self.children)}")
+        t0 = time.monotonic()
         try:
             for child in self.children.values():
                 self._spawn(child)
-                self._wait_alive(child, self.cfg.supervisor.start_timeout)
-                self.say("supervisor", f"{child.name} is up (pid {child.proc.pid})")
-        except StackError:
-            self.stop()
+            self._wait_all_alive(self.cfg.supervisor.start_timeout, stop, t0)
+        except BaseException:
+            # nothing has flown yet: no service has anything to save, so a short grace (Ctrl-C stops at once)
+            self.stop(grace=min(self.cfg.supervisor.grace_period, STARTUP_GRACE))
             raise
+        self.say("supervisor", f"all {len(self.children)} services up in {time.monotonic() - t0:.1f} s")
 
     def poll(self) -> bool:
         """Restart dead services; returns False once the stack must stop (see `failure`)."""
@@ -206,10 +313,12 @@ class Supervisor:
         stop = threading.Event()
         old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
-            self.start()
+            self.start(stop)
             while not stop.wait(0.1):
                 if not self.poll():
                     break
+        except StartInterruptedError as e:
+            self.say("supervisor", str(e))
         except StackError as e:
             self.failure = str(e)
             self.say("supervisor", f"error: {e}")
@@ -219,31 +328,33 @@ class Supervisor:
                 signal.signal(s, h)
         return 1 if self.failure else 0
 
-    def _terminate(self, child: _Child) -> None:
-        proc = child.proc
-        if proc is None or proc.poll() is not None:
-            return
-        grace = self.cfg.supervisor.grace_period
+    def _terminate_all(self, grace: float) -> None:
+        """SIGINT to every running service at once, then SIGTERM, then SIGKILL to those still running after
+        each `grace` s."""
+        running = [c for c in self.children.values() if c.proc is not None and c.proc.poll() is None]
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            try:
-                os.killpg(proc.pid, sig)
-            except ProcessLookupError:
-                break
-            try:
-                proc.wait(timeout=grace)
-                break
-            except subprocess.TimeoutExpired:
-                self.say("supervisor", f"{child.name} still running after {signal.Signals(sig).name}")
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.wait(timeout=grace)
+            for child in running:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(child.proc.pid, sig)
+            deadline = time.monotonic() + grace
+            while running and time.monotonic() < deadline:
+                running = [c for c in running if c.proc.poll() is None]
+                time.sleep(0.02)
+            if not running:
+                return
+            self.say("supervisor", f"{', '.join(c.name for c in running)} still running after "
+                                   f"{signal.Signals(sig).name}")
+        for child in running:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                child.proc.wait(timeout=grace)
 
-    def stop(self) -> None:
-        """Stop every service in reverse order, then the router. Safe to call twice."""
+    def stop(self, grace: float | None = None) -> None:
+        """Stop every service (all at once; `grace` s between signals, default supervisor.grace_period), then
+        the router. Safe to call twice."""
         if self._stopping and self.session is None:
             return
         self._stopping = True
-        for child in reversed(list(self.children.values())):
-            self._terminate(child)
+        self._terminate_all(self.cfg.supervisor.grace_period if grace is None else grace)
         for child in self.children.values():
             for t in child.readers:
                 t.join(timeout=1.0)
