@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.stats import chi2
+from scipy import special
 
 
 @dataclass
@@ -63,9 +63,11 @@ _CHI2_CACHE: dict[tuple[float, int], float] = {}
 
 
 def chi2_threshold(prob: float, dof: int) -> float:
+    """chi2.ppf(prob, dof), computed as scipy.stats computes it (2 * gammaincinv(dof / 2, prob), the same float)
+    without importing scipy.stats: that import alone is a second of the estimator's start-up."""
     key = (prob, dof)
     if key not in _CHI2_CACHE:
-        _CHI2_CACHE[key] = float(chi2.ppf(prob, dof))
+        _CHI2_CACHE[key] = float(2.0 * special.gammaincinv(dof / 2, prob))
     return _CHI2_CACHE[key]
 
 

@@ -27,7 +27,6 @@ from quadscout.common.grids import GridSpec
 from quadscout.common.mapio import save_map_server, write_json_atomic
 from quadscout.common.node import Node, run_service
 from quadscout.common.world import load_world
-from quadscout.services.metrics import figures
 from quadscout.services.metrics.accumulator import MetricsAccumulator, TruthGrids, json_safe
 from quadscout.services.metrics.params import MetricsParams
 
@@ -213,6 +212,9 @@ class MetricsService:
                  info["write_s"], f"; errors: {errors}" if errors else "")
 
     def _write_figures(self, out: Path, rep: dict) -> tuple[list[str], dict[str, str]]:
+        # matplotlib only here, at the end of the run: importing it is a second of the service's start-up
+        from quadscout.services.metrics import figures
+
         files: list[str] = []
         errors: dict[str, str] = {}
         t, xy = self.acc.mission_trajectory()
