@@ -82,10 +82,11 @@ class Truths:
             self.slam.append(m)
 
     def _on_est(self, s) -> None:
-        m = M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), M.PoseEstimate)
-        with self.lock:
-            yaw_sd = math.sqrt(m.covariance[6, 6]) if m.covariance.shape[0] > 6 else math.nan
-            self.est.append((m.header.stamp, float(m.position[0]), float(m.position[1]), float(m.yaw), yaw_sd))
+        batch = M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), M.PoseEstimateBatch)
+        for m in batch.samples():
+            with self.lock:
+                yaw_sd = math.sqrt(m.covariance[6, 6]) if m.covariance.shape[0] > 6 else math.nan
+                self.est.append((m.header.stamp, float(m.position[0]), float(m.position[1]), float(m.yaw), yaw_sd))
 
     def _on_beat(self, s) -> None:
         self.beat = M.decode(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), M.Heartbeat)

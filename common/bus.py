@@ -119,9 +119,9 @@ class Bus:
                 msg = kind.of([msg])
             else:
                 pending = self._pending.setdefault(topic, [])
-                if pending and (pending[-1].header.frame != msg.header.frame
-                                or not msg.header.stamp > pending[-1].header.stamp):
-                    self.flush(topic)  # a batch has one frame and increasing stamps
+                if pending and (not msg.header.stamp > pending[-1].header.stamp
+                                or not messages.same_batch(kind, msg, pending[-1])):
+                    self.flush(topic)  # a batch has increasing stamps, one frame, its shared fields alike
                 pending.append(kind.snapshot(msg))
                 return
         self._seq[topic] += 1
@@ -135,6 +135,11 @@ class Bus:
         if cpu:
             cpu.switch(prev)
         self.msgs_out[topic] += 1
+
+    def declare_batches(self, topics: list[str]) -> None:
+        """Batch topics this bus publishes at every report (flush with a progress), samples or not."""
+        for t in topics:
+            self._pending.setdefault(t, [])
 
     def flush(self, topic: str | None = None, progress: float = math.nan) -> None:
         """Publish the samples waiting on batch topics (or on `topic`), one batch message per topic.

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 UNKNOWN = -1
@@ -68,12 +67,25 @@ def occupancy_to_classes(data: np.ndarray, occupied_threshold: int = OCCUPIED_TH
     return free, occupied, unknown
 
 
-@numba.njit(cache=True, nogil=True)
+_compiled_count_classes = None
+
+
 def count_classes(occupancy, tix, tiy, target_w, target_h, occupied_threshold, free_threshold):
     """(total, free, occupied) counts of int8 occupancy cells per cell of a target grid, each flat (row-major,
     target_h x target_w), classes as in occupancy_to_classes. tix[j] / tiy[i]: the target column / row of
     column j / row i of `occupancy` (out of range: not counted). One pass in numba, where bincounts or
     block sums over the map took a third of the metrics service's CPU on map2 (the map comes at 2 Hz)."""
+    global _compiled_count_classes
+    if _compiled_count_classes is None:
+        # numba here, not at import: every service's config imports this module's thresholds (through the
+        # params modules), and importing numba is a second of each one's start-up
+        import numba
+
+        _compiled_count_classes = numba.njit(cache=True, nogil=True)(_count_classes)
+    return _compiled_count_classes(occupancy, tix, tiy, target_w, target_h, occupied_threshold, free_threshold)
+
+
+def _count_classes(occupancy, tix, tiy, target_w, target_h, occupied_threshold, free_threshold):
     n_total = np.zeros(target_w * target_h, np.int32)
     n_free = np.zeros(target_w * target_h, np.int32)
     n_occ = np.zeros(target_w * target_h, np.int32)

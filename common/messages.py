@@ -14,7 +14,8 @@ bytes (read-only, no copy).
 Versioning: a type whose fields change (added, removed, renamed, retyped) takes the next version, and a
 decoder reads exactly its own version (another is a DecodeError that names both); a new kind of message is a
 new type name at version 1. A batch type (`batch`) carries the samples of a record type (`sample`) as rows:
-`sim/truth` and `sensor/imu` go out once per progress report, as a real IMU driver batches its samples.
+`sim/truth`, `sensor/imu` and `state/pose` go out once per progress report in lockstep (a real IMU driver
+batches its samples the same way), each batch carrying the report.
 """
 
 from __future__ import annotations
@@ -430,6 +431,7 @@ def batch(type_name: str, sample_cls: type, doc: str, version: int = 1) -> type:
     sensor still samples at its rate, and its consumer still handles every sample at its own stamp.
     """
     frame = sample_cls().header.frame
+    shared: list[str] = []
     fields: list[tuple[str, type, Any]] = [
         ("header", Header, field(default_factory=lambda: Header(frame=frame))),
         ("stamps", np.ndarray, array("<f8", (None,)))]
@@ -445,6 +447,10 @@ def batch(type_name: str, sample_cls: type, doc: str, version: int = 1) -> type:
             col = array("|b1", (None,))
         elif kind == _INT:
             col = array("<i8", (None,))
+        elif kind == _STRLIST:  # names (of a state vector, say): one list for the batch, every sample's
+            fields.append((name, list[str], field(default_factory=list)))
+            shared.append(name)
+            continue
         else:
             raise TypeError(f"{sample_cls.__name__}.{name}: a batch cannot carry this field")
         fields.append((name, np.ndarray, col))
@@ -458,7 +464,13 @@ def batch(type_name: str, sample_cls: type, doc: str, version: int = 1) -> type:
         "of": classmethod(_batch_of), "snapshot": classmethod(_snapshot)})
     cls.SAMPLE = sample_cls
     cls._COLUMNS = tuple(columns)  # (field, is an array in the sample)
+    cls._SHARED = tuple(shared)  # fields every sample of a batch has alike (one value in the batch)
     return _register(cls, type_name, version)
+
+
+def same_batch(kind: type, a: Any, b: Any) -> bool:
+    """Whether samples `a` and `b` can share a batch of `kind`: one frame, the same shared fields."""
+    return a.header.frame == b.header.frame and all(getattr(a, n) == getattr(b, n) for n in kind._SHARED)
 
 
 def each_sample(msg: Any) -> list:
@@ -478,15 +490,24 @@ def _check_batch(self: Any) -> None:
         raise ValueError("stamps: not increasing")
     if n and self.stamps[-1] != self.header.stamp:
         raise ValueError(f"stamps: the newest ({self.stamps[-1]}) is not header.stamp ({self.header.stamp})")
+    if hasattr(self.SAMPLE, "check"):  # each sample's own rules (a PoseEstimate's covariance for its names)
+        for sample in self.samples():
+            sample.check()
 
 
 def _samples_of_batch(self: Any) -> list:
     """The samples, oldest first: each with a header (its stamp, the batch's seq and frame); its arrays are
     rows of the batch's (read-only views, no copies)."""
+    cached = self.__dict__.get("_samples")
+    if cached is not None and cached[0] == self.header.seq:
+        return cached[1]
     seq, frame = self.header.seq, self.header.frame
     cols = [getattr(self, name) if is_array else getattr(self, name).tolist() for name, is_array in self._COLUMNS]
+    shared = {name: getattr(self, name) for name in self._SHARED}
     make = self.SAMPLE
-    return [make(Header(t, seq, frame), *row) for t, *row in zip(self.stamps.tolist(), *cols, strict=True)]
+    out = [make(Header(t, seq, frame), *row, **shared) for t, *row in zip(self.stamps.tolist(), *cols, strict=True)]
+    self.__dict__["_samples"] = (seq, out)  # the decoder's check built them already: built once per message
+    return out
 
 
 def _snapshot(cls: type, sample: Any) -> Any:
@@ -494,18 +515,23 @@ def _snapshot(cls: type, sample: Any) -> Any:
     changing its own (a sample is taken as it is when published, as an encoded message would be)."""
     h = sample.header
     values = [np.array(getattr(sample, name)) if is_array else getattr(sample, name) for name, is_array in cls._COLUMNS]
-    return cls.SAMPLE(Header(h.stamp, 0, h.frame), *values)
+    shared = {name: list(getattr(sample, name)) for name in cls._SHARED}
+    return cls.SAMPLE(Header(h.stamp, 0, h.frame), *values, **shared)
 
 
 def _batch_of(cls: type, samples: list, stamp: float | None = None) -> Any:
     """The batch of `samples` (oldest first, one frame); with none, an empty batch stamped `stamp`."""
-    specs = cls._FIELDS[2:2 + len(cls._COLUMNS)]
+    specs = {name: spec for name, _, spec in cls._FIELDS}
     cols = {}
-    for (name, _), (_, _, spec) in zip(cls._COLUMNS, specs, strict=True):
-        rows = [getattr(s, name) for s in samples]
-        cols[name] = np.array(rows, dtype=spec.np_dtype) if rows else np.zeros((0, *spec.shape[1:]), spec.np_dtype)
+    for name, _ in cls._COLUMNS:
+        spec = specs[name]
+        if samples:
+            cols[name] = np.array([getattr(s, name) for s in samples], dtype=spec.np_dtype)
+        else:
+            cols[name] = np.zeros((0, *(0 if n is None else n for n in spec.shape[1:])), spec.np_dtype)
     if not samples:
         return cls(Header(float(stamp), 0, cls().header.frame), np.zeros(0), **cols)
+    cols.update({name: list(getattr(samples[0], name)) for name in cls._SHARED})
     last = samples[-1].header
     return cls(Header(float(last.stamp), 0, last.frame), np.array([s.header.stamp for s in samples], float), **cols)
 
@@ -671,9 +697,9 @@ class UwbAnchors:
             raise ValueError(f"positions: {len(self.positions)} positions for {len(self.anchor_ids)} ids")
 
 
-@message("PoseEstimate")
+@sample
 class PoseEstimate:
-    """state/pose: the estimator's state. Position (m) and velocity (m/s) in the world, attitude (rad).
+    """One state estimate. Position (m) and velocity (m/s) in the world, attitude (rad).
 
     covariance is the filter's full state covariance; `state_names` names its rows (e.g. "x", "vx", "yaw").
     """
@@ -691,6 +717,12 @@ class PoseEstimate:
         n = len(self.state_names)
         if self.covariance.shape != (n, n):
             raise ValueError(f"covariance: shape {self.covariance.shape} for {n} state names")
+
+
+PoseEstimateBatch = batch("PoseEstimateBatch", PoseEstimate, """state/pose (the estimator's state, at its
+pose_rate) and state/vehicle_pose (a real autopilot's own estimate): the poses since the producer's last
+progress report (PoseEstimate's fields, one row per pose: position m and velocity m/s in the world, roll,
+pitch, yaw rad, the filter's full covariance; `state_names`, naming its rows, once for the batch).""")
 
 
 @message("UwbFix")
@@ -836,9 +868,9 @@ TOPIC_TYPES: dict[str, type] = {
     keys.SENSOR_SONAR: Range,
     keys.SENSOR_UWB: UwbRanges,
     keys.SENSOR_UWB_ANCHORS: UwbAnchors,
-    keys.STATE_POSE: PoseEstimate,
+    keys.STATE_POSE: PoseEstimateBatch,
     keys.STATE_UWB_FIX: UwbFix,
-    keys.STATE_VEHICLE_POSE: PoseEstimate,
+    keys.STATE_VEHICLE_POSE: PoseEstimateBatch,
     keys.SLAM_POSE: SlamPose,
     keys.MAP_GRID: OccupancyGrid,
     keys.NAV_GOAL: NavGoal,

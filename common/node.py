@@ -17,8 +17,15 @@ The watermark W of a node is min over its producers of (progress + delay). The n
 reports W as its own progress. A service that also produces time (the sim) drives its own loop with
 `pump`, `watermark`, `process_until` and `report_progress`.
 
+Batch topics (sim/truth, sensor/imu, state/pose: common/messages.py `batch`): in lockstep a producer's
+samples go out together at its next progress report, in one message that also carries the report, and a
+consumer handles them one at a time, each at its own release stamp, as if each had come alone. A consumer
+that takes such a topic takes its producer's reports from it and not from sync/<producer>. Before it sleeps,
+a node lets only the reports of the producer that limits its watermark wake it.
+
 Without lockstep (a real vehicle), messages are handled as they come — sensor topics through a
-latest-value slot, commands and events FIFO — and timers follow the newest stamp seen (the clock).
+latest-value slot, commands and events FIFO — and timers follow the newest stamp seen (the clock); a sample
+of a batch topic goes out at once, a batch of one.
 
 The parts, each testable without Zenoh: common/inbox.py (the hand-off from Zenoh's threads), common/events.py
 (messages and timer ticks in handling order), common/lockstep.py (the time grid, edge delays, producers'
@@ -89,6 +96,12 @@ class Node:
         self.order = list(st.services)
         self.bus = Bus(service, st.vehicle, session if session is not None else open_session(cfg.zenoh))
         self.bus.batching = self.lockstep  # batch topics go out once per progress report (Bus.publish)
+        if self.lockstep:
+            # The batch topics this service produces go out at every report from the first one on, empty while
+            # nothing has been sampled (an estimator not yet started): a consumer that takes this service's
+            # reports from them is never left without one.
+            self.bus.declare_batches([t for t, cls in M.TOPIC_TYPES.items()
+                                      if hasattr(cls, "SAMPLE") and self.producer_of(t) == self.service])
         self.counters: dict[str, Any] = defaultdict(int)
         self.now = 0.0
         self.progress_wait = 1.0  # wall s to wait for the messages a progress report announces

@@ -50,6 +50,15 @@ class StartInterruptedError(StackError):
     """A stop was requested (Ctrl-C) while the stack was starting; everything started has been stopped."""
 
 
+def cpu_seconds(pid: int) -> float:
+    """CPU time (user + system, s) process `pid` has used so far; NaN once it has gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def port_in_use(endpoint: str) -> bool:
     """Whether a tcp/HOST:PORT endpoint's port is taken on this machine (False for other endpoint kinds)."""
     proto, _, addr = endpoint.partition("/")
@@ -238,7 +247,8 @@ class Supervisor:
             for child in up:
                 pending.remove(child)
                 took = time.monotonic() - t0
-                self.say("supervisor", f"{child.name} is up (pid {child.proc.pid}, {took:.1f} s)")
+                self.say("supervisor", f"{child.name} is up (pid {child.proc.pid}, {took:.1f} s, "
+                                       f"{cpu_seconds(child.proc.pid):.1f} s CPU)")
                 if self.on_up is not None:
                     self.on_up(child.name, took)
             if not pending:

@@ -243,7 +243,8 @@ def main(argv: list[str] | None = None) -> int:
                 except M.DecodeError:
                     bad += 1
                     continue
-                view.handle(keys.topic_of(key), msg)
+                for m in M.each_sample(msg):  # state/pose comes in batches
+                    view.handle(keys.topic_of(key), m)
     finally:
         for s in subs:
             s.undeclare()

@@ -175,3 +175,43 @@ def test_at_a_report_every_batch_topic_goes_out_carrying_the_report_even_empty()
     bus.publish(K.SENSOR_IMU, imu(0.015))
     cut = M.decode(IMU_KEY, session.sent[-1][1], M.ImuBatch.ENCODING)
     assert math.isnan(cut.progress) and cut.seqs == {}
+
+
+def pose(t: float, names: list[str]) -> M.PoseEstimate:
+    n = len(names)
+    return M.PoseEstimate(M.Header(t), np.array([t, 0.0, 0.6]), np.zeros(3), 0.0, 0.0, 0.1, np.eye(n), names)
+
+
+def test_a_pose_batch_carries_its_state_names_once_and_checks_each_pose() -> None:
+    names = ["x", "y", "z"]
+    batch = M.PoseEstimateBatch.of([pose(0.02, names), pose(0.04, names)])
+    wire = _wire(batch)
+    assert wire["state_names"] == names and wire["covariance"]["shape"] == [2, 3, 3]
+    got = M.decode("quadscout/uav1/state/pose", *M.encode(batch)).samples()
+    assert [p.state_names for p in got] == [names, names] and got[1].covariance.shape == (3, 3)
+    wire["state_names"] = ["x", "y"]  # a covariance of 3 rows for 2 names: the pose's own check
+    with pytest.raises(M.DecodeError) as e:
+        M.decode("quadscout/uav1/state/pose", msgpack.packb(wire, use_bin_type=True), M.PoseEstimateBatch.ENCODING)
+    assert (e.value.type_name, e.value.field_name) == ("PoseEstimateBatch", "covariance")
+    # poses naming other states start a batch of their own
+    session = _Session()
+    bus = Bus("estimator", "uav1", session)
+    bus.batching = True
+    bus.publish(K.STATE_POSE, pose(0.02, names))
+    bus.publish(K.STATE_POSE, pose(0.04, ["x", "y"]))
+    bus.flush()
+    sent = [M.decode("quadscout/uav1/state/pose", p, M.PoseEstimateBatch.ENCODING) for _, p in session.sent]
+    assert [b.state_names for b in sent] == [names, ["x", "y"]]
+
+
+def test_a_producers_batch_topics_carry_its_reports_before_its_first_sample() -> None:
+    """An estimator that has not started yet publishes no pose, but its reports must still reach the services
+    that take them from state/pose (else the stack would wait for it forever)."""
+    session = _Session()
+    bus = Bus("estimator", "uav1", session)
+    bus.batching = True
+    bus.declare_batches([K.STATE_POSE])
+    bus.flush(progress=0.05)
+    assert [k for k, _ in session.sent] == ["quadscout/uav1/state/pose"]
+    empty = M.decode("quadscout/uav1/state/pose", session.sent[0][1], M.PoseEstimateBatch.ENCODING)
+    assert empty.progress == 0.05 and empty.samples() == []

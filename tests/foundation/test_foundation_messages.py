@@ -39,8 +39,8 @@ def sample(cls: type) -> object:
         elif kind == M._STRLIST:
             kwargs[name] = ["x", "y", "z"]
     msg = cls(**kwargs)
-    if cls is M.PoseEstimate:
-        msg.covariance = np.eye(3)
+    if cls is M.PoseEstimateBatch:  # three poses of the three named states
+        msg.covariance = np.stack([np.eye(3)] * 3)
     if cls is M.UwbAnchors:
         msg.anchor_ids = np.arange(3, dtype="<i4")
     if cls is M.LaserScan:

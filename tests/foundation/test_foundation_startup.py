@@ -40,7 +40,7 @@ def test_up_starts_every_service_at_once_and_says_each_as_it_comes_up(port) -> N
         out = "\n".join(s.lines)
         assert "starting demo_talker, demo_listener" in out
         for name in ("demo_talker", "demo_listener"):
-            assert re.search(rf"{name} is up \(pid \d+, \d+\.\d s\)", out), out
+            assert re.search(rf"{name} is up \(pid \d+, \d+\.\d s, \d+\.\d s CPU\)", out), out
     finally:
         assert s.stop() == 0
     assert processes_with(s.tag) == []

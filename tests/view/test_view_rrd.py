@@ -50,8 +50,8 @@ def publish_scene(sess: zenoh.Session, k: K.Keys, t: float, seq: int) -> None:
     grid[:, :20] = 0
     grid[0, :] = 100
     put(K.MAP_GRID, M.OccupancyGrid(M.Header(t), 0.1, -1.0, -0.5, grid))
-    put(K.STATE_POSE, M.PoseEstimate(M.Header(t), np.array([1.0 + t, 2.0, 0.5]), np.zeros(3), 0.0, 0.0,
-                                     math.pi / 2, np.zeros((0, 0)), []))
+    put(K.STATE_POSE, M.PoseEstimateBatch.of([M.PoseEstimate(M.Header(t), np.array([1.0 + t, 2.0, 0.5]), np.zeros(3),
+                                                              0.0, 0.0, math.pi / 2, np.zeros((0, 0)), [])]))
     put(K.SLAM_POSE, M.SlamPose(M.Header(t), 1.0 + t, 2.05, math.pi / 2, np.eye(3) * 0.01, 0.9))
     put(K.SENSOR_SCAN, M.LaserScan(M.Header(t, 0, "laser"), 0.0, 0.1, 0.1, 30.0,
                                    np.array([1.0, 30.0], dtype=np.float32)))
