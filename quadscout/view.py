@@ -376,7 +376,8 @@ def follow(args: argparse.Namespace, session: Any, keys: K.Keys, rec: Any, viewe
                 except M.DecodeError:
                     bad += 1
                     continue
-                view.handle(keys.topic_of(key), msg)
+                for m in M.each_sample(msg):  # state/pose comes in batches
+                    view.handle(keys.topic_of(key), m)
     except ViewerError as e:
         print(f"error: {e}", file=sys.stderr)
         code = 2

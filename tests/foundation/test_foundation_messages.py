@@ -40,14 +40,16 @@ def sample(cls: type) -> object:
         elif kind == M._STRLIST:
             kwargs[name] = ["x", "y", "z"]
     msg = cls(**kwargs)
-    if cls is M.PoseEstimate:
-        msg.covariance = np.eye(3)
+    if cls is M.PoseEstimateBatch:  # three poses of the three named states
+        msg.covariance = np.stack([np.eye(3)] * 3)
     if cls is M.UwbAnchors:
         msg.anchor_ids = np.arange(3, dtype="<i4")
     if cls is M.LaserScan:
         msg.range_min, msg.range_max, msg.angle_increment = 0.1, 30.0, 0.01
     if cls is M.OccupancyGrid:
         msg.data = rng.integers(-1, 101, size=(4, 5)).astype(np.int8)
+    if hasattr(cls, "SAMPLE"):  # a batch: increasing stamps, the newest the header's
+        msg.stamps = np.array([12.3, 12.4, 12.5])
     return msg
 
 
