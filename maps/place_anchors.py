@@ -1,10 +1,11 @@
 """Greedy UWB anchor placement for a world: `python maps/place_anchors.py map1_obstacles [--max 12]`.
 
-Candidates are points 0.3 m in front of every wall face, every `--step` m, at `--z` m. Targets are the cell
+Candidates are points 0.3 m in front of every wall face, every `--step` m, at each height of `--z` (m; two
+heights, `--z 2.2 0.9`, give the estimator a vertical baseline: UWB then observes z as well). Targets are the cell
 centres (0.5 m) of the free space reachable from start 1, at 1 m flight height. Each anchor added is the one
-that most raises sum_cells min(#anchors in line of sight and within range, 3), at least --min-sep m from
-the anchors already chosen; the search stops when every target has >= 3 anchors in line of sight (or at
---max anchors). Prints [[anchors]] TOML to paste in a map file.
+that most raises sum_cells min(#anchors in line of sight and within range, --los (3)), at least --min-sep m from
+the anchors already chosen (with several heights, the heights are taken in turn); the search stops when
+every target has >= --los anchors in line of sight (or at --max anchors). Prints [[anchors]] TOML to paste in a map file.
 Used to place the anchors of map1 and map2 (on their _obstacles variants, so the obstacles are accounted for).
 """
 
@@ -18,7 +19,7 @@ from quadscout.common.world import load_world
 from quadscout.services.sensors.raycast import Raycaster
 
 
-def candidates(world, step: float, inset: float, z: float) -> np.ndarray:
+def candidates(world, step: float, inset: float, heights: list[float]) -> np.ndarray:
     pts = []
     _, dist = world.distance_field(0.1, z=1.0)
     spec, _ = world.occupancy(0.1, z=1.0)
@@ -36,7 +37,7 @@ def candidates(world, step: float, inset: float, z: float) -> np.ndarray:
     for x, y in pts:
         ix, iy = spec.world_to_cell(x, y)
         if spec.contains(ix, iy) and dist[int(iy), int(ix)] >= inset - 0.06:
-            out.append((x, y, z))
+            out.extend((x, y, z) for z in heights)
     return np.unique(np.round(np.array(out), 2), axis=0)
 
 
@@ -45,8 +46,9 @@ def main() -> None:
     ap.add_argument("map")
     ap.add_argument("--max", type=int, default=12)
     ap.add_argument("--step", type=float, default=1.0)
-    ap.add_argument("--z", type=float, default=2.2)
+    ap.add_argument("--z", type=float, nargs="+", default=[2.2], help="anchor height(s), m")
     ap.add_argument("--range", type=float, default=30.0)
+    ap.add_argument("--los", type=int, default=3, help="anchors wanted in line of sight of every target")
     ap.add_argument("--min-sep", type=float, default=3.0, help="minimum distance between anchors (m)")
     args = ap.parse_args()
     w = load_world(args.map)
@@ -68,10 +70,15 @@ def main() -> None:
         vis[i] = (d <= args.range) & ~rc.blocked(p, cand)
     chosen: list[int] = []
     count = np.zeros(len(targets))
-    while len(chosen) < args.max and (count < 3).any():
-        gain = (np.minimum(count[:, None] + vis, 3) - np.minimum(count[:, None], 3)).sum(axis=0)
+    want = args.los
+    while len(chosen) < args.max and (count < want).any():
+        gain = (np.minimum(count[:, None] + vis, want) - np.minimum(count[:, None], want)).sum(axis=0)
         gain[chosen] = -1
+        if len(args.z) > 1:  # several heights: take them in turn, so the anchors in view span the heights
+            height = args.z[len(chosen) % len(args.z)]
+            gain[np.abs(cand[:, 2] - height) > 1e-6] = -1
         for c in chosen:  # spread the anchors: trilateration geometry is poor with clustered anchors
+            # (horizontally: one candidate above another is no better than a cluster)
             gain[np.linalg.norm(cand[:, :2] - cand[c, :2], axis=1) < args.min_sep] = -1
         j = int(np.argmax(gain))
         if gain[j] <= 0:
