@@ -117,6 +117,10 @@ class VehicleParams:
     operating_altitude: float = field(default=0.5, metadata={
         "doc": "OperatingAltitude: the height the vehicle explores at (thesis 0.5 m)", "unit": "m",
         "min": 0.2, "max": 10.0})
+    rest_height: float = field(default=0.1, metadata={
+        "doc": "height of the body origin above the floor when the vehicle stands on it (hector_quadrotor: the "
+        "collision box's half height): the estimator's altitude on the ground", "unit": "m",
+        "min": 0.0, "max": 2.0})
 
 
 BASE_SECTIONS: dict[str, type] = {"stack": StackParams, "zenoh": ZenohParams, "supervisor": SupervisorParams,

@@ -62,9 +62,9 @@ from quadscout.services.estimator.nlos import InnovationRings, nlos_screen
 from quadscout.services.estimator.params import EstimatorParams
 from quadscout.services.estimator.trilateration import UwbFix, chi2_threshold, range_sigma, trilaterate
 
-STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "yaw", "bax", "bay", "baz", "bgz", "bahrs")
+STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "yaw", "bax", "bay", "baz", "bgz", "bahrs", "gnd")
 NX = len(STATE_NAMES)
-IP, IV, IYAW, IBA, IBG, IAHRS = 0, 3, 6, 7, 10, 11
+IP, IV, IYAW, IBA, IBG, IAHRS, IGND = 0, 3, 6, 7, 10, 11, 12
 assert IV == IP + 3  # position and velocity are one contiguous 6-block (the NLOS screen's P6)
 
 COUNTER_NAMES = (
@@ -73,10 +73,10 @@ COUNTER_NAMES = (
     "uwb_range_used", "uwb_range_gated", "uwb_range_nlos", "uwb_fix_used", "uwb_fix_gated", "uwb_fix_failed", "uwb_resets",
     "uwb_reacquired",
     "sonar_used", "sonar_gated", "sonar_bad", "sonar_steps", "sonar_step_pending", "sonar_tilted",
-    "sonar_before_init", "sonar_out_of_span",
+    "sonar_before_init", "sonar_out_of_span", "sonar_floor_returns", "sonar_z_resets",
     "slam_used", "slam_gated", "slam_bad", "slam_too_old", "slam_before_init",
     "ahrs_used", "ahrs_gated", "ahrs_rereferenced",
-    "ground_readings", "zaru_used", "zaru_gated",
+    "ground_readings", "zaru_used", "zaru_gated", "ground_used", "ground_entered", "ground_resets", "lift_offs",
     "numerical",
 )
 
@@ -85,8 +85,9 @@ COUNTER_NAMES = (
 class EstimatorState:
     """The estimate at ``stamp`` (s, sim time): world ENU, SI units.
 
-    covariance is the full NX x NX (12 x 12) covariance in STATE_NAMES order; roll and pitch are the AHRS's, passed
-    through (not in the covariance).
+    covariance is the full NX x NX (13 x 13) covariance in STATE_NAMES order; roll and pitch are the AHRS's, passed
+    through (not in the covariance). ground_level is the estimated height above the floor of the surface under the
+    sonar (m, the state `gnd`: 0 over the floor); on_ground whether the vehicle stands on the floor (contact).
     """
 
     stamp: float
@@ -98,6 +99,8 @@ class EstimatorState:
     covariance: np.ndarray
     accel_bias: np.ndarray
     gyro_bias: float
+    ground_level: float = 0.0
+    on_ground: bool = False
 
 
 def mahalanobis2(y: np.ndarray, S: np.ndarray) -> float:
@@ -122,6 +125,9 @@ class _InsEKF(ExtendedKalmanFilter):
 
 
 _EYE = np.eye(NX)  # the prediction's Jacobian starts from it at every IMU sample
+# the floor's height under the sonar when over it (m): 0 to a tenth of a millimetre, so that the published
+# covariance stays positive definite
+FLOOR_SIGMA = 1e-4
 
 
 def _finite(*values) -> bool:
@@ -132,9 +138,10 @@ class Estimator:
     """Drive it with on_imu / on_uwb / on_sonar / on_slam_pose in stamp order (slam/pose may lag)."""
 
     def __init__(self, params: EstimatorParams | None = None, sonar_mount: Sequence[float] | None = None,
-                 uwb_mount: Sequence[float] | None = None) -> None:
-        """`sonar_mount`, `uwb_mount`: the sonar and the UWB tag in the body frame (m); default the vehicle's
-        ([vehicle] in the config)."""
+                 uwb_mount: Sequence[float] | None = None, rest_height: float | None = None) -> None:
+        """`sonar_mount`, `uwb_mount`: the sonar and the UWB tag in the body frame (m); `rest_height`: the body
+        origin's height above the floor when the vehicle stands on it (m); defaults the vehicle's ([vehicle] in
+        the config)."""
         self.params = params or EstimatorParams()
         if self.params.uwb_mode not in ("ranges", "trilateration"):
             raise ValueError(f"uwb_mode must be 'ranges' or 'trilateration', not {self.params.uwb_mode!r}")
@@ -150,14 +157,25 @@ class Estimator:
         self._ahrs_yaw: float | None = None
         self._yaw_rate = 0.0  # world yaw rate of the last prediction (bias removed)
         self._dyaw_dbg = -1.0  # d(yaw rate)/d(b_g) = -cos(roll)/cos(pitch)
-        self._ground_until = -math.inf  # on the ground until this stamp (the sonar read too close)
-        self._left_ground = False  # the sonar has measured a range: the vehicle has taken off once
+        self._ground_until = -math.inf  # ZARU until this stamp (the sonar read too close, on the ground)
+        self._rest_height = float(VehicleParams().rest_height if rest_height is None else rest_height)
+        # contact with the floor (on_ground): entered at initialisation when the sonar reads too close, and after a
+        # landing; left at lift-off (the IMU) or when the sonar measures a range
+        self._on_ground = False
+        self._too_close_at = -math.inf  # stamp of the last 'too close' sonar reading
+        self._too_close_since: float | None = None  # start of the current run of 'too close' readings
+        self._quiet_since: float | None = None  # start of the current run of IMU samples at rest
+        self._liftoff_run = 0  # consecutive IMU samples accelerating upwards while on the ground
+        self._acc = np.zeros(3)  # world acceleration of the last prediction (m/s^2, bias removed)
+        self._dz_sum = 0.0  # the vertical motion integrated so far (m): sum of the predicted increments
+        # the ground-level track (docs/estimator.md, "Sonar"): the last sonar sample fused, (stamp, h, D_z, gnd)
+        self._sonar_ref: tuple[float, float, float, float] | None = None
+        self._pending: list[tuple[float, float, float, float]] = []  # samples of a jump, until the range settles
+        self._gated_run: list[float] = []  # innovations of consecutive gated samples the ground does not explain
+        self._over_floor = True  # the surface under the sonar is the floor (gnd = 0): a vehicle starts over it
         # (stamp, D_x, D_y, D_yaw) after each prediction: the motion integrated so far (m, m, rad unwrapped)
         self._motion: deque[tuple[float, float, float, float]] = deque()
         self._sonar_alt: float | None = None  # last tilt-compensated sonar altitude (before init)
-        self._ground_offset = 0.0
-        self._ground_offset_var = 0.0
-        self._step_candidates: list[float] = []
         self._uwb_bad_epochs = 0
         self._ahrs_count = 0  # IMU samples since the last AHRS yaw update
         self._ahrs_gated_run = 0  # AHRS yaw samples gated in a row
@@ -239,7 +257,8 @@ class Estimator:
         if not self._predict(dt, f, w):
             self._motion.clear()
             return False
-        if p.ground_zaru and stamp <= self._ground_until:
+        self._imu_ground_evidence(stamp, wl)
+        if p.ground_zaru and self._on_ground and stamp <= self._ground_until:
             self._zaru_update(dt)
         self._ahrs_count += 1
         if 0 < p.ahrs_yaw_every <= self._ahrs_count:
@@ -329,8 +348,11 @@ class Estimator:
         if not (math.isfinite(stamp) and math.isfinite(rng)) or not in_span:
             self.counters["sonar_bad"] += 1
             return False
-        self._left_ground = True
+        # a measured range: the sonar is at least its minimum range above a surface, the vehicle is not standing
+        self._too_close_since = None
         self._ground_until = -math.inf
+        if self._on_ground:
+            self._leave_ground()
         c = math.cos(self._roll) * math.cos(self._pitch)
         if math.acos(max(-1.0, min(1.0, c))) > p.sonar_max_tilt:
             self.counters["sonar_tilted"] += 1
@@ -360,11 +382,14 @@ class Estimator:
         return False
 
     def on_ground(self, stamp: float) -> None:
-        """The down-looking sonar read closer than its minimum range at stamp (s). Before the first range it
-        measures, that is the vehicle standing where it was switched on (its legs put the sonar ~5 cm over the
-        floor), so it does not turn: until stamp + ground_hold every IMU sample also fuses 'yaw rate = 0',
-        which measures the gyro bias (zero angular rate update). Once it has measured a range, too close can
-        also be a table top passing under it in flight (map2_obstacles), so it is only counted."""
+        """The down-looking sonar read closer than its minimum range at stamp (s): something is within ~0.2 m
+        under the body, the floor or a table top passing under it in flight (map2_obstacles).
+
+        It is contact with the floor (on_ground) at initialisation (standing where it was switched on: its legs
+        put the sonar ~5 cm over the floor), and after a landing when, for ground_confirm s, it has read too
+        close, the IMU has been at rest and the altitude estimate is within ground_max_height of the rest height
+        (or below it). On the ground every such reading fuses 'z = rest height, v = 0', and until stamp +
+        ground_hold every IMU sample also fuses 'yaw rate = 0' (a zero angular rate update: the gyro bias)."""
         try:
             stamp = float(stamp)
         except (TypeError, ValueError):
@@ -374,8 +399,16 @@ class Estimator:
             self.counters["sonar_bad"] += 1
             return
         self.counters["ground_readings"] += 1
-        if not self._left_ground:
-            self._ground_until = max(self._ground_until, stamp + self.params.ground_hold)
+        self._too_close_at = stamp
+        if self._too_close_since is None:
+            self._too_close_since = stamp
+        self._ground_until = max(self._ground_until, stamp + self.params.ground_hold)
+        if not self.initialized:
+            return
+        if not self._on_ground and (self._landed(stamp) or self._below_floor()):
+            self._enter_ground()
+        if self._on_ground:
+            self._ground_update()
 
     def on_slam_pose(self, stamp: float, x: float, y: float, yaw: float, cov) -> bool:
         """Scan-matched pose (world = map frame, m, rad) with its 3x3 covariance, measured at stamp (s)."""
@@ -426,7 +459,8 @@ class Estimator:
         return EstimatorState(
             stamp=float(self._stamp), position=x[IP:IP + 3].copy(), velocity=x[IV:IV + 3].copy(),
             roll=self._roll, pitch=self._pitch, yaw=float(x[IYAW]), covariance=self._ekf.P.copy(),
-            accel_bias=x[IBA:IBA + 3].copy(), gyro_bias=float(x[IBG]),
+            accel_bias=x[IBA:IBA + 3].copy(), gyro_bias=float(x[IBG]), ground_level=float(x[IGND]),
+            on_ground=self._on_ground,
         )
 
     def last_fix(self) -> tuple[float, UwbFix] | None:
@@ -447,8 +481,13 @@ class Estimator:
 
     @property
     def ground_offset(self) -> float:
-        """Height (m) of the surface under the vehicle that the sonar is referenced to (0 = the floor)."""
-        return self._ground_offset
+        """Estimated height (m) above the floor of the surface under the sonar (the state gnd; 0 = the floor)."""
+        return float(self._ekf.x[IGND])
+
+    @property
+    def on_ground_now(self) -> bool:
+        """Whether the vehicle stands on the floor (contact), as the estimator judges it."""
+        return self._on_ground
 
     # ------------------------------------------------------------------------------------------ internals
     def _lag(self, stamp: float) -> float:
@@ -512,8 +551,10 @@ class Estimator:
         yaw_rate = (w[1] * sr + (w[2] - x[IBG]) * cr) / cp
         self._yaw_rate = yaw_rate
         self._dyaw_dbg = -cr / cp
+        self._acc = acc
         xn = x.copy()
         step = x[IV:IV + 3] * dt + 0.5 * dt * dt * acc
+        self._dz_sum += float(step[2])
         xn[IP:IP + 3] += step
         xn[IV:IV + 3] += acc * dt
         xn[IYAW] = wrap_angle(yaw + yaw_rate * dt)
@@ -544,8 +585,9 @@ class Estimator:
             hist.popleft()
         return True
 
-    def _gated_update(self, z, hx, H, R, angle_row: int | None = None) -> bool | None:
-        """Mahalanobis-gated EKF update through filterpy. True used, False gated, None numerical failure."""
+    def _gated_update(self, z, hx, H, R, angle_row: int | None = None, gate: bool = True) -> bool | None:
+        """Mahalanobis-gated EKF update through filterpy. True used, False gated, None numerical failure.
+        gate=False: a constraint decided elsewhere, always applied."""
         ekf = self._ekf
         y = z - hx
         if angle_row is not None:
@@ -559,7 +601,7 @@ class Estimator:
         if not math.isfinite(d2):
             self.counters["numerical"] += 1
             return None
-        if d2 > self._gate[len(y)]:
+        if gate and d2 > self._gate[len(y)]:
             return False
         x0, P0 = ekf.x.copy(), ekf.P.copy()
         if angle_row is None:
@@ -708,49 +750,208 @@ class Estimator:
             self._ahrs_gated_run = 0
             self.counters["ahrs_rereferenced"] += 1
 
+    # ---------------------------------------------------------------------------- the sonar and the ground
     def _sonar_update(self, stamp: float, h: float) -> bool:
-        p = self.params
-        lag = self._lag(stamp)
+        """A measured height h (m) of the body origin above the surface under the sonar (tilt-compensated).
+
+        The ground-level track first decides whether a change of h since the last sample fused (the reference)
+        is the vehicle's own vertical motion or the surface's: the change the vehicle's motion does not explain,
+            u = (D_z - D_z,ref) - (h - h_ref) - (gnd - gnd_ref)
+        with D_z the vertical motion the filter integrated from the IMU (measurement corrections left out), is
+        zero but for noise while the surface stays the same, whatever the vehicle does and however wrong its
+        altitude estimate is. A u beyond the noise (sonar_edge_sigma stds, at least sonar_step) starts a jump;
+        the samples of the jump are not fused until the range has settled (two consecutive samples agree), and
+        then a settled u that is still beyond the noise is an edge of the surface below: gnd += u. An edge that
+        brings gnd back to within the noise of 0 is the floor again (gnd = 0 fused, which also corrects z
+        through their correlation). Then the sample is fused as h = pz - gnd."""
         x = self._ekf.x
-        zpred = x[IP + 2] - lag * x[IV + 2]
+        lag = self._lag(stamp)
+        sample = (stamp, h, self._dz_sum - lag * float(x[IV + 2]), float(x[IGND]))
+        ref = self._sonar_ref
+        if ref is not None:
+            u, sigma = self._unexplained(ref, sample)
+            thr = max(self.params.sonar_step, self.params.sonar_edge_sigma * sigma)
+            if self._pending or abs(u) > thr:
+                if not self._settled(sample):
+                    return False
+                self._pending.clear()
+                if abs(u) > thr:
+                    self._edge(u, sigma, thr)
+                    sample = (*sample[:3], float(x[IGND]))
+        return self._fuse_sonar(sample, lag)
+
+    def _unexplained(self, a: tuple, b: tuple) -> tuple[float, float]:
+        """(u, sigma) between two sonar samples (stamp, h, D_z, gnd): the change of the surface under the sonar
+        that the vehicle's own integrated motion does not explain (m), and its std when the surface did not
+        change: two samples' noise and how far the predicted motion can be off over their interval."""
+        P = self._ekf.P
+        dt = max(b[0] - a[0], 0.0)
+        u = (b[2] - a[2]) - (b[1] - a[1]) - (b[3] - a[3])
+        var = (2.0 * self.params.sonar_sigma**2 + float(P[IV + 2, IV + 2]) * dt * dt
+               + 0.25 * float(P[IBA + 2, IBA + 2]) * dt**4 + self.params.accel_noise_density**2 * dt**3 / 3.0)
+        return u, math.sqrt(var)
+
+    def _settled(self, sample: tuple) -> bool:
+        """During a jump: whether the range has settled at `sample` (it agrees with the one before, or the jump
+        has lasted sonar_settle_time)."""
+        pend = self._pending
+        pend.append(sample)
+        self.counters["sonar_step_pending"] += 1
+        if len(pend) >= 2:
+            v, sigma = self._unexplained(pend[-2], pend[-1])
+            if abs(v) <= self.params.sonar_settle_sigma * sigma:
+                return True
+        return sample[0] - pend[0][0] >= self.params.sonar_settle_time
+
+    def _edge(self, u: float, sigma: float, thr: float) -> None:
+        """An edge of the surface under the sonar: the ground level moves by u (m), known to sigma."""
+        ekf = self._ekf
+        ekf.x[IGND] += u
+        ekf.P[IGND, IGND] += sigma * sigma
+        self._over_floor = False
+        self.counters["sonar_steps"] += 1
+        self._gated_run.clear()
+        if abs(float(ekf.x[IGND])) <= max(thr, 3.0 * math.sqrt(float(ekf.P[IGND, IGND]))):
+            # back at the floor's height: the step has ended. The floor is known exactly, and what the filter
+            # learnt about gnd over the step (correlated with z) corrects z as well
+            H = np.zeros((1, NX))
+            H[0, IGND] = 1.0
+            self._gated_update(np.zeros(1), np.array([ekf.x[IGND]]), H, np.array([[1e-8]]), gate=False)
+            self._set_floor()
+            self.counters["sonar_floor_returns"] += 1
+
+    def _fuse_sonar(self, sample: tuple, lag: float) -> bool:
+        """h = pz - gnd (with the sample's lag), gated. A run of gated samples that agree with each other while
+        the ground track says the surface has not changed means the altitude estimate is off: after
+        sonar_reset_after of them it restarts from the sonar."""
+        p = self.params
+        x = self._ekf.x
+        h = sample[1]
         H = np.zeros((1, NX))
         H[0, IP + 2] = 1.0
         H[0, IV + 2] = -lag
-        R = np.array([[p.sonar_sigma**2 + self._ground_offset_var]])
-        z = np.array([h + self._ground_offset])
-        ok = self._gated_update(z, np.array([zpred]), H, R)
+        H[0, IGND] = -1.0
+        hx = float(x[IP + 2] - lag * x[IV + 2] - x[IGND])
+        ok = self._gated_update(np.array([h]), np.array([hx]), H, np.array([[p.sonar_sigma**2]]))
         if ok:
             self.counters["sonar_used"] += 1
-            self._step_candidates.clear()
+            self._gated_run.clear()
+            self._sonar_ref = (*sample[:3], float(self._ekf.x[IGND]))
             return True
         if ok is None:
             return False
-        innov = float(z[0] - zpred)
-        if abs(innov) <= p.sonar_step:
-            self.counters["sonar_gated"] += 1
-            return False
-        # a jump in the range: an obstacle edge passing under the vehicle (or a spike). Only a new ground
-        # level that several consecutive samples agree on re-references the sonar.
-        self.counters["sonar_step_pending"] += 1
-        self._step_candidates.append(float(zpred) - h)
-        cand = self._step_candidates
-        if max(cand) - min(cand) > p.sonar_step:
-            del cand[:-1]
-        if len(cand) >= p.sonar_step_confirm:
-            off = float(np.median(cand))
-            if abs(off) < p.sonar_step:  # back over the floor: the absolute reference again
-                self._ground_offset, self._ground_offset_var = 0.0, 0.0
-            else:  # over an obstacle: relative altitude, as uncertain as the altitude was when it began
-                self._ground_offset = off
-                # (its error is the altitude error then plus about one sample's noise, from the median)
-                self._ground_offset_var = float(self._ekf.P[IP + 2, IP + 2]) + p.sonar_sigma**2
-            self.counters["sonar_steps"] += 1
-            cand.clear()
+        self.counters["sonar_gated"] += 1
+        if self._sonar_ref is None:
+            self._sonar_ref = sample
+        run = self._gated_run
+        run.append(h - hx)
+        if max(run) - min(run) > p.sonar_step:
+            del run[:-1]
+        if len(run) >= p.sonar_reset_after:
+            # the surface has not changed (no edge) but the estimate disagrees with it: z restarts from the sonar,
+            # as uncertain as the ground level it is referenced to
+            ekf = self._ekf
+            i = IP + 2
+            ekf.P[i, :] = 0.0
+            ekf.P[:, i] = 0.0
+            ekf.P[i, i] = p.sonar_sigma**2 + ekf.P[IGND, IGND]
+            ekf.P[i, IGND] = ekf.P[IGND, i] = ekf.P[IGND, IGND]
+            ekf.x[i] = h + ekf.x[IGND] + lag * ekf.x[IV + 2]
+            self.counters["sonar_z_resets"] += 1
+            run.clear()
+            self._sonar_ref = (*sample[:3], float(ekf.x[IGND]))
         return False
+
+    def _set_floor(self) -> None:
+        """The surface under the sonar is the floor: gnd = 0 (to FLOOR_SIGMA, uncorrelated with the rest)."""
+        P = self._ekf.P
+        self._ekf.x[IGND] = 0.0
+        P[IGND, :] = 0.0
+        P[:, IGND] = 0.0
+        P[IGND, IGND] = FLOOR_SIGMA**2
+        self._over_floor = True
+
+    def _imu_ground_evidence(self, stamp: float, w: list[float]) -> None:
+        """After each prediction: whether the IMU is at rest (for a landing), and lift-off from the ground."""
+        p = self.params
+        a = self._acc
+        if math.sqrt(float(a @ a)) < p.ground_max_accel and max(map(abs, w)) < p.ground_max_rate:
+            if self._quiet_since is None:
+                self._quiet_since = stamp
+        else:
+            self._quiet_since = None
+        if self._on_ground:
+            self._liftoff_run = self._liftoff_run + 1 if a[2] > p.takeoff_accel else 0
+            if self._liftoff_run >= p.takeoff_samples:
+                self._leave_ground()
+
+    def _landed(self, stamp: float) -> bool:
+        """Contact with the floor: for ground_confirm s the sonar has read too close and the IMU has been at
+        rest, and the altitude estimate is near the rest height or below it (a fall whose impact the IMU clipped
+        leaves it anywhere below)."""
+        p = self.params
+        held = p.ground_confirm
+        return (float(self._ekf.x[IP + 2]) < self._rest_height + p.ground_max_height
+                and self._too_close_since is not None and stamp - self._too_close_since >= held
+                and self._quiet_since is not None and stamp - self._quiet_since >= held)
+
+    def _below_floor(self) -> bool:
+        """Too close, over the floor and clearly below the rest height (two ground_z_sigma): the body cannot be
+        lower than standing on the floor, so it stands on it (a touch-down's deceleration lasts a few ms, and an
+        IMU sampling at 200 Hz can miss it: the estimate would sink on at the descent rate)."""
+        return self._over_floor and float(self._ekf.x[IP + 2]) < self._rest_height - 2.0 * self.params.ground_z_sigma
+
+    def _enter_ground(self) -> None:
+        """The vehicle stands on the floor: gnd = 0; z and v restart at the rest height and 0 when the estimate
+        is far from that, and are then held there by _ground_update."""
+        p = self.params
+        ekf = self._ekf
+        x, P = ekf.x, ekf.P
+        self._on_ground = True
+        self.counters["ground_entered"] += 1
+        self._sonar_ref = None
+        self._pending.clear()
+        self._gated_run.clear()
+        self._set_floor()
+        i = IP + 2
+        far = abs(float(x[i]) - self._rest_height) > 3.0 * math.sqrt(float(P[i, i]) + p.ground_z_sigma**2)
+        for k in range(3):
+            far = far or abs(float(x[IV + k])) > 3.0 * math.sqrt(float(P[IV + k, IV + k]) + p.ground_vel_sigma**2)
+        if far:
+            for j in (i, IV, IV + 1, IV + 2):
+                P[j, :] = 0.0
+                P[:, j] = 0.0
+            x[i] = self._rest_height
+            x[IV:IV + 3] = 0.0
+            P[i, i] = p.ground_z_sigma**2
+            for k in range(3):
+                P[IV + k, IV + k] = p.ground_vel_sigma**2
+            self.counters["ground_resets"] += 1
+
+    def _ground_update(self) -> None:
+        """Standing on the floor: z = rest height (ground_z_sigma) and v = 0 (ground_vel_sigma), not gated (the
+        contact was decided from the sonar and the IMU); UWB can then move neither z nor the velocity."""
+        p = self.params
+        x = self._ekf.x
+        H = np.zeros((4, NX))
+        H[0, IP + 2] = 1.0
+        for k in range(3):
+            H[1 + k, IV + k] = 1.0
+        R = np.diag([p.ground_z_sigma**2] + [p.ground_vel_sigma**2] * 3)
+        hx = np.array([x[IP + 2], x[IV], x[IV + 1], x[IV + 2]], dtype=float)
+        if self._gated_update(np.array([self._rest_height, 0.0, 0.0, 0.0]), hx, H, R, gate=False):
+            self.counters["ground_used"] += 1
+
+    def _leave_ground(self) -> None:
+        self._on_ground = False
+        self._liftoff_run = 0
+        self.counters["lift_offs"] += 1
 
     def _try_init(self, stamp: float, A: np.ndarray, r: np.ndarray) -> bool:
         p = self.params
-        z0 = self._sonar_alt if self._sonar_alt is not None else p.init_altitude
+        # the sonar reading too close at switch-on: standing on the floor, the body origin at the rest height
+        ground = self._too_close_since is not None
+        z0 = self._rest_height if ground else (self._sonar_alt if self._sonar_alt is not None else p.init_altitude)
         fix = self._fix(stamp, A, r, z0)
         if fix is None or not fix.ok or self._ahrs_yaw is None:
             return False
@@ -758,14 +959,19 @@ class Estimator:
             return False
         x = np.zeros(NX)
         x[IP:IP + 3] = fix.position
+        if ground:
+            x[IP + 2] = z0
         x[IYAW] = wrap_angle(self._ahrs_yaw)
         P = np.zeros((NX, NX))
         n = fix.dim
         P[IP:IP + n, IP:IP + n] = fix.cov
-        if n == 2:
+        if ground:
+            P[IP + 2, :] = P[:, IP + 2] = 0.0
+            P[IP + 2, IP + 2] = p.ground_z_sigma**2
+        elif n == 2:
             P[IP + 2, IP + 2] = p.sonar_sigma**2 if self._sonar_alt is not None else p.init_z_sigma**2
         for k in range(3):
-            P[IV + k, IV + k] = p.init_vel_sigma**2
+            P[IV + k, IV + k] = (p.ground_vel_sigma if ground else p.init_vel_sigma)**2
             P[IBA + k, IBA + k] = p.init_accel_bias_sigma**2
         # yaw starts at the AHRS's, so its error is minus the AHRS offset's: yaw + bahrs is known to the
         # AHRS's white noise, each alone to init_yaw_sigma
@@ -773,8 +979,12 @@ class Estimator:
         P[IAHRS, IAHRS] = p.init_yaw_sigma**2
         P[IYAW, IAHRS] = P[IAHRS, IYAW] = -p.init_yaw_sigma**2
         P[IBG, IBG] = p.init_gyro_bias_sigma**2
+        P[IGND, IGND] = FLOOR_SIGMA**2  # gnd = 0: a vehicle starts over the floor
         self._ekf.x, self._ekf.P = x, P
         self.initialized = True
+        self._on_ground = ground
+        if ground:
+            self.counters["ground_entered"] += 1
         return True
 
     def _reset_from_fix(self, stamp: float, A: np.ndarray, r: np.ndarray, velocity: bool = True) -> bool:

@@ -34,7 +34,8 @@ class EstimatorService:
     def __init__(self, node: Node) -> None:
         self.node = node
         self.params: EstimatorParams = node.cfg.service("estimator")
-        self.core = Estimator(self.params, node.cfg.vehicle.sonar_mount, node.cfg.vehicle.uwb_mount)
+        self.core = Estimator(self.params, node.cfg.vehicle.sonar_mount, node.cfg.vehicle.uwb_mount,
+                              node.cfg.vehicle.rest_height)
         self._fix_stamp: float | None = None
         self._initialized_logged = False
         self._state_names = list(STATE_NAMES)

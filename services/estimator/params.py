@@ -91,9 +91,32 @@ class EstimatorParams:
     init_gyro_bias_sigma: float = field(default=0.01, metadata={"doc": "initial gyro-z bias std",
                                         "unit": "rad/s", "min": 0.0, "max": 1.0})
     # --- on the ground ------------------------------------------------------------------------------------
-    ground_zaru: bool = field(default=True, metadata={"doc": "until the sonar first measures a range, while it "
-                              "reads closer than its minimum (standing where it was switched on), fuse 'yaw rate = "
-                              "0' with every IMU sample: the gyro bias is learnt before take-off", "unit": ""})
+    ground_zaru: bool = field(default=True, metadata={"doc": "on the ground (standing where it was switched on, "
+                              "or landed), while the sonar reads closer than its minimum, fuse 'yaw rate = 0' with "
+                              "every IMU sample: the gyro bias is learnt before take-off", "unit": ""})
+    # the body origin on its legs: the floor, the legs and the airframe's flex; well under the sonar's 1 inch
+    ground_z_sigma: float = field(default=0.01, metadata={"doc": "on the ground the altitude is the vehicle's rest "
+                                  "height ([vehicle] rest_height) within this", "unit": "m", "min": 1e-4, "max": 1.0})
+    ground_vel_sigma: float = field(default=0.02, metadata={"doc": "on the ground the velocity is zero within "
+                                    "this (zero velocity update)", "unit": "m/s", "min": 1e-4, "max": 1.0})
+    ground_max_height: float = field(default=0.15, metadata={"doc": "a landing is taken only while the altitude "
+                                     "estimate is less than this above the rest height (a table top under a "
+                                     "vehicle in flight also reads too close)", "unit": "m", "min": 0.0, "max": 5.0})
+    # the IMU at rest: its white noise is ~0.06 m/s^2 and 0.005 rad/s a sample; a hover moves more, a landing
+    # comes to rest within a few hundredths of a second
+    ground_max_accel: float = field(default=0.6, metadata={"doc": "the IMU is at rest while the (bias-corrected) "
+                                    "acceleration stays below this", "unit": "m/s^2", "min": 0.0, "max": 20.0})
+    ground_max_rate: float = field(default=0.1, metadata={"doc": "... and every angular rate below this",
+                                   "unit": "rad/s", "min": 0.0, "max": 10.0})
+    ground_confirm: float = field(default=0.3, metadata={"doc": "after a landing, the sonar must read too close "
+                                  "and the IMU be at rest for this long before the vehicle counts as standing on "
+                                  "the floor", "unit": "s", "min": 0.0, "max": 10.0})
+    # lift-off: the hover thrust gives 0 m/s^2; a take-off accelerates at 1-2 m/s^2 within 50 ms
+    takeoff_accel: float = field(default=0.5, metadata={"doc": "on the ground, an upward acceleration above "
+                                 "this for takeoff_samples IMU samples in a row is a lift-off", "unit": "m/s^2",
+                                 "min": 0.05, "max": 20.0})
+    takeoff_samples: int = field(default=5, metadata={"doc": "see takeoff_accel", "unit": "", "min": 1,
+                                 "max": 1000})
     ground_hold: float = field(default=0.15, metadata={"doc": "how long after a too-close sonar reading the "
                                "vehicle still counts as on the ground (the sonar's period, and a margin)",
                                "unit": "s", "min": 0.0, "max": 5.0})
@@ -120,12 +143,23 @@ class EstimatorParams:
                                                           "unit": "m", "min": 0.1, "max": 30.0})
     sonar_max_tilt: float = field(default=0.5, metadata={"doc": "no sonar update beyond this tilt",
                                                           "unit": "rad", "min": 0.0, "max": 1.5})
-    sonar_step: float = field(default=0.10, metadata={"doc": "a sonar innovation larger than this (and "
-                              "failing the gate) is a candidate step in the ground (obstacle edge)",
+    # the ground-level track (docs/estimator.md, "Sonar"): what the vehicle's own motion does not explain
+    sonar_step: float = field(default=0.08, metadata={"doc": "the smallest change of the surface under the "
+                              "sonar taken for an edge (furniture): a change of the range the vehicle's own "
+                              "integrated motion does not explain, beyond this and sonar_edge_sigma stds",
                               "unit": "m", "min": 0.01, "max": 2.0})
-    sonar_step_confirm: int = field(default=3, metadata={"doc": "consecutive samples that must agree on the "
-                                    "new ground level before the sonar is re-referenced to it",
-                                    "unit": "", "min": 1, "max": 50})
+    sonar_edge_sigma: float = field(default=3.0, metadata={"doc": "see sonar_step: stds of the unexplained "
+                                    "change when the surface has not changed (two samples' noise and the "
+                                    "predicted motion's uncertainty)", "unit": "sigma", "min": 1.0, "max": 20.0})
+    sonar_settle_sigma: float = field(default=2.5, metadata={"doc": "during a jump, the range has settled when "
+                                      "two consecutive samples agree within this many stds", "unit": "sigma",
+                                      "min": 0.5, "max": 20.0})
+    sonar_settle_time: float = field(default=0.5, metadata={"doc": "a jump is decided at the latest this long "
+                                     "after it began", "unit": "s", "min": 0.0, "max": 5.0})
+    sonar_reset_after: int = field(default=10, metadata={"doc": "after this many gated sonar samples in a row "
+                                   "that agree with each other while the surface has not changed, the altitude "
+                                   "restarts from the sonar (the estimate, not the ground, was off)", "unit": "",
+                                   "min": 1, "max": 1000})
     # --- slam/pose -------------------------------------------------------------------------------------
     slam_max_latency: float = field(default=0.3, metadata={"doc": "an older slam/pose (relative to the last "
                                     "IMU stamp) is rejected", "unit": "s", "min": 0.0, "max": 5.0})

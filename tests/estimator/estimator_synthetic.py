@@ -3,7 +3,9 @@
 A smooth 2D path (a Lissajous figure that starts from rest) at 0.5 m altitude with a smoothly varying yaw.
 The IMU signals are derived exactly from it for a thrust-only quadrotor (body z along the specific force, so
 the specific force in the body is [0, 0, |a + g e_z|]); angular rates from R^T dR/dt. Then:
-  IMU 200 Hz: white noise of the given densities (per-sample std = density * sqrt(rate)), constant biases;
+  IMU 200 Hz: white noise of the given densities (per-sample std = density * sqrt(rate)), a constant gyro bias,
+    an accelerometer bias that starts at ``accel_bias`` and wanders as the sensors service's does (Gauss-Markov,
+    services/sensors/params.py ImuParams: 0.006 m/s^3/sqrt(Hz), tau 300 s; its own random stream);
     AHRS roll/pitch = truth + a first-order Gauss-Markov error (the tilt error of a real AHRS), AHRS yaw =
     truth + an offset that starts at ``ahrs_yaw_offset`` and drifts at ``ahrs_yaw_drift`` (as the sensors
     service's AHRS: referenced where it was switched on, drifting slowly without a magnetometer).
@@ -19,8 +21,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.signal import lfilter
 
 from quadscout.common.geometry import GRAVITY, rpy_to_matrix, wrap_angle
+from quadscout.services.sensors.params import ImuParams
 
 ANCHORS = np.array([
     [0.0, 0.0, 0.3], [12.0, 0.0, 2.5], [12.0, 8.0, 0.4],
@@ -152,7 +156,14 @@ def make_scenario(cfg: ScenarioConfig | None = None) -> Scenario:
     sg = cfg.gyro_density * math.sqrt(cfg.imu_rate)
     f_meas = np.zeros((n, 3))
     f_meas[:, 2] = fn
-    f_meas += np.asarray(cfg.accel_bias) + rng.normal(0, sa, (n, 3))
+    # the accelerometer bias wanders as the sensors' does (the estimator models that walk; a constant bias made
+    # its vertical channel look conservative); a generator of its own keeps every other draw as it was
+    imu = ImuParams()
+    phi = math.exp(-dt / imu.accel_bias_tau)
+    steps = np.random.default_rng(cfg.seed + 1000).normal(0, imu.accel_bias_random_walk * math.sqrt(dt), (n, 3))
+    steps[0] = 0.0
+    walk = lfilter([1.0], [1.0, -phi], steps, axis=0)  # walk[k] = phi walk[k-1] + steps[k]
+    f_meas += np.asarray(cfg.accel_bias) + walk + rng.normal(0, sa, (n, 3))
     w_meas = rates + np.array([0.0, 0.0, cfg.gyro_bias_z]) + rng.normal(0, sg, (n, 3))
     events = []
     for k in range(n):

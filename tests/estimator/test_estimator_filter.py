@@ -423,11 +423,16 @@ def test_gyro_bias_is_learnt_on_the_ground_before_take_off():
     _on_the_ground(off, 2.0)
     assert off.counters["zaru_used"] == 0
     assert math.sqrt(off.state().covariance[ibg, ibg]) > 3 * sd
-    # airborne once (the sonar measured a range): 'too close' is now a table top passing under it, not ground
+    # a measured range: off the ground, no zero-rate update; standing again (too close, at rest, at the rest
+    # height) for ground_confirm it is on the ground again and learns on (a table top passing under a vehicle
+    # in flight is not: tests/estimator/test_estimator_height.py)
+    assert est.on_ground_now
     est.on_sonar(t + 0.005, 0.5)
+    assert not est.on_ground_now
     used = est.counters["zaru_used"]
     _on_the_ground(est, 0.5, t0=t + 0.01)
-    assert est.counters["zaru_used"] == used and est.counters["ground_readings"] > 40
+    assert est.on_ground_now and est.counters["ground_readings"] > 40
+    assert 0 < est.counters["zaru_used"] - used < 0.5 * 200 - est.params.ground_confirm * 200 + 30
 
 
 def test_a_vehicle_turned_on_the_ground_is_not_taken_for_a_gyro_bias():
