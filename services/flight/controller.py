@@ -8,8 +8,13 @@ States (common/protocol.py):
     FlyingToDestination --within position_tolerance of the last waypoint--> Hovering (DestinationReached)
     FlyingToDestination --|heading error| > heading_recorrect--> CorrectingHeading
     Hovering --fresh velocity request (navigation mode)--> FollowingVelocity --request lapses--> Hovering
-    any airborne state --land--> Landing --z < landed_altitude--> Landed (disarmed)
+    any airborne state --land--> Landing --contact--> Landed (disarmed)
+    airborne, contact while a climb is commanded (crash_time) --> Landed (disarmed: on the ground unexpectedly)
     Landed --takeoff--> AscendingToFlightAltitude
+
+Contact (touch-down) needs evidence of it, never the estimated height alone: the sonar at its minimum range and
+the pose's vertical speed below touchdown_speed, both for touchdown_time, while a descent is commanded (so the
+autopilot's thrust has wound down below hover). The motors are never cut on the estimate's word.
 
 PID (eqs. 3.51-3.53): v_x,d from the position error in the heading direction (the distance left along the
 path, projected on the heading), v_z,d from the altitude error, ω_z,d from the heading error; v_y,d = 0
@@ -82,7 +87,13 @@ class FlightController:
         self._mission_seq = -1
         self._last_stamp: float | None = None
         self._speed_limit = math.inf
-        self._land_ref: tuple[float, float, float] | None = None  # Landing: (stamp, z) of the last descent, t due
+        # contact evidence: the sonar (stamp of its last reading; since when it reads its minimum; whether it has
+        # measured a range since the take-off) and since when the pose's vertical speed is ~0
+        self._sonar_t: float | None = None
+        self._sonar_min_since: float | None = None
+        self._ranged = False
+        self._still_since: float | None = None
+        self._climb_blocked_since: float | None = None
         self.pid_x = PID(self.p.horizontal)
         self.pid_z = PID(self.p.vertical)
         self.pid_yaw = PID(self.p.yaw)
@@ -91,11 +102,32 @@ class FlightController:
         self.transitions: list[tuple[float | None, str, str, str]] = []  # (stamp, from, to, reason), recent
 
     # ------------------------------------------------------------------ inputs
-    def on_pose(self, stamp: float, x: float, y: float, z: float, yaw: float) -> None:
-        """state/pose: position (m, world ENU; z = height above the floor) and yaw (rad) at sim time stamp."""
+    def on_pose(self, stamp: float, x: float, y: float, z: float, yaw: float, vz: float | None = None) -> None:
+        """state/pose: position (m, world ENU; z = height above the floor), yaw (rad) and vertical speed vz (m/s,
+        None: not known, then there is never contact evidence) at sim time stamp."""
         vals = (stamp, x, y, z, yaw)
         if all(math.isfinite(v) for v in vals):
             self._pose = (float(stamp), float(x), float(y), float(z), float(yaw))
+            still = vz is not None and math.isfinite(vz) and abs(vz) < self.p.touchdown_speed
+            if not still:
+                self._still_since = None
+            elif self._still_since is None:
+                self._still_since = float(stamp)
+
+    def on_sonar(self, stamp: float, range_m: float, min_range: float, max_range: float) -> None:
+        """sensor/sonar: a range (m) with the sensor's limits (m); at or below min_range the sonar is at its
+        minimum (on its legs, or something within ~0.15 m under it), at max_range it has no echo."""
+        vals = (stamp, range_m, min_range, max_range)
+        if not all(isinstance(v, int | float) and math.isfinite(v) for v in vals):
+            return
+        self._sonar_t = float(stamp)
+        if range_m <= min_range:
+            if self._sonar_min_since is None:
+                self._sonar_min_since = float(stamp)
+            return
+        self._sonar_min_since = None
+        if range_m < max_range and self.state not in (fi.GROUND_AT_REST, fi.LANDED):
+            self._ranged = True
 
     def on_scan(
         self,
@@ -156,6 +188,7 @@ class FlightController:
             self.target_altitude = cmd.altitude if cmd.altitude is not None else self.operating_altitude
             if self.state in (fi.GROUND_AT_REST, fi.LANDED):
                 self.armed = True
+                self._ranged = False
                 self._hold = self._pose[1:3] if self._pose else None
                 self._go(fi.ASCENDING, "takeoff command")
         elif cmd.kind == "navigate":
@@ -186,8 +219,6 @@ class FlightController:
                 self.pid_x.reset()
             if state == fi.CORRECTING_HEADING:
                 self.pid_yaw.reset()
-            if state == fi.LANDING:
-                self._land_ref = None
             if state in (fi.HOVERING, fi.LANDING, fi.ASCENDING):
                 self.pid_hx.reset()
                 self.pid_hy.reset()
@@ -287,19 +318,11 @@ class FlightController:
             elif self.state == fi.LANDING:
                 vx, vy = self._hold_xy(x, y, yaw, dt)
                 vz = -p.land_speed
-                # Touch-down: below landed_altitude, or (ours) no descent for land_stall_time once the
-                # expected descent time has passed: on the ground the estimate's z need not read ~0 (the
-                # body origin rests above the floor; the sonar is below its minimum range).
-                if self._land_ref is None:
-                    self._land_ref = (stamp, z, stamp + max(z, 0.0) / p.land_speed)
-                elif z < self._land_ref[1] - p.land_stall_distance:
-                    self._land_ref = (stamp, z, self._land_ref[2])
-                stalled = stamp >= self._land_ref[2] and stamp - self._land_ref[0] > p.land_stall_time
-                if z < p.landed_altitude or stalled:
+                if self._contact(stamp):
                     self.armed = False
                     vx = vy = vz = 0.0
-                    self._go(fi.LANDED, "touched down" if not stalled else
-                             f"touched down (no descent for {p.land_stall_time:.1f} s at z = {z:.2f} m)")
+                    self._go(fi.LANDED, f"touched down (sonar at its minimum, no descent for "
+                             f"{p.touchdown_time:.1f} s at z = {z:.2f} m)")
             elif self.state == fi.FOLLOWING_VELOCITY:
                 req = self._fresh_velocity(stamp)
                 if req is None:
@@ -317,6 +340,12 @@ class FlightController:
                     vx, vy = self._hold_xy(x, y, yaw, dt)
             if self.state in (fi.CORRECTING_HEADING, fi.FLYING_TO_DESTINATION):
                 vx, vy, wz = self._to_destination(x, y, yaw, dt)
+            if self._on_the_ground_unexpectedly(stamp, z):
+                self.armed = False
+                vx = vy = vz = wz = 0.0
+                self._clear_path()
+                self._go(fi.LANDED, f"on the ground unexpectedly (sonar at its minimum, no climb for "
+                         f"{p.crash_time:.1f} s although commanded, at z = {z:.2f} m)")
 
         # Limits, then safety.
         speed = math.hypot(vx, vy)
@@ -326,6 +355,30 @@ class FlightController:
         wz = _clamp(wz, p.max_yaw_rate)
         vx, vy, self._speed_limit = self._safe(vx, vy, stamp)
         return VehicleCommand(vx, vy, vz, wz), self.armed, self._status(stamp, stale)
+
+    def _contact(self, stamp: float) -> bool:
+        """Evidence of contact with the surface under the vehicle: a fresh sonar reading at its minimum range and
+        the pose's vertical speed ~0, both for touchdown_time (never the estimated height alone)."""
+        p = self.p
+        held = p.touchdown_time - 1e-9
+        return (self._sonar_t is not None and stamp - self._sonar_t <= p.sonar_timeout
+                and self._sonar_min_since is not None and stamp - self._sonar_min_since >= held
+                and self._still_since is not None and stamp - self._still_since >= held)
+
+    def _on_the_ground_unexpectedly(self, stamp: float, z: float) -> bool:
+        """Airborne once since the take-off (the sonar measured a range), now in contact while a climb is
+        commanded, for crash_time: the vehicle lies on something and cannot climb (motors failed, say)."""
+        p = self.p
+        if self.state in (fi.GROUND_AT_REST, fi.LANDED, fi.LANDING) or not self._ranged:
+            self._climb_blocked_since = None
+            return False
+        blocked = self._contact(stamp) and self._altitude_setpoint(stamp) - z > p.altitude_tolerance
+        if not blocked:
+            self._climb_blocked_since = None
+            return False
+        if self._climb_blocked_since is None:
+            self._climb_blocked_since = stamp
+        return stamp - self._climb_blocked_since >= p.crash_time - 1e-9
 
     def _follow_velocity(
         self, req: VelocityRequest, z: float, yaw: float, dt: float

@@ -1,4 +1,4 @@
-"""The flight service: state/pose, sensor/scan, nav/goal, nav/velocity and mission/command in; cmd/vel,
+"""The flight service: state/pose, sensor/scan, sensor/sonar, nav/goal, nav/velocity and mission/command in; cmd/vel,
 cmd/arm and flight/status out (docs/flight.md, "Service"). It is the only writer of cmd/vel and cmd/arm.
 
 A control timer (`CONTROL_PERIOD`, 50 Hz of sim time) calls FlightController.step(stamp) and publishes
@@ -54,14 +54,14 @@ class FlightService:
         self.status_key: tuple | None = None
         self.status_t = -math.inf
         self.state = ""
-        for name in ("poses", "scans", "goals", "velocities", "commands", "ticks", "drift_brakes"):
+        for name in ("poses", "scans", "sonars", "goals", "velocities", "commands", "ticks", "drift_brakes"):
             node.counters[name] = 0
 
     def on_pose(self, msg: M.PoseEstimate) -> None:
         x, y, z = (float(v) for v in msg.position)
         self.z = z
         self.velocity = (float(msg.velocity[0]), float(msg.velocity[1]), float(msg.yaw))
-        self.core.on_pose(msg.header.stamp, x, y, z, float(msg.yaw))
+        self.core.on_pose(msg.header.stamp, x, y, z, float(msg.yaw), float(msg.velocity[2]))
         self.node.counters["poses"] += 1
 
     def on_scan(self, msg: M.LaserScan) -> None:
@@ -70,6 +70,10 @@ class FlightService:
         self.scan = (r, angles, msg.header.stamp, float(msg.range_min), float(msg.range_max))
         self.core.on_scan(r, angles, msg.header.stamp, float(msg.range_min), float(msg.range_max))
         self.node.counters["scans"] += 1
+
+    def on_sonar(self, msg: M.Range) -> None:
+        self.core.on_sonar(msg.header.stamp, float(msg.range), float(msg.min_range), float(msg.max_range))
+        self.node.counters["sonars"] += 1
 
     def on_goal(self, msg: M.NavGoal) -> None:
         wps = tuple((float(x), float(y)) for x, y in np.asarray(msg.waypoints).reshape(-1, 2))
@@ -147,6 +151,7 @@ def setup(node: Node) -> FlightService:
     svc = FlightService(node)
     node.subscribe(K.STATE_POSE, svc.on_pose, queue="latest")
     node.subscribe(K.SENSOR_SCAN, svc.on_scan, queue="latest")
+    node.subscribe(K.SENSOR_SONAR, svc.on_sonar)  # contact evidence for touch-down (20 Hz)
     node.subscribe(K.MISSION_COMMAND, svc.on_command)
     node.subscribe(K.NAV_GOAL, svc.on_goal)
     node.subscribe(K.NAV_VELOCITY, svc.on_velocity)

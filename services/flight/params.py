@@ -81,21 +81,35 @@ class FlightParams:
     land_speed: float = field(
         default=0.3, metadata={"doc": "descent rate when landing", "unit": "m/s", "min": 0.05}
     )
-    landed_altitude: float = field(
-        default=0.08,
-        metadata={"doc": "below this height the vehicle counts as landed", "unit": "m", "min": 0.0},
-    )
-    land_stall_time: float = field(
-        default=2.0,
+    # Touch-down needs contact, never the estimate alone: on its legs the sonar reads its minimum (it sits ~5 cm
+    # over the floor, the EZ4 reads 6 in for anything nearer) and the vehicle does not descend although it is
+    # told to, which with a velocity-commanded autopilot means its thrust has wound down below hover.
+    touchdown_time: float = field(
+        default=0.5,
         metadata={
-            "doc": "Landing: no descent (land_stall_distance) for this long, after the expected descent time, "
-            "counts as touched down (the pose's z on the ground need not read below landed_altitude)",
+            "doc": "touch-down: the sonar at its minimum range and the vertical speed below touchdown_speed, "
+            "both for this long, while descending is commanded (Landing)",
+            "unit": "s",
+            "min": 0.05,
+        },
+    )
+    touchdown_speed: float = field(
+        default=0.1, metadata={"doc": "see touchdown_time: |vertical speed| of the pose below this", "unit": "m/s",
+                               "min": 0.0}
+    )
+    sonar_timeout: float = field(
+        default=0.3, metadata={"doc": "a sonar reading older than this is no evidence of contact", "unit": "s",
+                               "min": 0.01}
+    )
+    crash_time: float = field(
+        default=1.0,
+        metadata={
+            "doc": "airborne (the sonar has measured a range since take-off), contact (as touch-down) while a "
+            "climb is commanded for this long: the vehicle is on the ground unexpectedly (its motors failed, "
+            "say); it is disarmed and reports Landed",
             "unit": "s",
             "min": 0.1,
         },
-    )
-    land_stall_distance: float = field(
-        default=0.03, metadata={"doc": "see land_stall_time", "unit": "m", "min": 0.0}
     )
     # Safety: stopping-distance speed limit.
     max_deceleration: float = field(
