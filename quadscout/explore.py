@@ -5,7 +5,8 @@
 The stack runs as separate processes under the supervisor; this command is a client of its router that
 shows progress (sim time, coverage, phase, real-time factor) and waits for the mission to end. The metrics
 service writes the run folder (report.json, trajectory.png, heatmap.png, coverage.png, map.pgm + map.yaml);
-services' output goes to DIR/logs/. Exit code 0 only when the mission completed.
+services' output goes to DIR/logs/. Exit code 0 only when the report says the mission succeeded: the
+mission's own word, failed by what only the metrics service sees (a floor impact, motors cut in the air).
 """
 
 from __future__ import annotations
@@ -194,13 +195,22 @@ def main(argv: list[str] | None = None) -> int:
         report = wait_for_report(out, 5.0)
     ended = progress.ended
     wall = time.monotonic() - wall0
-    if ended is not None and ended.success and report is not None:
+    # the report is the verdict (it has seen the truth until the vehicle was at rest); the mission's own status
+    # only says why it ended
+    if ended is not None and report is not None and report.get("mission_success") is True:
         cov = report.get("coverage", {}).get("final")
-        print(f"mission complete in {wall:.0f} s wall: {ended.reason}; coverage "
+        print(f"mission complete in {wall:.0f} s wall: {report.get('end_reason') or ended.reason}; coverage "
               f"{cov if cov is None else f'{100 * cov:.1f}%'}, collisions {report.get('collisions', {}).get('count')}"
               f"; report in {out / REPORT}")
         return 0
-    why = reason or (f"mission ended without success: {ended.reason}" if ended else "mission did not end")
+    if reason:
+        why = reason
+    elif ended is not None and report is not None:
+        why = f"mission failed: {report.get('end_reason') or ended.reason}"
+        if report.get("collisions", {}).get("count"):
+            why += f" ({report['collisions']['count']} collision(s))"
+    else:
+        why = f"mission ended without success: {ended.reason}" if ended else "mission did not end"
     print(f"mission not completed: {why}. Run folder: {out}"
           + ("" if report is not None else " (no report was written; see logs/)"), file=sys.stderr)
     return 1

@@ -8,6 +8,11 @@ The mission window (the same rule for every algorithm): take-off is the first tr
 `takeoff_height` above the first sample's height; landing is the stamp of the first mission/status with a
 phase in `landed_phases` after take-off. d, t, H, stops and clearance are taken over that window (up to the
 last truth sample if the mission never landed).
+
+The floor (issue 23): a floor contact faster than `safe_landing_speed` is a floor impact, counted as a collision;
+slower is a touch-down. Motors cut (the truth's `armed` going false) with the body more than `safe_cut_height`
+above its resting height are cut in the air. Either fails the mission, whatever the mission itself reported:
+`mission_success` is the mission's claim and no such failure (`failures` lists them).
 """
 
 from __future__ import annotations
@@ -87,12 +92,14 @@ class _PoseStream:
     x: list = field(default_factory=list)
     y: list = field(default_factory=list)
     yaw: list = field(default_factory=list)
+    z: list = field(default_factory=list)  # NaN where the stream has no altitude (slam/pose)
 
     def add(self, stamp: float, position, yaw: float) -> None:
         self.t.append(float(stamp))
         self.x.append(float(position[0]))
         self.y.append(float(position[1]))
         self.yaw.append(float(yaw))
+        self.z.append(float(position[2]) if len(position) > 2 else math.nan)
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t = np.asarray(self.t)
@@ -102,6 +109,11 @@ class _PoseStream:
             np.column_stack([self.x, self.y])[order] if self.t else np.zeros((0, 2)),
             np.asarray(self.yaw)[order],
         )
+
+    def altitudes(self) -> np.ndarray:
+        """z (m) in the order of arrays()."""
+        order = np.argsort(np.asarray(self.t), kind="stable")
+        return np.asarray(self.z, float)[order]
 
 
 def json_safe(v):
@@ -139,6 +151,10 @@ class MetricsAccumulator:
         self._cov: list[float] = []
         self._last_map: tuple[GridSpec, np.ndarray, float] | None = None
         self._collisions: list[dict] = []
+        self._touchdowns: list[dict] = []  # floor contacts at or below safe_landing_speed
+        self._cuts: list[dict] = []  # motors cut: stamp, height above the resting height (m)
+        self._armed: bool | None = None
+        self._rest_since: float | None = None  # disarmed and still since this stamp (None: not at rest)
         self.estimate = _PoseStream()
         self.slam = _PoseStream()
         self.phase: str | None = None
@@ -146,14 +162,30 @@ class MetricsAccumulator:
         self.mission_success: bool | None = None
 
     # ----- feeding -----
-    def on_truth(self, stamp: float, position, yaw: float) -> None:
-        """Ground-truth pose: position (x, y, z) m, yaw rad. Older stamps than the last are dropped."""
+    def on_truth(self, stamp: float, position, yaw: float, velocity=None, armed: bool | None = None) -> None:
+        """Ground-truth pose: position (x, y, z) m, yaw rad; velocity (m/s, world; None: from the positions) and
+        whether the motors are on (None: not known). Older stamps than the last are dropped."""
         stamp = float(stamp)
         if self._t and stamp < self._t[-1]:
             return
         x, y, z = float(position[0]), float(position[1]), float(position[2])
         if self._z0 is None:
             self._z0 = z
+        if velocity is not None:
+            speed = math.sqrt(sum(float(v) ** 2 for v in velocity))
+        elif self._t and stamp > self._t[-1]:
+            speed = math.dist((x, y, z), (self._x[-1], self._y[-1], self._z[-1])) / (stamp - self._t[-1])
+        else:
+            speed = 0.0
+        if armed is not None:
+            if self._armed and not armed:
+                self._cuts.append({"stamp": stamp, "height_m": z - self._z0})
+            self._armed = bool(armed)
+        if not self._armed and speed < self.params.rest_speed:
+            if self._rest_since is None:
+                self._rest_since = stamp
+        else:
+            self._rest_since = None
         if self._t and self.airborne:  # the same samples as the report's window: from take-off on
             self._distance += math.hypot(x - self._x[-1], y - self._y[-1])
         if self.takeoff_stamp is None and z > self._z0 + self.params.takeoff_height:
@@ -169,10 +201,32 @@ class MetricsAccumulator:
         """Inside the mission window: took off and not yet landed."""
         return self.takeoff_stamp is not None and self.landing_stamp is None
 
-    def on_collision(self, stamp: float, position=None, other: str | None = None) -> None:
-        """A contact event from sim/collision: where (x, y, z) m and what was hit."""
+    @property
+    def at_rest(self) -> bool:
+        """Disarmed and still for rest_time (the last truth sample's stamp counts)."""
+        return (self._rest_since is not None and bool(self._t)
+                and self._t[-1] - self._rest_since >= self.params.rest_time - 1e-9)
+
+    def on_collision(self, stamp: float, position=None, other: str | None = None, speed: float | None = None) -> None:
+        """A contact event from sim/collision: where (x, y, z) m, what was hit and how fast (m/s). A floor contact
+        at or below safe_landing_speed is a touch-down, not a collision; faster, a floor impact."""
         pos = None if position is None else [float(v) for v in position]
-        self._collisions.append({"stamp": float(stamp), "position": pos, "other": other})
+        ev = {"stamp": float(stamp), "position": pos, "other": other,
+              "speed": None if speed is None else float(speed)}
+        if other == "floor":
+            if speed is not None and speed <= self.params.safe_landing_speed:
+                self._touchdowns.append(ev)
+                return
+            ev["floor_impact"] = True
+        self._collisions.append(ev)
+
+    def failures(self) -> list[str]:
+        """What fails the mission whatever it reported: floor impacts, motors cut in the air."""
+        out = [f"floor impact at {c['speed']:.2f} m/s (t = {c['stamp']:.2f} s)" if c["speed"] is not None
+               else f"floor impact (t = {c['stamp']:.2f} s)" for c in self._collisions if c.get("floor_impact")]
+        out += [f"motors cut {c['height_m']:.2f} m above the floor (t = {c['stamp']:.2f} s)" for c in self._cuts
+                if c["height_m"] > self.params.safe_cut_height]
+        return out
 
     def on_map(self, spec: GridSpec, occupancy: np.ndarray, stamp: float) -> float:
         """The mapper's grid (int8 (height, width), −1 unknown, 0–100 %). Returns the coverage now (0..1)."""
@@ -274,6 +328,10 @@ class MetricsAccumulator:
         d = trj.path_length(xy)
         entropy = ent.entropy_metrics(xy, t, truth.bounds, p.entropy_bin_size, p.entropy_hist3_bins)
         stops = trj.detect_stops(t, xy, p.stop_speed, p.stop_min_duration)
+        failures = self.failures()
+        reason = end_reason if end_reason is not None else self._end_reason()
+        if failures:
+            reason = "; ".join([reason, *failures]) if reason else "; ".join(failures)
         rep = {
             # the thesis's table (§4.2.2, Tables 5.1-5.4)
             "d": d,
@@ -286,12 +344,19 @@ class MetricsAccumulator:
             "landing_stamp": self.landing_stamp,
             "landed": self.landing_stamp is not None,
             "mission_phase": self.phase,
-            "mission_success": self.mission_success,
-            "end_reason": end_reason if end_reason is not None else self._end_reason(),
+            # the verdict: what the mission reported, failed by what it cannot see (floor impacts, motors cut in
+            # the air)
+            "mission_success": (self.mission_success and not failures) if self.mission_success is not None
+            else (False if failures else None),
+            "mission_reported_success": self.mission_success,
+            "failures": failures,
+            "end_reason": reason,
             "entropy": entropy,
             "coverage": self._coverage(t, xy),
             "map_iou": self._map_iou(),
-            "collisions": {"count": self.collision_count(), "events": self._collisions},
+            "collisions": {"count": self.collision_count(), "events": self._collisions,
+                           "floor_impacts": sum(1 for c in self._collisions if c.get("floor_impact"))},
+            "landing": self._landing(),
             "min_clearance_m": self.min_clearance(xy),
             "stops": stops,
             "n_stops": len(stops),
@@ -354,13 +419,27 @@ class MetricsAccumulator:
         mfree, mocc = cov.resample_map(spec, occ, truth.spec, p.occupied_threshold, p.free_threshold, p.free_majority)
         return cov.map_iou(truth.occupied, truth.reachable, mfree, mocc, p.iou_tolerance_cells)
 
+    def _landing(self) -> dict:
+        """The floor contacts that were touch-downs, every motor cut with its height, and whether the vehicle
+        was at rest when the report was made."""
+        return {
+            "touchdowns": self._touchdowns,
+            "touchdown_speed_max": max((c["speed"] for c in self._touchdowns), default=None),
+            "motor_cuts": self._cuts,
+            "cut_height_max_m": max((c["height_m"] for c in self._cuts), default=None),
+            "at_rest": self.at_rest,
+        }
+
     def _localisation(self) -> dict:
-        """The estimator's and the SLAM poses' errors against the truth at their stamps."""
+        """The estimator's and the SLAM poses' errors against the truth at their stamps; the estimator's
+        altitude error too (the SLAM pose has none)."""
         tt = np.asarray(self._t)
         txy = np.column_stack([self._x, self._y]) if self._t else np.zeros((0, 2))
         tyaw = np.asarray(self._yaw)
+        tz = np.asarray(self._z)
         loc = {}
         for name, stream in (("estimator", self.estimate), ("slam", self.slam)):
             et, exy, eyaw = stream.arrays()
-            loc[name] = pose_error(tt, txy, tyaw, et, exy, eyaw, self.params.max_truth_gap)
+            ez = stream.altitudes() if name == "estimator" else None
+            loc[name] = pose_error(tt, txy, tyaw, et, exy, eyaw, self.params.max_truth_gap, tz, ez)
         return loc

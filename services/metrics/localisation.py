@@ -3,7 +3,8 @@
 Truth is interpolated linearly at each estimate's stamp (position per axis; yaw unwrapped first, so
 interpolation across ±π is right). An estimate is compared only when truth samples bracket its stamp no more
 than `max_gap` seconds apart, so gaps in truth never turn into invented truth. Errors:
-horizontal (x, y) in metres, yaw in radians, wrapped to [−π, π).
+horizontal (x, y) in metres, yaw in radians, wrapped to [−π, π), and, for a stream with an altitude, the
+altitude (z) in metres.
 """
 
 from __future__ import annotations
@@ -46,17 +47,21 @@ def pose_error(
     est_xy: np.ndarray,
     est_yaw: np.ndarray,
     max_gap: float = 0.1,
+    truth_z: np.ndarray | None = None,
+    est_z: np.ndarray | None = None,
 ) -> dict:
     """{"n", "position_rmse_m", "position_max_m", "position_mean_m", "yaw_rmse_rad", "yaw_max_rad"} of an
-    estimate stream; NaN fields when nothing could be matched."""
+    estimate stream, and "altitude_rmse_m", "altitude_max_m" (the largest |z error|) when both truth_z and est_z
+    (m, aligned with truth_t and est_t) are given; NaN fields when nothing could be matched."""
     est_t = np.asarray(est_t, dtype=float)
     est_xy = np.asarray(est_xy, dtype=float).reshape(-1, 2)
     est_yaw = np.asarray(est_yaw, dtype=float)
     txy, tyaw, valid = interpolate_truth(truth_t, truth_xy, truth_yaw, est_t, max_gap)
     n = int(valid.sum())
+    altitude = truth_z is not None and est_z is not None
     if n == 0:
         nan = float("nan")
-        return {
+        out = {
             "n": 0,
             "position_rmse_m": nan,
             "position_max_m": nan,
@@ -64,9 +69,12 @@ def pose_error(
             "yaw_rmse_rad": nan,
             "yaw_max_rad": nan,
         }
+        if altitude:
+            out.update(altitude_rmse_m=nan, altitude_max_m=nan)
+        return out
     e_pos = np.hypot(*(est_xy[valid] - txy[valid]).T)
     e_yaw = np.abs(wrap_angle(est_yaw[valid] - tyaw[valid]))
-    return {
+    out = {
         "n": n,
         "position_rmse_m": float(np.sqrt(np.mean(e_pos**2))),
         "position_max_m": float(e_pos.max()),
@@ -74,3 +82,12 @@ def pose_error(
         "yaw_rmse_rad": float(np.sqrt(np.mean(e_yaw**2))),
         "yaw_max_rad": float(e_yaw.max()),
     }
+    if altitude:
+        tz = np.interp(est_t, np.asarray(truth_t, float), np.asarray(truth_z, float))
+        ez = np.asarray(est_z, float)
+        ok = valid & np.isfinite(ez)
+        e_z = np.abs(ez[ok] - tz[ok])
+        nan = float("nan")
+        out["altitude_rmse_m"] = float(np.sqrt(np.mean(e_z**2))) if len(e_z) else nan
+        out["altitude_max_m"] = float(e_z.max()) if len(e_z) else nan
+    return out

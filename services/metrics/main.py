@@ -2,7 +2,9 @@
 
 Reads sim/truth, sim/collision, map/grid, state/pose, slam/pose and mission/status into a MetricsAccumulator;
 publishes live values on metrics/summary every `summary_period` of sim time. When mission/status says the
-mission has ended — or, failing that, when the service shuts down — it writes, once, the run folder
+mission has ended and the vehicle has come to rest (disarmed and still for `rest_time`, or `rest_timeout` after
+the end: a vehicle that falls after its mission "landed" has its impact counted) — or, failing that, when the
+service shuts down — it writes, once, the run folder
 `out_dir`: the figures and the final map first, report.json last. Every file is written to a temporary name
 and renamed, so a reader (or a kill -9) never leaves half a file; a complete report.json means the folder is
 complete.
@@ -78,6 +80,7 @@ class MetricsService:
         self._grid: M.OccupancyGrid | None = None  # the newest map/grid
         self._grid_fed = True  # whether the newest grid has gone into the accumulator
         self._grid_fed_stamp = -math.inf
+        self._ended_at: float | None = None  # stamp of the first mission/status that said the mission ended
         self._first_truth: float | None = None
         self._last_truth: float | None = None
         self._wall_first: float | None = None
@@ -98,11 +101,16 @@ class MetricsService:
         if self._first_truth is None:
             self._first_truth, self._wall_first = t, now
         self._last_truth, self._wall_last = t, now
-        self.acc.on_truth(t, msg.position, yaw_of(msg.orientation))
+        self.acc.on_truth(t, msg.position, yaw_of(msg.orientation), msg.velocity, bool(msg.armed))
         self.node.counters["truth"] += 1
+        if self._ended_at is not None and self.written is None and (
+                self.acc.at_rest or t - self._ended_at >= self.params.rest_timeout):
+            log.info("metrics: %s at t=%.3f: writing the report",
+                     "the vehicle is at rest" if self.acc.at_rest else "not at rest after the rest timeout", t)
+            self.finish("mission ended")
 
     def on_collision(self, msg: M.Collision) -> None:
-        self.acc.on_collision(msg.header.stamp, msg.position, msg.other)
+        self.acc.on_collision(msg.header.stamp, msg.position, msg.other, float(msg.speed))
         self.node.counters["collisions"] += 1
 
     def on_grid(self, msg: M.OccupancyGrid) -> None:
@@ -134,10 +142,10 @@ class MetricsService:
         self.acc.on_mission_status(msg.header.stamp, msg.phase, msg.reason or None,
                                    msg.success if msg.ended else None)
         self.node.counters["mission_status"] += 1
-        if msg.ended and self.written is None:
-            log.info("metrics: the mission has ended at t=%.3f (%s): writing the report",
-                     msg.header.stamp, msg.reason or msg.phase)
-            self.finish("mission ended")
+        if msg.ended and self._ended_at is None:
+            self._ended_at = msg.header.stamp
+            log.info("metrics: the mission has ended at t=%.3f (%s): the report follows once the vehicle is at "
+                     "rest", msg.header.stamp, msg.reason or msg.phase)
 
     def on_tick(self, stamp: float) -> None:
         if not self._grid_fed and stamp - self._grid_fed_stamp >= self.params.map_period:

@@ -115,6 +115,41 @@ class MetricsParams:
             "max": 60.0,
         },
     )
+    # the floor: a touch-down faster than a landing gear takes is an impact (issue 23: a 0.5 m/s "safe landing")
+    safe_landing_speed: float = field(
+        default=0.5,
+        metadata={
+            "doc": "a floor contact faster than this is a floor impact: a collision, and the mission fails",
+            "unit": "m/s",
+            "min": 0.0,
+            "max": 10.0,
+        },
+    )
+    safe_cut_height: float = field(
+        default=0.05,
+        metadata={
+            "doc": "motors cut with the body more than this above its resting height are cut in the air: the "
+            "mission fails",
+            "unit": "m",
+            "min": 0.0,
+            "max": 5.0,
+        },
+    )
+    rest_speed: float = field(
+        default=0.05,
+        metadata={"doc": "the vehicle is at rest while disarmed and slower than this", "unit": "m/s", "min": 0.0,
+                  "max": 5.0},
+    )
+    rest_time: float = field(
+        default=0.5,
+        metadata={"doc": "after the mission has ended, the report waits until the vehicle has been at rest this "
+                  "long (a fall after the end is still counted)", "unit": "s", "min": 0.0, "max": 60.0},
+    )
+    rest_timeout: float = field(
+        default=10.0,
+        metadata={"doc": "... or until this long after the mission ended, at rest or not (then the report says "
+                  "so)", "unit": "s", "min": 0.0, "max": 600.0},
+    )
     # The target-based vehicle slows to a hover at each point it visits for well under 2 s: at 0.1 m/s / 2 s
     # only the take-off hover counted, and the trajectory figure showed 1 stop for 30 visited points.
     stop_speed: float = field(

@@ -3,9 +3,10 @@
 A *contact* is the vehicle touching one named solid ('wall 3', 'box 1', 'cylinder 0', 'floor'). It begins when
 the solid first appears among the vehicle's contact points and ends only after `separation_time` without any
 contact with it, so a contact that persists (or chatters, bouncing for a few steps) over many physics steps
-is one event. Each contact with a wall, box or cylinder is a collision. A contact with the floor is a
-collision only when the vehicle hits it at `landing_speed` or faster: resting on the floor (disarmed or
-armed) and landing gently are not collisions.
+is one event. Each contact with a wall, box or cylinder is a collision. A contact with the floor is reported
+only when the vehicle meets it at `landing_speed` (0.1 m/s) or faster, with its speed: a touch-down or an
+impact, which the metrics service tells apart (its safe_landing_speed); resting on the floor (disarmed or
+armed) is not reported.
 """
 
 from __future__ import annotations

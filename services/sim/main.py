@@ -61,8 +61,10 @@ class SimService:
             self.collisions += 1
             node.publish(K.SIM_COLLISION, M.Collision(node.header(stamp=ev.stamp), np.array(ev.position),
                                                       ev.other, float(ev.speed), self.collisions))
-            log.warning("collision #%d with %s at (%.2f, %.2f, %.2f), %.2f m/s", self.collisions, ev.other,
-                        *ev.position, ev.speed)
+            # a floor contact may be a touch-down (metrics judges its speed): logged, not warned about
+            (log.info if ev.other == "floor" else log.warning)(
+                "contact #%d with %s at (%.2f, %.2f, %.2f), %.2f m/s", self.collisions, ev.other, *ev.position,
+                ev.speed)
 
     def on_shutdown(self) -> None:
         self.sim.close()

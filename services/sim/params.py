@@ -199,10 +199,13 @@ class SimParams:
     )
 
     # --- collisions ---
+    # The sim reports floor contacts with their speed and the metrics service judges them (metrics'
+    # safe_landing_speed): a gentle touch-down is reported too, so that what is not reported is only resting.
     landing_speed: float = field(
-        default=0.7,
+        default=0.1,
         metadata={
-            "doc": "touching the floor slower than this is a landing, not a collision",
+            "doc": "a floor contact at this speed or faster is reported on sim/collision (with its speed); slower "
+            "is resting on the floor",
             "unit": "m/s",
             "min": 0.0,
             "max": 10.0,
@@ -235,6 +238,17 @@ class SimParams:
             "unit": "s",
             "min": 0.0,
             "max": 10.0,
+        },
+    )
+
+    # --- fault injection ---
+    motor_failure_at: float = field(
+        default=-1.0,
+        metadata={
+            "doc": "at this sim time every rotor fails and stays failed (thrust 0, arming ignored): a drop test; "
+            "negative: never",
+            "unit": "s",
+            "min": -1.0,
         },
     )
 

@@ -290,7 +290,11 @@ class Simulation:
             "arms": 0,
             "disarms": 0,
             "crash_disarms": 0,
+            "motor_failures": 0,
         }
+        self._motor_failure_step = (round(p.motor_failure_at * p.physics_hz) if p.motor_failure_at >= 0.0
+                                    else -1)
+        self._motors_failed = False
         self._crash_cos = math.cos(p.crash_tilt) if p.crash_tilt > 0.0 else -2.0
         self._crash_steps = max(1, round(p.crash_time * p.physics_hz))
         self._flipped_steps = 0
@@ -445,8 +449,9 @@ class Simulation:
     # ---- inputs ----------------------------------------------------------------------------------------
 
     def arm(self, armed: bool) -> None:
-        """Motors on (True) or off (False). Disarming in flight cuts the rotors (the vehicle falls)."""
-        armed = bool(armed)
+        """Motors on (True) or off (False). Disarming in flight cuts the rotors (the vehicle falls). After a motor
+        failure (SimParams.motor_failure_at) arming is ignored."""
+        armed = bool(armed) and not self._motors_failed
         if armed != self._armed:
             self._counters["arms" if armed else "disarms"] += 1
             self._flipped_steps = 0
@@ -501,6 +506,11 @@ class Simulation:
 
     def step(self) -> None:
         """Advance one physics step (1 / physics_hz s)."""
+        if self._steps == self._motor_failure_step:  # fault injection: the rotors fail, the vehicle falls
+            self.arm(False)
+            self._motors_failed = True
+            self._motors[:] = 0.0
+            self._counters["motor_failures"] += 1
         if self._parked:
             if not self._armed:
                 # at rest on the floor, rotors off: nothing can move, the state stays exactly as it is
