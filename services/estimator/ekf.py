@@ -830,7 +830,8 @@ class Estimator:
         H = np.zeros((1, NX))
         H[0, IP + 2] = 1.0
         H[0, IV + 2] = -lag
-        H[0, IGND] = -1.0
+        if not self._over_floor:  # over the floor gnd is exactly 0: nothing may move it
+            H[0, IGND] = -1.0
         hx = float(x[IP + 2] - lag * x[IV + 2] - x[IGND])
         ok = self._gated_update(np.array([h]), np.array([hx]), H, np.array([[p.sonar_sigma**2]]))
         if ok:

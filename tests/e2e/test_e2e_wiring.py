@@ -62,35 +62,6 @@ def test_plan_home_at_home():
     assert math.isclose(2.1, plan_home(p, navgrid_of(p, spec, occ), (2.0, 1.5), (2.1, 1.5))[0][0])
 
 
-def test_flight_lands_when_z_stops_falling_above_landed_altitude():
-    """Seen end to end: on the ground the estimate's z read 0.10-0.6 m, above landed_altitude, and the
-    vehicle stayed in Landing for ever. The controller now counts a stall in descent as touch-down."""
-    from quadscout.common import protocol as fi
-    from quadscout.common.protocol import MissionOrder
-    from quadscout.services.flight.controller import FlightController
-
-    fc = FlightController()
-    fc.on_pose(0.0, 1.0, 1.0, 0.0, 0.0)
-    fc.on_mission_command(MissionOrder("takeoff", 1))
-    fc.state = fi.HOVERING  # airborne at 0.5 m
-    fc.on_mission_command(MissionOrder("land", 2))
-    assert fc.state == fi.LANDING
-    t, z = 0.0, 0.5
-    states = []
-    while t < 10.0:
-        z = max(0.12, z - 0.3 * 0.02)  # descends at land_speed, then rests on its legs at 0.12 m
-        fc.on_pose(t, 1.0, 1.0, z, 0.0)
-        _, armed, st = fc.step(t)
-        states.append((t, st.state, armed))
-        t += 0.02
-    landed = [s for s in states if s[1] == fi.LANDED]
-    assert landed, states[-1]
-    t_landed = landed[0][0]
-    # not before z stopped falling ((0.5 - 0.12) m at 0.3 m/s) plus the stall time, nor much after; disarmed
-    assert (0.5 - 0.12) / 0.3 + fc.p.land_stall_time - 0.1 <= t_landed <= (0.5 / 0.3) + fc.p.land_stall_time + 0.5
-    assert not states[-1][2]
-
-
 def _wall_scan(distance: float) -> tuple[np.ndarray, np.ndarray]:
     """A 270° scan (body frame) of an infinite wall parallel to the x axis, `distance` m to the left."""
     a = np.linspace(-0.75 * math.pi, 0.75 * math.pi, 1081)

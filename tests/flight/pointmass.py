@@ -39,3 +39,13 @@ class PointMass:
             self.pos[2] = 0.0
             self.vel[2] = max(self.vel[2], 0.0)
         self.yaw = (self.yaw + self.yaw_rate * dt + math.pi) % (2 * math.pi) - math.pi
+
+
+SONAR_MIN, SONAR_MAX = 0.1524, 6.45  # the sensors' sonar (services/sensors/params.py SonarParams)
+
+
+def sonar_range(z: float, ground: float = 0.0) -> float:
+    """What the down-looking sonar reads over a surface `ground` m high with the point mass at z (m; z = 0 is
+    standing on the floor, the sonar then 5 cm over it): clipped to the sensor's span."""
+    return min(max(z - ground + 0.05, SONAR_MIN), SONAR_MAX)
+

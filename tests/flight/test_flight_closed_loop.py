@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from pointmass import PointMass
+from pointmass import SONAR_MAX, SONAR_MIN, PointMass, sonar_range
 
 from quadscout.common import protocol as fi
 from quadscout.common.protocol import MissionOrder
@@ -39,8 +39,9 @@ def fly(params: FlightParams, t_max: float):
         "min_wall": math.inf,
     }
     while t < t_max:
-        fc.on_pose(t, *veh.pos, veh.yaw)
+        fc.on_pose(t, *veh.pos, veh.yaw, float(veh.vel[2]))
         fc.on_scan(room_scan(veh.pos, veh.yaw), ANGLES, stamp=t)
+        fc.on_sonar(t, sonar_range(float(veh.pos[2])), SONAR_MIN, SONAR_MAX)
         cmd, arm, st = fc.step(t)
         if st.state == fi.HOVERING and fc._mission_seq == 0:
             log["hover_z"] = float(veh.pos[2])
@@ -49,7 +50,7 @@ def fly(params: FlightParams, t_max: float):
             log["reached_at"], log["reached_pos"] = t, veh.pos.copy()
             fc.on_mission_command(MissionOrder("land", 2))
         elif st.state == fi.LANDED:
-            log["landed_at"] = t
+            log["landed_at"], log["landed_z"] = t, float(veh.pos[2])
             break
         veh.step(cmd, arm, dt)
         log["max_z"] = max(log["max_z"], float(veh.pos[2]))
@@ -68,7 +69,7 @@ def test_takeoff_path_land(profile):
     assert log["reached_at"] is not None
     assert math.dist(log["reached_pos"][:2], PATH[-1]) < p.position_tolerance
     assert abs(log["reached_pos"][2] - 0.5) < 0.1
-    assert log["landed_at"] is not None and veh.pos[2] < 0.1
+    assert log["landed_at"] is not None and log["landed_z"] == 0.0  # the motors cut on the floor, not above
     assert math.dist(veh.pos[:2], PATH[-1]) < p.position_tolerance + 0.1  # landed where it was told
     if profile == "ours":
         assert log["reached_at"] < 25.0  # ours is faster than the thesis's gains

@@ -11,6 +11,7 @@ from quadscout.services.flight.controller import FlightController
 from quadscout.services.flight.params import FlightParams
 
 ANGLES = np.deg2rad(-135.0 + 0.25 * np.arange(1081))
+SONAR_MIN, SONAR_MAX = 0.1524, 6.45
 OPEN = np.full(1081, np.inf)
 
 
@@ -21,6 +22,8 @@ class Rig:
         self.fc = FlightController(FlightParams(**kw))
         self.t = 0.0
         self.pose = [0.0, 0.0, 0.0, 0.0]
+        self.vz = 0.0  # the pose's vertical speed (m/s)
+        self.sonar: float | None = None  # the sonar's range (m) at every step; None: no reading
         self.seq = 0
 
     def cmd(self, kind, **kw):
@@ -30,7 +33,9 @@ class Rig:
     def step(self, dt=0.05, pose=True, scan=True):
         self.t += dt
         if pose:
-            self.fc.on_pose(self.t, *self.pose)
+            self.fc.on_pose(self.t, *self.pose, self.vz)
+        if self.sonar is not None:
+            self.fc.on_sonar(self.t, self.sonar, SONAR_MIN, SONAR_MAX)
         if scan:
             self.fc.on_scan(OPEN, ANGLES, stamp=self.t)
         return self.fc.step(self.t)
@@ -167,13 +172,96 @@ def test_landing_and_landed_and_takeoff_again():
     r.cmd("land")
     cmd, arm, st = r.step()
     assert st.state == fi.LANDING and cmd.vz < 0.0 and arm
-    r.pose[2] = 0.05
-    cmd, arm, st = r.step()
-    assert st.state == fi.LANDED and not arm
+    # on its legs: the sonar at its minimum, no descent; touch-down after touchdown_time, not before
+    r.pose[2], r.vz, r.sonar = 0.1, 0.0, SONAR_MIN
+    t0 = r.t
+    while True:
+        cmd, arm, st = r.step(dt=0.02)
+        if st.state == fi.LANDED:
+            break
+        assert arm and r.t - t0 < r.fc.p.touchdown_time + 0.1
+    assert r.t - t0 >= r.fc.p.touchdown_time - 0.03 and not arm and "touched down" in st.reason
     cmd, arm, st = r.step()
     assert st.state == fi.LANDED and not arm and cmd.vz == 0.0
     r.cmd("takeoff")
     assert r.step()[2].state == fi.ASCENDING
+
+
+def _landing_for(r: Rig, seconds: float) -> list:
+    out = []
+    t0 = r.t
+    while r.t - t0 < seconds:
+        out.append(r.step(dt=0.02))
+    return out
+
+
+def test_touch_down_needs_contact_never_the_estimate_alone():
+    """The estimate says the vehicle is on the floor (z 0, not descending), but the sonar reads 1.3 m (issue 23:
+    it 'landed' 1.4 m above the floor and cut its motors). No touch-down: it keeps descending, armed."""
+    r = Rig()
+    r.airborne()
+    r.cmd("land")
+    r.pose[2], r.vz, r.sonar = 0.0, 0.0, 1.3
+    out = _landing_for(r, 10.0)
+    assert all(st.state == fi.LANDING and arm and cmd.vz < 0 for cmd, arm, st in out)
+
+
+@pytest.mark.parametrize(("vz", "sonar", "why"), [
+    (-0.3, SONAR_MIN, "still descending onto a bench: the sonar at its minimum but the vehicle moving"),
+    (0.0, None, "no sonar reading at all"),
+])
+def test_no_touch_down_without_both_kinds_of_evidence(vz, sonar, why):
+    r = Rig()
+    r.airborne()
+    r.cmd("land")
+    r.pose[2], r.vz, r.sonar = 0.1, vz, sonar
+    out = _landing_for(r, 5.0)
+    assert all(st.state == fi.LANDING and arm for _, arm, st in out), why
+
+
+def test_a_stale_sonar_is_no_evidence():
+    r = Rig()
+    r.airborne()
+    r.cmd("land")
+    r.pose[2], r.vz, r.sonar = 0.1, 0.0, SONAR_MIN
+    r.step(dt=0.02)
+    r.sonar = None  # the last reading ages: after sonar_timeout it is no evidence
+    out = _landing_for(r, 3.0)
+    assert all(st.state == fi.LANDING and arm for _, arm, st in out)
+
+
+def test_on_the_ground_unexpectedly_is_landed_and_disarmed():
+    """Airborne (the sonar measured a range), then lying on the floor while a climb is commanded (its motors
+    failed): after crash_time it is Landed and disarmed, and says why."""
+    r = Rig()
+    r.sonar = 0.55
+    r.airborne()
+    r.step()
+    r.pose[2], r.vz, r.sonar = 0.1, 0.0, SONAR_MIN  # on the floor, the altitude setpoint 0.5 m above
+    out = _landing_for(r, r.fc.p.touchdown_time + r.fc.p.crash_time + 0.2)
+    states = [st.state for _, _, st in out]
+    assert states[0] == fi.HOVERING and states[-1] == fi.LANDED and not out[-1][1]
+    assert "on the ground unexpectedly" in out[-1][2].reason
+
+
+def test_hovering_over_a_bench_is_not_a_landing():
+    """At its altitude over a 0.45 m bench the sonar reads its minimum and the vehicle is still: nothing is
+    commanded that it does not do, so it is neither landed nor on the ground unexpectedly."""
+    r = Rig()
+    r.sonar = 0.55
+    r.airborne()
+    r.sonar = SONAR_MIN
+    out = _landing_for(r, 5.0)
+    assert all(st.state == fi.HOVERING and arm for _, arm, st in out)
+
+
+def test_taking_off_is_not_on_the_ground_unexpectedly():
+    """Before the sonar has measured a range since the take-off, contact while climbing is the take-off itself."""
+    r = Rig()
+    r.sonar = SONAR_MIN
+    r.cmd("takeoff")
+    out = _landing_for(r, 3.0)
+    assert all(st.state == fi.ASCENDING and arm for _, arm, st in out)
 
 
 def test_repeated_mission_command_is_ignored():

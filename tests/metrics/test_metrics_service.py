@@ -98,7 +98,7 @@ def play(cfg, until: float, events: dict, deadline: float = 60.0) -> None:
             sim.now = t
             q = np.asarray(rpy_to_quat(0.0, 0.0, start.yaw), float)
             sim.publish(K.SIM_TRUTH, M.Truth(sim.header(), flight(t, start), q, np.zeros(3), np.zeros(3),
-                                             np.zeros(3), True))
+                                             np.zeros(3), 0.5 <= t < 4.0))  # motors on from take-off to landing
             for who, topic, msg in events.get(round(t, 6), []):
                 msg.header.stamp = t
                 (sim if who == "sim" else others[who]).publish(topic, msg)
@@ -230,11 +230,51 @@ def service(tmp_path: Path, run_dir: Path):
     return MetricsService(FakeNode(cfg))
 
 
-def feed_truth(svc, t0: float, t1: float, z: float = 1.0) -> None:
+def feed_truth(svc, t0: float, t1: float, z: float = 1.0, vz: float = 0.0, armed: bool = False) -> None:
     q = np.array([0.0, 0.0, 0.0, 1.0])
     for t in np.arange(t0, t1, 0.05):
         svc.node.now = float(t)
-        svc.on_truth(M.Truth(M.Header(float(t)), np.array([3.75, 3.0 + 0.1 * t, z]), q))
+        svc.on_truth(M.Truth(M.Header(float(t)), np.array([3.75, 3.0 + 0.1 * t, z]), q,
+                             np.array([0.0, 0.0, vz]), armed=armed))
+
+
+def test_a_fall_after_the_mission_landed_is_in_the_report(tmp_path: Path) -> None:
+    """Issue 23: flight reported "touched down" at 1 m and cut its motors; the mission said "landed" with
+    success; the impact came after. The report waits for the vehicle to be at rest, counts the floor impact as
+    a collision and fails the mission; the touch-down's own slow contact is no collision."""
+    run_dir = tmp_path / "run"
+    svc = service(tmp_path, run_dir)
+    feed_truth(svc, 0.0, 0.5, z=0.1)
+    feed_truth(svc, 0.5, 3.0, z=1.0, armed=True)
+    svc.on_mission_status(M.MissionStatus(M.Header(3.0), "landed", True, True, "explored", 3.0))
+    feed_truth(svc, 3.0, 3.4, z=1.0, vz=-2.0)  # motors cut at 3.0 s, 0.9 m above its resting height: falling
+    report = run_dir / "report.json"
+    assert not report.exists()
+    svc.on_collision(M.Collision(M.Header(3.43), np.array([3.75, 3.3, 0.1]), "floor", 4.2, 1))
+    feed_truth(svc, 3.45, 3.9, z=0.1)
+    assert not report.exists()  # at rest only since 3.45 s
+    feed_truth(svc, 3.9, 4.1, z=0.1)
+    rep = json.loads(report.read_text())
+    assert rep["collisions"]["count"] == 1 and rep["collisions"]["floor_impacts"] == 1
+    assert rep["mission_success"] is False and rep["mission_reported_success"] is True
+    assert any("floor impact at 4.20 m/s" in f for f in rep["failures"])
+    assert any("motors cut 0.90 m above the floor" in f for f in rep["failures"])
+    assert "floor impact" in rep["end_reason"] and rep["landing"]["at_rest"] is True
+
+
+def test_a_gentle_touch_down_is_no_collision_and_the_mission_stands(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    svc = service(tmp_path, run_dir)
+    feed_truth(svc, 0.0, 0.5, z=0.1)
+    feed_truth(svc, 0.5, 3.0, z=1.0, armed=True)
+    svc.on_collision(M.Collision(M.Header(3.0), np.array([3.75, 3.3, 0.1]), "floor", 0.32, 1))
+    feed_truth(svc, 3.0, 3.5, z=0.1, armed=True)  # motors cut on the floor: 0 m above its resting height
+    svc.on_mission_status(M.MissionStatus(M.Header(3.5), "landed", True, True, "explored", 3.5))
+    feed_truth(svc, 3.5, 4.2, z=0.1)
+    rep = json.loads((run_dir / "report.json").read_text())
+    assert rep["collisions"]["count"] == 0 and rep["failures"] == [] and rep["mission_success"] is True
+    assert rep["landing"]["touchdown_speed_max"] == pytest.approx(0.32)
+    assert rep["landing"]["cut_height_max_m"] == pytest.approx(0.0)
 
 
 def test_the_report_is_written_once_and_a_restarted_service_keeps_it(tmp_path: Path) -> None:
@@ -246,6 +286,7 @@ def test_the_report_is_written_once_and_a_restarted_service_keeps_it(tmp_path: P
     assert topic == K.METRICS_SUMMARY and summary.values["report_written"] is False
     svc.on_mission_status(M.MissionStatus(M.Header(3.0), "landed", True, True, "explored", 3.0))
     report = run_dir / "report.json"
+    feed_truth(svc, 3.0, 3.1)  # the vehicle is at rest (disarmed, still): the report follows the end
     first = report.read_bytes()
     svc.on_mission_status(M.MissionStatus(M.Header(3.1), "landed", True, False, "other", 3.1))
     svc.on_shutdown()

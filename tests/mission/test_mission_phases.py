@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "flight"))
-from pointmass import PointMass  # noqa: E402
+from pointmass import SONAR_MAX, SONAR_MIN, PointMass, sonar_range  # noqa: E402
 
 from quadscout.common import protocol as fi  # noqa: E402
 from quadscout.common.protocol import ControllerStatus  # noqa: E402
@@ -145,7 +145,8 @@ def test_closed_loop_with_flight_controller():
     st = None
     phases = []
     while t < 60.0:
-        fc.on_pose(t, *veh.pos, veh.yaw)
+        fc.on_pose(t, *veh.pos, veh.yaw, float(veh.vel[2]))
+        fc.on_sonar(t, sonar_range(float(veh.pos[2])), SONAR_MIN, SONAR_MAX)
         cmd, arm, fstat = fc.step(t)
         if fstat.mode == fi.MODE_NAVIGATION and not sent:
             fc.on_goal(fi.Goal(((4.0, 2.0),), goal_id=1))

@@ -1,6 +1,9 @@
-"""Collisions: one event per contact, named; the floor at rest or landing is not a collision."""
+"""Collisions: one event per contact, named; the floor at rest is not reported, a touch-down or a drop is, with
+its speed."""
 
 from __future__ import annotations
+
+import math
 
 import pytest
 
@@ -65,18 +68,44 @@ def test_resting_disarmed_on_the_floor_is_no_collision(make_room):
         assert sim.pop_collisions() == []
 
 
-def test_landing_is_no_collision_but_a_drop_is(make_room):
+def test_a_landing_and_a_drop_are_floor_contacts_with_their_speeds(make_room):
+    """Both are reported, once each, with the speed they met the floor at: the metrics service judges which is
+    a touch-down and which an impact (its safe_landing_speed)."""
     with Simulation(make_room()) as sim:
         take_off(sim)
         fly(sim, (0.0, 0.0, -0.4, 0.0), 5.0)  # descend at 0.4 m/s to the floor, stay there
         assert sim.truth().position[2] < 0.12
-        assert sim.pop_collisions() == []
+        ev = sim.pop_collisions()
+        assert [e.what for e in ev] == ["floor"] and 0.3 < ev[0].speed < 0.5
         fly(sim, (0.0, 0.0, 0.5, 0.0), 4.0)  # take off again, then cut the motors at ~2 m
         sim.arm(False)
         sim.step_until(sim.time + 2.0)
         ev = sim.pop_collisions()
         assert [e.what for e in ev] == ["floor"]
         assert ev[0].speed > 3.0
+
+
+def test_a_motor_failure_drops_the_vehicle_and_arming_cannot_undo_it(make_room):
+    """SimParams.motor_failure_at (fault injection): at 1 m the rotors fail; arming again changes nothing; the
+    floor is met at nearly sqrt(2 g 0.9) = 4.2 m/s (less the drag)."""
+    from quadscout.services.sim.params import SimParams
+
+    with Simulation(make_room(), SimParams(motor_failure_at=5.0)) as sim:
+        sim.arm(True)
+        fly(sim, (0.0, 0.0, 0.5, 0.0), 1.8)
+        fly(sim, (0.0, 0.0, 0.0, 0.0), 5.0 - sim.time)
+        z = sim.truth().position[2]
+        assert 0.8 < z < 1.3
+        assert sim.pop_collisions() == []
+        sim.step_until(5.01)
+        assert not sim.armed and sim.counters["motor_failures"] == 1
+        sim.arm(True)
+        fly(sim, (0.0, 0.0, 0.5, 0.0), 2.0)
+        assert not sim.armed and max(sim.motor_thrusts) == 0.0
+        ev = sim.pop_collisions()
+        assert [e.what for e in ev] == ["floor"]
+        free_fall = math.sqrt(2 * 9.80665 * (z - 0.1))
+        assert 0.85 * free_fall < ev[0].speed < free_fall  # the body's drag takes a little off
 
 
 def test_tracker_debounces_chatter():
@@ -96,7 +125,7 @@ def test_tracker_debounces_chatter():
     # two solids at once: two events
     ev = tr.update(1.2, {"wall 1": (1.0, 0.0, 1.0), "box 0": (0.0, 1.0, 1.0)}, p, v)
     assert [e.what for e in ev] == ["box 0"]
-    # the floor touched slowly is a landing, fast is a crash
+    # the floor met slower than landing_speed is not reported (resting), faster it is
     assert tr.update(2.0, {"floor": (0.0, 0.0, 0.0)}, p, (0.0, 0.0, -0.3)) == []
     tr2 = ContactTracker(0.5, 0.7)
     assert [e.what for e in tr2.update(0.0, {"floor": (0.0, 0.0, 0.0)}, p, (0.0, 0.0, -2.0))] == ["floor"]
