@@ -51,8 +51,9 @@ def pose_error(
     est_z: np.ndarray | None = None,
 ) -> dict:
     """{"n", "position_rmse_m", "position_max_m", "position_mean_m", "yaw_rmse_rad", "yaw_max_rad"} of an
-    estimate stream, and "altitude_rmse_m", "altitude_max_m" (the largest |z error|) when both truth_z and est_z
-    (m, aligned with truth_t and est_t) are given; NaN fields when nothing could be matched."""
+    estimate stream, and "altitude_rmse_m", "altitude_max_m" (the largest |z error|) and "altitude_max_stamp" (s)
+    when both truth_z and est_z (m, aligned with truth_t and est_t) are given; NaN fields when nothing could be
+    matched."""
     est_t = np.asarray(est_t, dtype=float)
     est_xy = np.asarray(est_xy, dtype=float).reshape(-1, 2)
     est_yaw = np.asarray(est_yaw, dtype=float)
@@ -70,7 +71,7 @@ def pose_error(
             "yaw_max_rad": nan,
         }
         if altitude:
-            out.update(altitude_rmse_m=nan, altitude_max_m=nan)
+            out.update(altitude_rmse_m=nan, altitude_max_m=nan, altitude_max_stamp=nan)
         return out
     e_pos = np.hypot(*(est_xy[valid] - txy[valid]).T)
     e_yaw = np.abs(wrap_angle(est_yaw[valid] - tyaw[valid]))
@@ -90,4 +91,5 @@ def pose_error(
         nan = float("nan")
         out["altitude_rmse_m"] = float(np.sqrt(np.mean(e_z**2))) if len(e_z) else nan
         out["altitude_max_m"] = float(e_z.max()) if len(e_z) else nan
+        out["altitude_max_stamp"] = float(est_t[ok][np.argmax(e_z)]) if len(e_z) else nan
     return out

@@ -33,7 +33,7 @@ def synthetic_run(acc: MetricsAccumulator, land: bool = True):
     for k in range(len(t)):
         acc.on_truth(t[k], (x[k], y[k], z[k]), yaw[k])
         if k % 5 == 0:
-            acc.on_estimate(t[k], (x[k] + 0.05, y[k]), yaw[k])
+            acc.on_estimate(t[k], (x[k] + 0.05, y[k], z[k] - 0.02), yaw[k])
             acc.on_slam_pose(t[k] + 0.01, (x[k], y[k]), yaw[k] + 0.02)  # off-grid stamps: interpolated truth
         if t[k] >= next_map:
             spec, grid = reveal_map(acc.truth, [[x[k], y[k]]], radius=2.5)
@@ -100,6 +100,7 @@ def test_map_quality_collisions_clearance_localisation(run):
     est, slam = rep["localisation"]["estimator"], rep["localisation"]["slam"]
     assert est["position_rmse_m"] == pytest.approx(0.05, abs=1e-6)
     assert est["yaw_max_rad"] == pytest.approx(0.0, abs=1e-6)
+    assert est["altitude_rmse_m"] == pytest.approx(0.02, abs=1e-6) and "altitude_rmse_m" not in slam
     # the slam pose is stamped 10 ms late: truth then has turned 0.003 rad more, so the error is 0.02 − 0.003
     assert slam["yaw_rmse_rad"] == pytest.approx(0.017, abs=1e-6)
     assert slam["yaw_max_rad"] == pytest.approx(0.017, abs=1e-6)

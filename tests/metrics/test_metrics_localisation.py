@@ -36,6 +36,20 @@ def test_rmse_and_max_of_known_errors():
     assert e["yaw_max_rad"] == pytest.approx(0.3)
 
 
+def test_altitude_rmse_and_max_against_interpolated_truth():
+    """The altitude error (issue 23): truth z interpolated at the estimate's stamps; RMSE, largest |error| and
+    when it was; estimates with no altitude (NaN) and outside the truth are left out."""
+    t, xy, yaw = truth_line()
+    tz = 0.6 + 0.1 * t  # climbing 0.1 m/s
+    et = np.array([1.05, 2.0, 3.0, 4.0, 20.0])
+    ez = 0.6 + 0.1 * et + np.array([0.03, -0.04, 0.0, np.nan, 0.5])
+    e = pose_error(t, xy, yaw, et, np.column_stack([et, 2 * et]), np.zeros(5), 0.1, tz, ez)
+    assert e["altitude_rmse_m"] == pytest.approx(math.sqrt((0.03**2 + 0.04**2) / 3))
+    assert e["altitude_max_m"] == pytest.approx(0.04) and e["altitude_max_stamp"] == pytest.approx(2.0)
+    # without the altitudes there are no altitude fields
+    assert "altitude_rmse_m" not in pose_error(t, xy, yaw, et, np.column_stack([et, 2 * et]), np.zeros(5))
+
+
 def test_yaw_interpolates_across_pi():
     t = np.array([0.0, 1.0])
     yaw = np.array([math.pi - 0.1, -math.pi + 0.1])  # a 0.2 rad turn through ±π
