@@ -50,6 +50,16 @@ def fly(svc: MetricsService, t0: float, t1: float) -> None:
             svc.on_tick(t)
 
 
+def land(svc: MetricsService, t0: float, t1: float) -> None:
+    """Truth of a vehicle on the floor, disarmed and still, from t0 to t1: the final report waits for rest."""
+    q = np.array([0.0, 0.0, 0.0, 1.0])
+    x, y = svc.acc._x[-1], svc.acc._y[-1]
+    for t in np.arange(t0, t1, 0.05):
+        t = round(float(t), 6)
+        svc.node.now = t
+        svc.on_truth(M.Truth(M.Header(t), np.array([x, y, 0.05]), q))
+
+
 def test_partial_reports_while_the_mission_runs_and_the_final_one_replaces_them(tmp_path) -> None:
     svc = service(tmp_path)
     fly(svc, 0.0, 25.0)
@@ -58,6 +68,8 @@ def test_partial_reports_while_the_mission_runs_and_the_final_one_replaces_them(
     assert rep["run"]["written_on"] == "partial" and rep["run"]["complete"] is False
     assert rep["run"]["last_truth_stamp"] >= 20.0 and svc.node.counters["partial_reports"] >= 2
     svc.on_mission_status(M.MissionStatus(M.Header(25.0), "Landed", True, True, "explored", 24.0))
+    assert json.loads(report.read_text())["run"]["written_on"] == "partial"  # not before the vehicle is at rest
+    land(svc, 25.0, 26.0)
     rep = json.loads(report.read_text())
     assert rep["run"]["written_on"] == "mission ended" and rep["run"]["complete"] is True
 
@@ -74,6 +86,7 @@ def test_a_restarted_metrics_service_goes_on_with_its_accumulators(tmp_path) -> 
     fly(again, 21.0, 30.0)  # it missed 20.05 .. 21.0 (dead, restarting)
     assert again.truth_gaps == [(20.0, 21.0)]
     again.on_mission_status(M.MissionStatus(M.Header(30.0), "Landed", True, True, "explored", 29.0))
+    land(again, 30.0, 31.0)
     rep = json.loads((tmp_path / "run" / "report.json").read_text())
     assert rep["run"]["complete"] and rep["run"]["resumed"] and rep["run"]["truth_gaps"] == [[20.0, 21.0]]
     assert abs(rep["d"] - 0.2 * 29.0) < 0.05  # the whole flight, the gap bridged by a straight line
