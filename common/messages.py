@@ -635,6 +635,15 @@ def same_batch(kind: type, a: Any, b: Any) -> bool:
     return a.header.frame == b.header.frame and all(getattr(a, n) == getattr(b, n) for n in kind._SHARED)
 
 
+def as_sent(topic: str, msg: Any) -> Any:
+    """`msg` as it goes out on `topic`: one sample of a batch topic (a PoseEstimate on state/pose) becomes a
+    batch of one, anything else stays as it is (for what publishes without a Bus: tests, bridges)."""
+    kind = TOPIC_TYPES.get(topic)
+    if kind is not None and type(msg) is getattr(kind, "SAMPLE", None):
+        return kind.of([msg])
+    return msg
+
+
 def each_sample(msg: Any) -> list:
     """The samples of a batch message, or [msg] for any other (for tools that show samples one by one)."""
     return msg.samples() if hasattr(msg, "SAMPLE") else [msg]

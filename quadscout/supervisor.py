@@ -13,6 +13,7 @@ they die with the supervisor even when it is killed with SIGKILL.
 from __future__ import annotations
 
 import contextlib
+import copy
 import ctypes
 import errno
 import json
@@ -186,6 +187,15 @@ class Supervisor:
     def credential(self, role: str) -> str:
         """The credential file of `role` ('' without access control)."""
         return str(access.credential_file(self.credentials_dir, role)) if self.credentials_dir else ""
+
+    def config_for(self, role: str) -> Config:
+        """The stack's config as the service (or tool role) `role` gets it: its own credential and the stack's
+        state folder. For a node run in this process in a service's place (a test playing the sensors); valid
+        once the router is up (start())."""
+        cfg = copy.deepcopy(self.cfg)
+        cfg.zenoh.credentials = self.credential(role)
+        cfg.stack.state_dir = str(self.state_dir)
+        return cfg
 
     @property
     def endpoint(self) -> str:

@@ -81,6 +81,7 @@ class Bus:
             return [m for _, m in self.got[topic]]
 
     def publish(self, topic: str, msg) -> None:
+        msg = M.as_sent(topic, msg)  # a pose goes on state/pose as a batch of one
         self.seq += 1
         msg.header.seq = self.seq
         payload, enc = M.encode(msg)

@@ -101,13 +101,11 @@ class _TestSupervisor(Supervisor):
     that check."""
 
     def _command(self, name: str) -> list[str]:
-        code = ("import sys, common.config as c; _load = c.load_config; "
+        code = ("import sys, quadscout.common.config as c; _load = c.load_config; "
                 "c.load_config = lambda p=None, o=(), **k: _load(p, o, check_services=False); "
                 f"from quadscout.services.{name}.main import main; sys.exit(main(sys.argv[1:]))")
-        cmd = [sys.executable, "-c", code, "--config", str(self.config_path)]
-        for o in self.overrides:
-            cmd += ["--set", o]
-        return cmd
+        python, _, _, *args = super()._command(name)  # [python, -m, module, --config, …, its credential]
+        return [python, "-c", code, *args]
 
 
 class _Flight:
@@ -282,11 +280,11 @@ def run_flight(mode: str = "ranges", *, nlos: bool = True, slam: bool = False, s
         flight = None
         try:
             sup.start()
-            fnode = Node("flight", cfg)
+            fnode = Node("flight", sup.config_for("flight"))
             nodes.append(fnode)
             flight = _Flight(fnode, path or PATH_MAP2, speed, record_sensors)
             if slam:
-                snode = Node("mapper", cfg)
+                snode = Node("mapper", sup.config_for("mapper"))
                 nodes.append(snode)
                 _SlamSource(snode, seed, slam_sigma_xy, slam_sigma_yaw, 40.0)
             for n in nodes:

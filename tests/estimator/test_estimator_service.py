@@ -43,7 +43,7 @@ class FakeNode:
         return M.Header(self.now if stamp is None else stamp, 0, frame)
 
     def publish(self, topic, msg, *, latched=False) -> None:
-        M.decode(topic, *M.encode(msg))  # what goes out must survive the codec (schema, finiteness)
+        M.decode(topic, *M.encode(M.as_sent(topic, msg)))  # what goes out must survive the codec (schema, finiteness)
         self.published.append((topic, msg))
 
     def subscribe(self, topic, handler, *, queue="fifo", latched=False) -> None:
@@ -199,8 +199,8 @@ def test_service_process_over_the_bus(tmp_path):
     sup.start()  # the router lives in the supervisor: start it (and the estimator) first, then join
     sensors = col = None
     try:
-        sensors = Node("sensors", cfg)
-        col = Node("collector", cfg)
+        sensors = Node("sensors", sup.config_for("sensors"))
+        col = Node("collector", sup.config_for("reader"))  # only listens
         for topic in (K.STATE_POSE, K.STATE_UWB_FIX):
             col.subscribe(topic, got[topic].append)
         ev = threading.Event()
