@@ -20,7 +20,6 @@ import contextlib
 import io
 import math
 import socket
-import sys
 import tempfile
 import threading
 import time
