@@ -134,6 +134,7 @@ class MetricsAccumulator:
         self._z0: float | None = None
         self.takeoff_stamp: float | None = None
         self.landing_stamp: float | None = None
+        self.explore_end_stamp: float | None = None  # the first status after take-off that ends exploring
         self._distance = 0.0  # m, horizontal, while airborne (online, for progress)
         self._cov_t: list[float] = []
         self._cov: list[float] = []
@@ -205,6 +206,13 @@ class MetricsAccumulator:
         if success is not None:
             self.mission_success = bool(success)
         if (
+            self.explore_end_stamp is None
+            and self.takeoff_stamp is not None
+            and stamp >= self.takeoff_stamp
+            and phase.lower() in tuple(s.lower() for s in self.params.explore_end_phases)
+        ):
+            self.explore_end_stamp = float(stamp)
+        if (
             self.landing_stamp is None
             and self.takeoff_stamp is not None
             and stamp >= self.takeoff_stamp
@@ -274,12 +282,21 @@ class MetricsAccumulator:
         d = trj.path_length(xy)
         entropy = ent.entropy_metrics(xy, t, truth.bounds, p.entropy_bin_size, p.entropy_hist3_bins)
         stops = trj.detect_stops(t, xy, p.stop_speed, p.stop_min_duration)
+        coverage = self._coverage(t, xy)
+        explore = self._exploration(t, xy, coverage)
         rep = {
-            # the thesis's table (§4.2.2, Tables 5.1-5.4)
+            # the thesis's table (§4.2.2, Tables 5.1-5.4): the whole flight, take-off to landing
             "d": d,
             "P_d": trj.effective_distance(d, truth.floor_area),
             "t": self._mission_time(t),
             "H": entropy["H"],
+            # like with like (docs/metrics.md): to 95 % of the reachable free space, and until the explorer
+            # declared the map done (before the return)
+            "d95": coverage["distance_to"].get("0.95"),
+            "t95": coverage["time_to"].get("0.95"),
+            "d_explore": explore["d"],
+            "t_explore": explore["t"],
+            "exploration": explore,
             # details
             "floor_area_m2": truth.floor_area,
             "takeoff_stamp": self.takeoff_stamp,
@@ -289,7 +306,7 @@ class MetricsAccumulator:
             "mission_success": self.mission_success,
             "end_reason": end_reason if end_reason is not None else self._end_reason(),
             "entropy": entropy,
-            "coverage": self._coverage(t, xy),
+            "coverage": coverage,
             "map_iou": self._map_iou(),
             "collisions": {"count": self.collision_count(), "events": self._collisions},
             "min_clearance_m": self.min_clearance(xy),
@@ -312,6 +329,34 @@ class MetricsAccumulator:
             return float("nan")
         end = self.landing_stamp if self.landing_stamp is not None else float(t[-1])
         return end - self.takeoff_stamp
+
+    def _exploration(self, t: np.ndarray, xy: np.ndarray, coverage: dict) -> dict:
+        """The exploration window, take-off to the first status that ends exploring (explore_end_phases):
+        its distance d (m) and time t (s), the coverage reached by then, when the coverage came within
+        saturation_margin of that value (t_saturated, s since take-off) and the share of t after it
+        (tail_fraction: the time spent visiting stops that added almost nothing). None where the mission never
+        took off or never ended exploring."""
+        out = {"end_stamp": self.explore_end_stamp, "d": None, "t": None, "coverage": None,
+               "t_saturated": None, "tail_fraction": None, "saturation_margin": self.params.saturation_margin}
+        if self.takeoff_stamp is None or self.explore_end_stamp is None or len(t) == 0:
+            return out
+        t0, t1 = self.takeoff_stamp, self.explore_end_stamp
+        inside = t <= t1
+        out["d"] = trj.path_length(xy[inside])
+        out["t"] = t1 - t0
+        curve = coverage["curve"]
+        stamps = np.asarray(curve["stamp"], float)
+        values = np.asarray(curve["coverage"], float)
+        upto = stamps <= t1
+        if not upto.any():
+            return out
+        reached = float(values[upto].max())
+        out["coverage"] = reached
+        first = int(np.flatnonzero(upto & (values >= reached - self.params.saturation_margin))[0])
+        t_sat = max(float(stamps[first]) - t0, 0.0)
+        out["t_saturated"] = t_sat
+        out["tail_fraction"] = (out["t"] - t_sat) / out["t"] if out["t"] > 0 else 0.0
+        return out
 
     def _end_reason(self) -> str:
         return self.mission_reason or (

@@ -26,6 +26,21 @@ class MetricsParams:
         metadata={"doc": "mission/status phases (case-insensitive) that mean the mission has landed"},
     )
 
+    explore_end_phases: tuple[str, ...] = field(
+        default=("returning", "landing", "landed"),
+        metadata={"doc": "mission/status phases (case-insensitive) that end the exploration: the first one "
+                  "after take-off closes d_explore and t_explore"},
+    )
+    saturation_margin: float = field(
+        default=0.01,
+        metadata={
+            "doc": "the coverage has saturated once it is within this (a fraction, absolute) of its value at "
+            "the end of the exploration; explore_tail_fraction is the share of t_explore after that",
+            "min": 0.0,
+            "max": 1.0,
+        },
+    )
+
     # --- entropy (§4.2.2.4) ---
     entropy_bin_size: float = field(
         default=0.5,

@@ -91,6 +91,28 @@ def test_coverage_curve(run):
     assert c["distance_to"]["0.9"] == pytest.approx(0.5 * (stamp - 4.0), abs=0.02)
 
 
+def test_like_with_like_columns(run):
+    acc, rep, t, x, y, z, length = run
+    c = rep["coverage"]
+    assert rep["d95"] == c["distance_to"]["0.95"] and rep["t95"] == c["time_to"]["0.95"]
+    # exploring ends with the first "returning" after take-off (1 s before landing)
+    end = t[-1] - 1.0
+    assert rep["exploration"]["end_stamp"] == pytest.approx(end)
+    assert rep["t_explore"] == pytest.approx(end - rep["takeoff_stamp"])
+    tw, xy = acc.mission_trajectory()
+    assert rep["d_explore"] == pytest.approx(trj.path_length(xy[tw <= end]))
+    assert rep["d95"] < rep["d_explore"] <= rep["d"] + 1e-9
+    # the tail: the share of t_explore after the coverage came within 1 % of what it reached by then
+    ex = rep["exploration"]
+    curve = c["curve"]
+    stamps, values = np.asarray(curve["stamp"]), np.asarray(curve["coverage"])
+    reached = values[stamps <= end].max()
+    first = stamps[np.flatnonzero(values >= reached - 0.01)[0]] - rep["takeoff_stamp"]
+    assert ex["coverage"] == pytest.approx(reached) and ex["t_saturated"] == pytest.approx(first)
+    assert ex["tail_fraction"] == pytest.approx((rep["t_explore"] - first) / rep["t_explore"])
+    assert 0.0 <= ex["tail_fraction"] < 1.0
+
+
 def test_map_quality_collisions_clearance_localisation(run):
     acc, rep, *_ = run
     assert rep["map_iou"]["free"] > 0.95 and rep["map_iou"]["occupied"] > 0.95
