@@ -4,14 +4,18 @@
     TakingOff --flight Hovering--> Exploring                        (command navigate: flight follows nav)
     Exploring --nav done / failed, or time_limit--> Returning       (command goto home)
     Returning --flight DestinationReached for that goto--> Landing  (command land)
-    Returning --return_timeout, or no progress for return_stuck_time--> Landing
+    Returning --no progress along the path for return_replan_time--> Returning (goto the newest path home)
+    Returning --return_timeout, or no progress and no path home for return_stuck_time--> Landing
     Landing --flight Landed--> Landed (finished)
     TakingOff --takeoff_timeout--> Landing
 
-The way home is the navigation's `return_path` (waypoints, world m) when its final status carries one (the
-target planner can give an A* path home); otherwise a straight goto home, which the flight controller's
-stopping-distance limit keeps safe but may leave blocked (then the return times out and it lands there).
-`reason` says why exploring ended and anything that went wrong after it.
+The way home is the navigation's `return_path` (waypoints, world m): an A* path on the known map, replanned
+from the vehicle every 2 s with the clearance relaxed step by step when the full one finds none; without one,
+a straight goto home. Progress home is measured along the path being flown (path_remaining), not as the
+straight-line distance to home: the way home may first lead away from it. With no progress for
+return_replan_time the mission flies the navigation's newest path from where the vehicle is (a new goto);
+it gives up (lands where it is, saying where and why) only after return_stuck_time without progress, or
+at return_timeout. `reason` says why exploring ended and anything that went wrong after it.
 """
 
 from __future__ import annotations
@@ -47,6 +51,28 @@ def nav_finished(nav_status: Any) -> bool:
         "finished",
         "failed",
     )
+
+
+def path_remaining(path: tuple[tuple[float, float], ...], xy: tuple[float, float], index: int = 0,
+                   window: int = 3) -> tuple[float, int]:
+    """How far (m) the vehicle at `xy` still has to fly along the polyline `path` (world m), and the index of
+    the segment it is on: its distance to the nearest point of that segment plus the path from there to the
+    end. Only segments index … index + window - 1 are candidates, so a path that comes back past an earlier
+    point cannot make the vehicle skip ahead; a single point is the straight-line distance to it."""
+    if len(path) < 2:
+        return (math.dist(xy, path[0]) if path else 0.0), 0
+    seg = [math.dist(path[i], path[i + 1]) for i in range(len(path) - 1)]
+    index = min(max(index, 0), len(seg) - 1)
+    best = (math.inf, math.inf, index)  # (distance to the segment, path left, segment)
+    for i in range(index, min(index + window, len(seg))):
+        (ax, ay), (bx, by) = path[i], path[i + 1]
+        L2 = seg[i] ** 2
+        u = 0.0 if L2 == 0.0 else min(max(((xy[0] - ax) * (bx - ax) + (xy[1] - ay) * (by - ay)) / L2, 0.0), 1.0)
+        px, py = ax + u * (bx - ax), ay + u * (by - ay)
+        off = math.dist(xy, (px, py))
+        if off < best[0] - 1e-9:  # the nearest segment; on a tie the earlier one
+            best = (off, off + (1.0 - u) * seg[i] + sum(seg[i + 1:]), i)
+    return best[1], best[2]
 
 
 class _Inputs(NamedTuple):
@@ -93,8 +119,12 @@ class Mission:
         self._sent_t = -math.inf
         self._new = False
         self._flight_t: float | None = None
-        self._best_home = math.inf
-        self._best_home_t = 0.0
+        self._path: tuple[tuple[float, float], ...] = ()  # the path home being flown, from where it began
+        self._path_index = 0
+        self._best_left = math.inf  # least path left (m) so far on the way home
+        self._best_left_t = 0.0  # when it last got shorter by return_stuck_distance
+        self._replan_t = 0.0
+        self._replans = 0
         self._clean = True  # nothing went wrong (timeouts, blocked return, unexpected landing)
 
     def _issue(self, stamp: float, kind: str, **kw: Any) -> None:
@@ -110,17 +140,31 @@ class Mission:
             self._clean = False  # anything after the end-of-exploring reason is a problem
         self.reason = f"{self.reason}; {text}" if self.reason else text
 
-    def _start_return(self, stamp: float, why: str, nav_status: Any) -> None:
-        self._add_reason(why)
+    def _home_path(self, nav_status: Any) -> tuple[tuple[float, float], ...]:
+        """The navigation's return_path, ending at home."""
         path = _get(nav_status, "return_path") or ()
         path = tuple((float(x), float(y)) for x, y in path)
         if self.home is not None and (not path or math.dist(path[-1], self.home) > 1e-6):
             path = path + (self.home,)
+        return path
+
+    def _fly_home(self, stamp: float, path: tuple[tuple[float, float], ...], fpos: Any) -> None:
+        """goto along `path`; progress is measured along it from where the vehicle is now."""
+        self._issue(stamp, "goto", waypoints=path)
+        here = None if fpos is None else (float(fpos[0]), float(fpos[1]))
+        self._path = ((here,) if here is not None else ()) + path
+        self._path_index = 0
+        self._best_left = path_remaining(self._path, here)[0] if here is not None else math.inf
+        self._replan_t = stamp
+
+    def _start_return(self, stamp: float, why: str, nav_status: Any, fpos: Any = None) -> None:
+        self._add_reason(why)
+        path = self._home_path(nav_status)
         if not path:
             self._land(stamp, "no home position: landing here")
             return
-        self._issue(stamp, "goto", waypoints=path)
-        self._best_home, self._best_home_t = math.inf, stamp
+        self._fly_home(stamp, path, fpos)
+        self._best_left_t = stamp
         self._enter(stamp, RETURNING)
 
     def _land(self, stamp: float, why: str | None = None) -> None:
@@ -212,22 +256,48 @@ class Mission:
             nav_reason = _get(now.nav, "reason", "") or ""
             failed = bool(_get(now.nav, "failed", False)) or _get(now.nav, "state") == "failed"
             word = "navigation failed" if failed else "navigation done"
-            self._start_return(now.stamp, f"{word}: {nav_reason}" if nav_reason else word, now.nav)
+            self._start_return(now.stamp, f"{word}: {nav_reason}" if nav_reason else word, now.nav, now.fpos)
         elif now.elapsed > p.time_limit:
-            self._start_return(now.stamp, f"time limit ({p.time_limit:.0f} s)", now.nav)
+            self._start_return(now.stamp, f"time limit ({p.time_limit:.0f} s)", now.nav, now.fpos)
 
     def _returning(self, now: _Inputs) -> None:
         p = self.p
-        if now.fpos is not None and self.home is not None:
-            d = math.dist((float(now.fpos[0]), float(now.fpos[1])), self.home)
-            if d < self._best_home - p.return_stuck_distance:
-                self._best_home, self._best_home_t = d, now.stamp
+        here = None if now.fpos is None else (float(now.fpos[0]), float(now.fpos[1]))
+        left = math.inf
+        if here is not None and self._path:
+            left, self._path_index = path_remaining(self._path, here, self._path_index)
+            if left < self._best_left - p.return_stuck_distance:
+                self._best_left, self._best_left_t = left, now.stamp
+        stalled = now.stamp - self._best_left_t
         if now.accepted and now.fstate == fi.HOVERING and _get(now.flight, "outcome") == fi.DESTINATION_REACHED:
             self._land(now.stamp)
         elif now.stamp - self._phase_t > p.return_timeout:
-            self._land(now.stamp, f"return timeout ({p.return_timeout:.0f} s): landing where it is")
-        elif now.stamp - self._best_home_t > p.return_stuck_time:
-            self._land(now.stamp, f"return blocked (no progress in {p.return_stuck_time:.0f} s): landing here")
+            self._land(now.stamp, f"return timeout ({p.return_timeout:.0f} s): landing where it is"
+                       + self._where(here, left))
+        elif stalled > p.return_replan_time and now.stamp - self._replan_t > p.return_replan_time:
+            # blocked on this path: fly the navigation's newest one, planned from here on the current map
+            # (with the clearance relaxed as far as the vehicle's safety radius where the full one finds none)
+            nav_path = tuple(_get(now.nav, "return_path") or ())
+            if nav_path:
+                self._replans += 1
+                self._fly_home(now.stamp, self._home_path(now.nav), now.fpos)
+            elif stalled > p.return_stuck_time:
+                self._land(now.stamp, "return blocked: no path home in the known map: landing here"
+                           + self._where(here, left))
+        elif stalled > p.return_stuck_time:
+            self._land(now.stamp, f"return blocked (no progress along the path home in {p.return_stuck_time:.0f} s,"
+                       f" {self._replans} re-plans): landing here" + self._where(here, left))
+
+    def _where(self, here: tuple[float, float] | None, left: float) -> str:
+        """' at (x, y), D m from home, L m of path left' for a reason."""
+        if here is None:
+            return ""
+        text = f" at ({here[0]:.1f}, {here[1]:.1f})"
+        if self.home is not None:
+            text += f", {math.dist(here, self.home):.1f} m from home"
+        if math.isfinite(left):
+            text += f", {left:.1f} m of path left"
+        return text
 
     def _landing(self, now: _Inputs) -> None:
         p = self.p

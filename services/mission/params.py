@@ -28,16 +28,27 @@ class MissionParams:
     return_timeout: float = field(
         default=300.0, metadata={"doc": "not home by then: land where it is", "unit": "s", "min": 1.0}
     )
+    return_replan_time: float = field(
+        default=15.0,
+        metadata={
+            "doc": "no progress along the path home (return_stuck_distance) for this long: fly the "
+            "navigation's newest path home from where the vehicle is",
+            "unit": "s",
+            "min": 1.0,
+        },
+    )
     return_stuck_time: float = field(
         default=60.0,
         metadata={
-            "doc": "no progress towards home (return_stuck_distance) for this long: land",
+            "doc": "no progress along the path home for this long, and no path home in the known map (or "
+            "still none after re-planning): land where it is",
             "unit": "s",
             "min": 1.0,
         },
     )
     return_stuck_distance: float = field(
-        default=0.5, metadata={"doc": "see return_stuck_time", "unit": "m", "min": 0.0}
+        default=0.5, metadata={"doc": "progress: the path left home got this much shorter", "unit": "m",
+                               "min": 0.0}
     )
     land_timeout: float = field(
         default=60.0,

@@ -181,3 +181,55 @@ def test_minimal_flight_status_dict_without_position_or_seq():
     assert st.phase == LANDING and "no home position" in st.reason  # no home, no return path: land here
     cmd, st = m.step(3.0, None, d(3.0, fi.LANDED))
     assert st.phase == LANDED and not st.success
+
+
+def test_path_remaining_measures_along_the_path():
+    from quadscout.services.mission.mission import path_remaining
+
+    path = ((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0))
+    assert path_remaining(path, (0.0, 0.0))[0] == 30.0
+    left, i = path_remaining(path, (5.0, 1.0))
+    assert left == 1.0 + 5.0 + 20.0 and i == 0
+    left, i = path_remaining(path, (10.0, 4.0), i)
+    assert left == 16.0 and i == 1
+    # the path's end passes close to its start: the vehicle cannot skip ahead beyond the window
+    assert path_remaining(path, (0.5, 0.2), 0, window=1)[0] > 29.0
+    assert path_remaining(((3.0, 4.0),), (0.0, 0.0)) == (5.0, 0)
+
+
+def test_progress_home_is_along_the_path_that_leads_away_first():
+    # home (1, 2); the vehicle at (6, 2) behind a wall: the way home goes 10 m north, west and back south
+    m = Mission(MissionParams(return_stuck_time=10.0, return_replan_time=5.0))
+    to_exploring(m)
+    nav = {"done": True, "reason": "all seen", "return_path": [(6.0, 12.0), (1.0, 12.0), (1.0, 2.0)]}
+    cmd, st = m.step(2.0, nav, fs(2.0, fi.HOVERING, (6, 2, 0.5), seq=2))
+    assert st.phase == RETURNING and cmd.kind == "goto"
+    seq = cmd.seq
+    # 0.4 m/s north along the first leg: ever farther from home as the crow flies, yet progress
+    for t in range(3, 28):
+        cmd, st = m.step(float(t), nav, fs(float(t), fi.FLYING_TO_DESTINATION, (6, 2 + 0.4 * (t - 2), 0.5),
+                                             seq=seq))
+        assert st.phase == RETURNING, st.reason
+        assert cmd is None or cmd.seq == seq  # no re-plan while it moves along the path
+
+
+def test_a_blocked_return_flies_the_newest_path_and_lands_only_without_one():
+    m = Mission(MissionParams(return_stuck_time=30.0, return_replan_time=5.0))
+    to_exploring(m)
+    nav = {"done": True, "return_path": [(6.0, 12.0), (1.0, 12.0), (1.0, 2.0)]}
+    cmd, st = m.step(2.0, nav, fs(2.0, fi.HOVERING, (6, 2, 0.5), seq=2))
+    first = cmd.seq
+    newer = {"done": True, "return_path": [(8.0, 2.0), (8.0, -3.0), (1.0, -3.0), (1.0, 2.0)]}
+    seqs = []
+    for t in range(3, 12):  # held where it is (say, an obstacle seen late): no progress
+        cmd, st = m.step(float(t), newer, fs(float(t), fi.HOVERING, (6, 2.1, 0.5), seq=first))
+        if cmd is not None and cmd.seq != first and cmd.seq not in seqs:
+            seqs.append(cmd.seq)
+            assert cmd.kind == "goto" and cmd.waypoints == ((8.0, 2.0), (8.0, -3.0), (1.0, -3.0), (1.0, 2.0))
+    assert st.phase == RETURNING and len(seqs) == 1
+    # then the navigation finds no path at all: it lands after return_stuck_time, saying where and why
+    for t in range(12, 40):
+        cmd, st = m.step(float(t), {"done": True, "return_path": []}, fs(float(t), fi.HOVERING, (6, 2.1, 0.5),
+                                                                            seq=seqs[0]))
+    assert st.phase == LANDING and "no path home in the known map" in st.reason
+    assert "at (6.0, 2.1)" in st.reason and "m from home" in st.reason
