@@ -1,7 +1,8 @@
 """Navigation service: chooses where the vehicle flies next from the mapper's grid.
 
 Algorithms (NavigationParams.algorithm): "target" (the thesis's target-based navigation, target.py),
-"frontier" (our better planner, frontier.py), "wall" and "opening" (the thesis's reactive baselines, wall.py /
+"frontier" (information gain over path length, frontier.py), "tour" (frontier clusters and a global tour by
+an asymmetric TSP, after FUEL, tour.py), "wall" and "opening" (the thesis's reactive baselines, wall.py /
 opening.py).
 """
 
@@ -9,7 +10,8 @@ from __future__ import annotations
 
 
 def make_navigator(algorithm: str, params=None):
-    """The stateful map-based planner for `algorithm` ("target" or "frontier"), with its params dataclass."""
+    """The stateful map-based planner for `algorithm` ("target", "frontier" or "tour"), with its params
+    dataclass."""
     if algorithm == "target":
         from quadscout.services.navigation.target import TargetNavigator
 
@@ -18,4 +20,8 @@ def make_navigator(algorithm: str, params=None):
         from quadscout.services.navigation.frontier import FrontierNavigator
 
         return FrontierNavigator(params)
-    raise ValueError(f"no map-based navigator {algorithm!r}; expected 'target' or 'frontier'")
+    if algorithm == "tour":
+        from quadscout.services.navigation.tour import TourNavigator
+
+        return TourNavigator(params)
+    raise ValueError(f"no map-based navigator {algorithm!r}; expected 'target', 'frontier' or 'tour'")

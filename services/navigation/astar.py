@@ -146,3 +146,31 @@ def path_from_parents(
 ) -> list[tuple[int, int]]:
     """The cells from start to goal (inclusive) recorded by dijkstra; goal must be reachable."""
     return _unwind(parent, parent.shape[1], start, goal)
+
+
+def grid_graph(passable: np.ndarray, resolution: float = 1.0, cell_cost: np.ndarray | None = None):
+    """The passable cells as a sparse graph (scipy.sparse.csr_matrix, nodes iy * width + ix) with astar's
+    moves: 8-connected, no corner cutting; edge weight = step length (cells x resolution) times the mean of
+    the two cells' cell_cost (when given). For many-source shortest paths with scipy.sparse.csgraph."""
+    from scipy.sparse import csr_matrix
+
+    h, w = passable.shape
+    idx = np.arange(h * w).reshape(h, w)
+    rows, cols, vals = [], [], []
+    for dx, dy, step in ((1, 0, 1.0), (0, 1, 1.0), (1, 1, SQRT2), (1, -1, SQRT2)):
+        Y, X = np.meshgrid(np.arange(max(0, -dy), h - max(0, dy)), np.arange(0, w - dx), indexing="ij")
+        ok = passable[Y, X] & passable[Y + dy, X + dx]
+        if dx and dy:
+            ok &= passable[Y + dy, X] & passable[Y, X + dx]
+        a, b = idx[Y, X][ok], idx[Y + dy, X + dx][ok]
+        weight = np.full(a.size, step * resolution)
+        if cell_cost is not None:
+            flat = cell_cost.ravel()
+            weight = weight * 0.5 * (flat[a] + flat[b])
+        rows += [a, b]
+        cols += [b, a]
+        vals += [weight, weight]
+    n = h * w
+    if not rows:
+        return csr_matrix((n, n))
+    return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))

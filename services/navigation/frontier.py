@@ -23,7 +23,16 @@ import numpy as np
 
 from quadscout.services.navigation.astar import dijkstra, path_from_parents
 from quadscout.services.navigation.params import FrontierParams
-from quadscout.services.navigation.target import XY, Decision, Goal, TargetNavigator, nearest_passable
+from quadscout.services.navigation.target import (
+    XY,
+    Decision,
+    Goal,
+    Level,
+    TargetNavigator,
+    is_flyable,
+    nearest_passable,
+    worth_threshold,
+)
 
 MAX_REPLANS = 5  # per goal, then the goal's point gets a failed try (no endless replanning)
 
@@ -36,7 +45,7 @@ class FrontierNavigator(TargetNavigator):
     def __init__(self, params: FrontierParams | None = None) -> None:
         super().__init__(params if params is not None else FrontierParams())
         self._wp_index = 0
-        self._goal_clearance = self.params.clearance_for_flight
+        self._goal_level: Level | None = None  # the grid the current goal's path was planned on
         self._replans = 0
         self._pose: XY = (0.0, 0.0)
         self._goal_start: XY = (0.0, 0.0)
@@ -50,7 +59,8 @@ class FrontierNavigator(TargetNavigator):
         nav, p = self.nav, self.params
         res = nav.spec.resolution
         gain = self.gain()
-        for passable, cost, c in self._levels():
+        for level in self._levels():
+            passable, cost = level.passable, level.cost
             start = nearest_passable(passable, nav.cell_of(*xy), p.start_search_radius)
             if start is None:
                 continue
@@ -67,7 +77,7 @@ class FrontierNavigator(TargetNavigator):
             if best is None:
                 continue
             _, pt, cell = best
-            self._goal_clearance = c
+            self._goal_level = level
             if self.flyable(xy, pt.xy):  # straight lines always with the full clearance
                 return self._new_goal(pt.xy, [pt.xy], "straight", xy)
             cells = path_from_parents(parent, start, cell)
@@ -120,7 +130,7 @@ class FrontierNavigator(TargetNavigator):
         if p.replan_when_blocked:
             ix, iy = self.nav.cell_of(*g.destination)
             inside = self.nav.spec.contains(ix, iy)
-            if p.min_worth_cells > 0 and inside and self.gain()[iy, ix] < p.min_worth_cells:
+            if p.min_worth_cells > 0 and inside and self.gain()[iy, ix] < worth_threshold(self.nav, p):
                 replan_reason = "goal seen"
             elif not self._rest_flyable(
                 wps[self._wp_index - 1] if self._wp_index else self._goal_start, wps[self._wp_index :]
@@ -152,9 +162,15 @@ class FrontierNavigator(TargetNavigator):
         super()._reached(goal)
 
     def _rest_flyable(self, xy: XY, rest: list[XY]) -> bool:
+        """The rest of the path, on the grid of this map at the level the goal was planned on."""
+        level = self._goal_level
+        if level is not None:
+            level = next((lv for lv in self._levels() if lv.name == level.name), None)
         prev = xy
         for w in rest:
-            if not self.flyable(prev, w, self._goal_clearance):
+            ok = (self.flyable(prev, w) if level is None
+                  else is_flyable(self.nav, prev, w, level.passable, level.step))
+            if not ok:
                 return False
             prev = w
         return True

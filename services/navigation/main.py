@@ -16,7 +16,9 @@ publishing goals or velocities once the mission has left that phase (time limit,
   and `altitude` (m). When it ends it publishes one zero velocity (stop now).
 - nav/status goes out on change and every STATUS_PERIOD. Every status carries `return_path`: the way from
   the vehicle to home (the first state/pose position) on the navigation grid of the latest map — straight if
-  isFlyable, else A* with the clearance relaxed step by step to 0 — replanned at most every HOME_PERIOD.
+  isFlyable, else A* with the clearance relaxed step by step down to the safety radius (target.clearance_levels)
+  — replanned at most every HOME_PERIOD, on the newest map, while exploring, once done and all the way home
+  (also when the mission's time limit, not the planner, ended exploring).
   The mission flies it when exploring ends (done, or its own time limit); done=True has the reason.
 
 In lockstep navigation comes after the estimator and before flight in stack.services: a velocity computed from
@@ -39,13 +41,14 @@ from quadscout.common import messages as M
 from quadscout.common.geometry import wrap_angle
 from quadscout.common.grids import GridSpec
 from quadscout.common.node import Node, run_service
-from quadscout.services.navigation import make_navigator
+from quadscout.services.navigation import make_navigator, visibility
 from quadscout.services.navigation.navgrid import NavGrid, build_navgrid
 from quadscout.services.navigation.params import NavigationParams, TargetParams
 from quadscout.services.navigation.target import NOT_REACHED, plan_home
 
 log = logging.getLogger("quadscout.navigation")
 
+MAP_BASED = ("target", "frontier", "tour")
 CONTROL_PERIOD = 0.05  # s of sim time: the reactive algorithms' control rate (20 Hz)
 STATUS_PERIOD = 0.5  # s: nav/status at least this often
 LOOK_RATE = 0.6  # rad/s: the look-around turn before the first plan (map-based)
@@ -70,8 +73,9 @@ class NavigationService:
         self.node = node
         self.params: NavigationParams = node.cfg.service("navigation")
         grids.warm_up()  # numba: the map's class counts, compiled (or loaded) before going alive
+        visibility.warm_up()  # and the line-of-sight kernels of the map-based planners
         self.algorithm = self.params.algorithm
-        self.map_based = self.algorithm in ("target", "frontier")
+        self.map_based = self.algorithm in MAP_BASED
         if self.map_based:
             self.planner = make_navigator(self.algorithm, getattr(self.params, self.algorithm))
             self.grid_params: TargetParams = self.planner.params
@@ -125,7 +129,13 @@ class NavigationService:
         self.node.counters["maps"] += 1
         if self.active and self.map_based and not self.done and not self.looking:
             self.update(new_map=True, outcome=None, goal_id=None)
+            self.nav = self.planner.nav  # the planner's grid of this map serves the way home too
         self.publish_status()
+
+    @property
+    def returning(self) -> bool:
+        """The mission flies home: the way home must follow the map as it grows, whoever ended exploring."""
+        return self.phase == protocol.RETURNING
 
     def on_mission(self, msg: M.MissionStatus) -> None:
         was = self.active
@@ -138,6 +148,8 @@ class NavigationService:
         elif was and not self.active:
             log.info("navigation: mission phase %s at t=%.2f: navigation stops steering", msg.phase,
                      self.node.now)
+        if self.returning:
+            self.return_t = min(self.return_t, self.node.now - HOME_PERIOD)  # a fresh way home when it starts
         if self.active != was:
             self.publish_status(force=True)
 
@@ -224,13 +236,9 @@ class NavigationService:
         if now - self.return_t < HOME_PERIOD or self.pose is None or self.home is None or self.map is None:
             return self.return_path
         self.return_t = now
-        if self.map_based and self.planner.nav is not None:
-            nav = self.planner.nav
-        else:
-            if self.nav is None:
-                self.nav = navgrid_of(self.grid_params, *self.map)
-            nav = self.nav
-        wps = plan_home(self.grid_params, nav, self.pose[:2], self.home, HOME_TOLERANCE)
+        if self.nav is None:  # the newest map's grid (the planner's, when it planned on this map)
+            self.nav = navgrid_of(self.grid_params, *self.map)
+        wps = plan_home(self.grid_params, self.nav, self.pose[:2], self.home, HOME_TOLERANCE)
         self.node.counters["home_plans"] += 1
         if wps is None:
             self.node.counters["no_path_home"] += 1
@@ -263,7 +271,8 @@ class NavigationService:
         if not force and key == self.last_status and now - self.last_status_t < STATUS_PERIOD:
             return
         self.last_status, self.last_status_t = key, now
-        path = np.asarray(self.way_home() if (self.active or self.done) else [], float).reshape(-1, 2)
+        path = np.asarray(self.way_home() if (self.active or self.done or self.returning) else [],
+                          float).reshape(-1, 2)
         state = self.state if self.active or self.done else f"idle (mission {self.phase or 'not started'})"
         self.node.publish(K.NAV_STATUS, M.NavStatus(
             header=self.node.header(), algorithm=self.algorithm, state=state, done=self.done,

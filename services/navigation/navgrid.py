@@ -15,10 +15,11 @@ A navigation cell is
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from quadscout.common.grids import GridSpec, count_classes
 
@@ -32,6 +33,9 @@ class NavGrid:
     occupied: np.ndarray
     unknown: np.ndarray
     known_fraction: np.ndarray  # float, fraction of the cell's mapper cells that are known (free or occupied)
+    fine_spec: GridSpec | None = None  # the mapper's grid, for the metric clearance
+    fine_occupied: np.ndarray | None = field(default=None, repr=False)  # its occupied cells (bool)
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         ix, iy = self.spec.world_to_cell(x, y)
@@ -51,6 +55,35 @@ class NavGrid:
         base = (self.free | self.unknown) if unknown_ok else self.free
         bad = self.occupied if unknown_ok else ~self.free
         return base & _clear(bad, clearance, outside_bad=not unknown_ok)
+
+    def clearance_m(self, reach: float = 2.0) -> np.ndarray:
+        """Metric clearance (m) of each cell's centre, capped at `reach`: the distance to the nearest occupied
+        mapper cell's edge (the fine grid, not the navigation cells, so a wall at the far side of the
+        neighbouring cell counts as that far). 0 for occupied cells. Unknown space is not an obstacle here:
+        where the vehicle may be is decided by the cell classes (free), as the thesis's clearance-0 rule;
+        this only adds the distance from what is known to be solid. Cached per grid."""
+        key = ("clearance", reach)
+        if key in self._cache:
+            return self._cache[key]
+        spec = self.spec
+        ix, iy = np.meshgrid(np.arange(spec.width), np.arange(spec.height))
+        cx, cy = spec.cell_to_world(ix, iy)
+        q = ~self.occupied
+        out = np.where(q, reach, 0.0)
+        if self.fine_spec is not None and self.fine_occupied is not None:
+            if self.fine_occupied.any():
+                fy, fx = np.nonzero(self.fine_occupied)
+                ox, oy = self.fine_spec.cell_to_world(fx, fy)
+                half = 0.5 * self.fine_spec.resolution
+                d, _ = cKDTree(np.column_stack([ox, oy])).query(np.column_stack([cx[q], cy[q]]),
+                                                                 distance_upper_bound=reach + half)
+                out[q] = np.minimum(out[q], np.maximum(d - half, 0.0))
+        else:  # no fine grid: the occupied navigation cells' edges
+            d = ndimage.distance_transform_edt(q) * spec.resolution - 0.5 * spec.resolution
+            out = np.where(q, np.minimum(out, np.maximum(d, 0.0)), 0.0)
+        out.setflags(write=False)
+        self._cache[key] = out
+        return out
 
 
 def _clear(bad: np.ndarray, clearance: int, outside_bad: bool) -> np.ndarray:
@@ -98,4 +131,4 @@ def build_navgrid(
     free = ~occupied & (n_free >= min_free_fraction * cells)
     unknown = ~occupied & ~free
     spec = GridSpec(fine_spec.origin_x, fine_spec.origin_y, fine_spec.resolution * k, W, H)
-    return NavGrid(spec, free, occupied, unknown, (n_free + n_occ) / cells)
+    return NavGrid(spec, free, occupied, unknown, (n_free + n_occ) / cells, fine_spec, occ >= occupied_threshold)

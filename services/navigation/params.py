@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 from quadscout.common.grids import FREE_THRESHOLD, OCCUPIED_THRESHOLD
 
-ALGORITHMS = ("target", "frontier", "wall", "opening")
+ALGORITHMS = ("target", "frontier", "tour", "wall", "opening")
 
 
 @dataclass
@@ -82,6 +82,14 @@ class TargetParams:
             "max": 20,
         },
     )
+    open_space_order: str = field(
+        default="rows",
+        metadata={
+            "doc": "the order FindOpenSpaces takes the grid's cells in: 'rows' (the thesis's scan, row by "
+            "row) or 'information' (the most expected information first, so points stand where they see most)",
+            "choices": ("rows", "information"),
+        },
+    )
     min_discover_distance: float = field(
         default=4.0,
         metadata={
@@ -94,20 +102,30 @@ class TargetParams:
     worth_radius: float = field(
         default=4.0,
         metadata={
-            "doc": "a point is worth visiting if there is something still to see (a frontier cell or a "
-            "poorly seen free cell) within this radius",
+            "doc": "a point's expected information counts what it has in its line of sight within this "
+            "radius (unknown cells and free cells not yet seen well)",
             "unit": "m",
             "min": 0.0,
             "max": 100.0,
         },
     )
     min_worth_cells: int = field(
-        default=1,
+        default=8,
         metadata={
-            "doc": "how many such cells within worth_radius make a point worth visiting; 0 keeps every "
-            "open space (the thesis's rule)",
+            "doc": "a point is worth visiting if it has at least this much still to see within worth_radius "
+            "and in its line of sight (cells, an unknown one counting 1, a free one not seen well what is "
+            "unknown of it; 8 cells = 2 m² at 0.5 m); 0 keeps every open space (the thesis's rule)",
             "min": 0,
             "max": 100000,
+        },
+    )
+    min_worth_fraction: float = field(
+        default=0.015,
+        metadata={
+            "doc": "... or this fraction of the free cells mapped so far, if more: a place that would add "
+            "less than that to the map is not worth the trip",
+            "min": 0.0,
+            "max": 1.0,
         },
     )
     seen_well_fraction: float = field(
@@ -158,6 +176,17 @@ class TargetParams:
         metadata={
             "doc": "if no path exists with clearance_for_flight, retry A* with one cell less, "
             "down to 0 (narrow doors)"
+        },
+    )
+    safety_radius: float = field(
+        default=0.55,
+        metadata={
+            "doc": "the least clearance a relaxed path keeps (cell centre to the nearest occupied mapper cell "
+            "or unknown space): the flight controller's stopping-distance disc (flight.vehicle_radius + "
+            "flight.safety_margin, 0.5 m) plus 5 cm; below it flight would hold the vehicle short anyway",
+            "unit": "m",
+            "min": 0.0,
+            "max": 5.0,
         },
     )
     relax_penalty: float = field(
@@ -263,6 +292,44 @@ class FrontierParams(TargetParams):
             "min": 0.0,
             "max": 10.0,
         },
+    )
+
+
+@dataclass
+class TourParams(TargetParams):
+    """`tour` (services/navigation/tour.py, after FUEL, Zhou et al. 2021): frontier clusters, viewpoints by
+    expected information, an asymmetric TSP over them, local refinement; the target planner's grid, clearance
+    ladder, tries and termination rule (min_worth_cells within worth_radius)."""
+
+    cluster_size: float = field(
+        default=4.0,
+        metadata={"doc": "a frontier cluster wider than this is split along its principal axis", "unit": "m",
+                  "min": 0.5, "max": 100.0},
+    )
+    view_radius: float = field(
+        default=6.0,
+        metadata={"doc": "a viewpoint counts the cluster cells in its line of sight within this", "unit": "m",
+                  "min": 0.5, "max": 30.0},
+    )
+    max_viewpoints: int = field(
+        default=30,
+        metadata={"doc": "the tour visits at most this many viewpoints (the most informative): it bounds the "
+                  "TSP's cost", "min": 1, "max": 500},
+    )
+    yaw_cost: float = field(
+        default=0.5,
+        metadata={"doc": "the tour's first leg costs this per radian the vehicle must turn to set off (the "
+                  "asymmetric TSP's motion-consistency term)", "unit": "m/rad", "min": 0.0, "max": 100.0},
+    )
+    refine_depth: int = field(
+        default=3,
+        metadata={"doc": "local refinement: the viewpoints of this many clusters at the head of the tour are "
+                  "chosen again to shorten the path through them", "min": 0, "max": 10},
+    )
+    refine_candidates: int = field(
+        default=5,
+        metadata={"doc": "local refinement: candidates per cluster (those seeing >= half of its best)",
+                  "min": 1, "max": 50},
     )
 
 
@@ -582,5 +649,6 @@ class NavigationParams:
     algorithm: str = field(default="target", metadata={"doc": "navigation algorithm", "choices": ALGORITHMS})
     target: TargetParams = field(default_factory=TargetParams)
     frontier: FrontierParams = field(default_factory=FrontierParams)
+    tour: TourParams = field(default_factory=TourParams)
     wall: WallParams = field(default_factory=WallParams)
     opening: OpeningParams = field(default_factory=OpeningParams)

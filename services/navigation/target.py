@@ -27,6 +27,7 @@ import numpy as np
 from scipy import ndimage
 
 from quadscout.common.grids import GridSpec
+from quadscout.services.navigation import visibility
 from quadscout.services.navigation.astar import astar, turning_points
 from quadscout.services.navigation.navgrid import NavGrid, build_navgrid
 from quadscout.services.navigation.params import TargetParams
@@ -50,22 +51,37 @@ def disk_offsets(radius_cells: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def to_see(nav: NavGrid, seen_well_fraction: float) -> np.ndarray:
-    """Cells with something still to see: frontier cells (unknown, 8-adjacent to a free cell) and free cells
-    not yet seen well (known fraction < seen_well_fraction)."""
-    near_free = ndimage.binary_dilation(nav.free, structure=np.ones((3, 3), bool))
-    return (nav.unknown & near_free) | (nav.free & (nav.known_fraction < seen_well_fraction))
+    """Cells with something still to see: unknown cells and free cells not yet seen well (known fraction <
+    seen_well_fraction)."""
+    return nav.unknown | (nav.free & (nav.known_fraction < seen_well_fraction))
 
 
-def information_gain(nav: NavGrid, radius: float, seen_well_fraction: float) -> np.ndarray:
-    """For every cell, how many to_see cells lie within `radius` metres (a disk)."""
+def information_gain(nav: NavGrid, radius: float, seen_well_fraction: float,
+                     candidates: np.ndarray | None = None) -> np.ndarray:
+    """Expected information of a viewpoint at each candidate cell (default: every free cell): the cells still
+    to see within `radius` m that are in its line of sight (visibility.expected_information: an unknown cell
+    counts 1, a free one not seen well 1 − its known fraction). A wall in between hides what is behind it,
+    however close. Cells with nothing to see within the radius are skipped (0)."""
     r = radius / nav.spec.resolution
     if r <= 0:
         return np.zeros(nav.spec.shape)
-    dy, dx = disk_offsets(r)
-    R = int(math.ceil(r))
+    cand = nav.free if candidates is None else candidates
+    dy, dx = disk_offsets(r + 0.5)
+    R = int(math.ceil(r + 0.5))
     kernel = np.zeros((2 * R + 1, 2 * R + 1))
     kernel[dy + R, dx + R] = 1.0
-    return ndimage.convolve(to_see(nav, seen_well_fraction).astype(float), kernel, mode="constant", cval=0.0)
+    near = ndimage.convolve(to_see(nav, seen_well_fraction).astype(float), kernel, mode="constant", cval=0.0)
+    return visibility.expected_information(nav, radius, seen_well_fraction, cand & (near > 0))
+
+
+def worth_threshold(nav: NavGrid, params: TargetParams) -> float:
+    """The least expected information (cells) that makes a place worth a visit: min_worth_cells, or
+    min_worth_fraction of the free cells mapped so far if that is more (0 when min_worth_cells is 0: the
+    thesis's every-open-space rule). Relative, because what is worth a trip depends on the building: a point
+    that would add a hundredth of what is known is not (docs/navigation.md, "Stop when the map is done")."""
+    if params.min_worth_cells <= 0:
+        return 0.0
+    return max(float(params.min_worth_cells), params.min_worth_fraction * float(np.count_nonzero(nav.free)))
 
 
 def find_open_spaces(
@@ -79,31 +95,49 @@ def find_open_spaces(
     """Algorithm 5: the new points to add to PointsToBeVisited (world x, y of cell centres), row by row.
 
     A point qualifies if its cell and every cell within clearance_for_open_space are free, it is at least
-    min_discover_distance from every visited, to-be-visited, dropped and already added point, and it is worth
-    visiting (information gain >= min_worth_cells, when min_worth_cells > 0).
+    min_discover_distance from every visited, to-be-visited, dropped and already added point that it can
+    see (a point on the far side of a wall does not make it redundant: it sees none of what this one sees),
+    and it is worth visiting (information gain >= worth_threshold, when min_worth_cells > 0).
     """
     spec = nav.spec
     worth = np.ones(spec.shape, dtype=bool)
     if params.min_worth_cells > 0:
         if gain is None:
             gain = information_gain(nav, params.worth_radius, params.seen_well_fraction)
-        worth = gain >= params.min_worth_cells
+        worth = gain >= worth_threshold(nav, params)
+    classes = visibility.cell_classes(nav)
     blocked = np.zeros(spec.shape, dtype=bool)
     d = params.min_discover_distance
     for x, y in (*visited, *to_visit, *dropped):
-        _mark_disk(blocked, spec, x, y, d)
+        _block_near(blocked, nav, classes, x, y, d)
     added: list[XY] = []
     # the thesis's clearance first; then, for what is left, smaller ones (corridors narrower than the square)
     low = min(params.min_clearance_for_open_space, params.clearance_for_open_space)
     for a in range(params.clearance_for_open_space, low - 1, -1):
         candidate = nav.all_free_within(a) & worth
-        for iy, ix in zip(*np.nonzero(candidate & ~blocked), strict=True):  # row-major: "each grid point"
+        if a < params.clearance_for_open_space:  # relaxed: only where the vehicle keeps its safety radius
+            candidate &= nav.clearance_m() >= params.safety_radius - 1e-9
+        iy_all, ix_all = np.nonzero(candidate & ~blocked)  # row-major: "each grid point"
+        if params.open_space_order == "information" and gain is not None and iy_all.size:
+            # the most informative first (stable: row-major among equals), so that a point stands where it
+            # sees most, not at the first qualifying cell of the scan (the south-west edge of an open area)
+            order = np.argsort(-gain[iy_all, ix_all], kind="stable")
+            iy_all, ix_all = iy_all[order], ix_all[order]
+        for iy, ix in zip(iy_all, ix_all, strict=True):
             if blocked[iy, ix]:
                 continue
             x, y = nav.centre_of(int(ix), int(iy))
             added.append((x, y))
-            _mark_disk(blocked, spec, x, y, d)
+            _block_near(blocked, nav, classes, x, y, d)
     return added
+
+
+def _block_near(blocked: np.ndarray, nav: NavGrid, classes: np.ndarray, x: float, y: float,
+                radius: float) -> None:
+    """Block the cells closer than `radius` (m) to the point (x, y) that are in its line of sight."""
+    disk = np.zeros_like(blocked)
+    _mark_disk(disk, nav.spec, x, y, radius)
+    blocked |= disk & visibility.visible_within(nav, x, y, radius + nav.spec.resolution, classes)
 
 
 def _mark_disk(blocked: np.ndarray, spec: GridSpec, x: float, y: float, radius: float) -> None:
@@ -161,28 +195,47 @@ def flyable_step(params: TargetParams, clearance: int, resolution: float) -> flo
     return min(params.flyable_step, max(clearance, 0.25) * resolution)
 
 
-Level = tuple[np.ndarray, "np.ndarray | None", int]  # (passable cells, per-cell step cost or None, clearance)
+@dataclass(frozen=True)
+class Level:
+    """One grid A* may search: where the vehicle may be, the per-cell step cost (None: path length only), the
+    isFlyable sampling step (m) for straight lines on it, and its name ("clearance 2", "0.55 m")."""
+
+    passable: np.ndarray
+    cost: np.ndarray | None
+    step: float
+    name: str
 
 
-def clearance_levels(passable: Callable[[int], np.ndarray], params: TargetParams, *,
-                     every_step: bool = False) -> list[Level]:
-    """The grids A* searches, in order, for a planner with `params` (clearance_for_flight c).
+def clearance_levels(nav: NavGrid, params: TargetParams, *, every_step: bool = False,
+                     passable: Callable[[int], np.ndarray] | None = None) -> list[Level]:
+    """The grids A* searches, in order, for a planner with `params` (clearance_for_flight c): the one
+    relaxed-clearance ladder of every A* leg and of the way home.
 
-    First the thesis's: cells with clearance c. Then, where that finds no path (a corridor or door narrower
-    than the clearance square), less clearance: every clearance c-1 … 1 when `every_step` (the way home), and
-    last every cell at clearance 0, each step costing 1 + relax_penalty * (cells of clearance missing), so
-    the path may go through the narrow part but keeps as far from walls as the space allows elsewhere.
-    `passable(k)` is the passable grid at clearance k."""
-    c = params.clearance_for_flight
-    out: list[Level] = [(passable(c), None, c)]
+    First the thesis's: cells with clearance c (a (2c+1)^2 square free). Then, where that finds no path (a
+    corridor, door or gap between pillars narrower than the square), less clearance: every clearance
+    c-1 … 1 when `every_step` (the way home), and last the metric level: every free cell (clearance 0, the
+    thesis's rule at its least) whose centre is at least safety_radius from the nearest occupied mapper cell
+    (NavGrid.clearance_m), each
+    step costing 1 + relax_penalty * (metres of clearance missing from the full (c + ½) cells, per cell),
+    so the path may pass the narrow part but keeps as far from walls as the space allows elsewhere. Below the
+    safety radius the flight controller's stopping-distance limit would hold the vehicle anyway.
+    `passable(k)` is the passable grid at clearance k (default nav.passable(k, unknown_is_flyable))."""
+    p = params
+    res = nav.spec.resolution
+    if passable is None:
+        def passable(k: int) -> np.ndarray:
+            return nav.passable(k, p.unknown_is_flyable)
+    c = p.clearance_for_flight
+    out = [Level(passable(c), None, flyable_step(p, c, res), f"clearance {c}")]
     if c == 0:
         return out
     if every_step:
-        out += [(passable(k), None, k) for k in range(c - 1, 0, -1)]
-    level = np.zeros(passable(c).shape)
-    for k in range(1, c + 1):
-        level += passable(k)
-    out.append((passable(0), 1.0 + params.relax_penalty * (c - level), 0))
+        out += [Level(passable(k), None, flyable_step(p, k, res), f"clearance {k}") for k in range(c - 1, 0, -1)]
+    clear = nav.clearance_m()
+    full = (c + 0.5) * res
+    cost = 1.0 + p.relax_penalty * np.clip(full - clear, 0.0, None) / res
+    where = passable(0) & (clear >= p.safety_radius - 1e-9)  # a free cell (or unknown, if flyable) ...
+    out.append(Level(where, cost, flyable_step(p, 0, res), f"{p.safety_radius:g} m"))
     return out
 
 
@@ -203,14 +256,15 @@ def plan_home(params: TargetParams, nav: NavGrid, xy: XY, home: XY,
     p = params
     if math.dist(xy, home) < tolerance:
         return [home]
-    for passable, cost, c in clearance_levels(lambda k: nav.passable(k, p.unknown_is_flyable), p, every_step=True):
-        if is_flyable(nav, xy, home, passable, flyable_step(p, c, nav.spec.resolution)):
+    for level in clearance_levels(nav, p, every_step=True):
+        passable = level.passable
+        if is_flyable(nav, xy, home, passable, level.step):
             return [home]
         start = nearest_passable(passable, nav.cell_of(*xy), p.start_search_radius)
         goal = nearest_passable(passable, nav.cell_of(*home), p.start_search_radius + 2)
         if start is None or goal is None:
             continue
-        found = astar(passable, start, goal, p.astar_diagonal, math.inf, cost)
+        found = astar(passable, start, goal, p.astar_diagonal, math.inf, level.cost)
         if found is None:
             continue
         wps = path_waypoints(nav, found[0], start, xy) or [home]
@@ -450,8 +504,13 @@ class TargetNavigator:
         """FindOpenSpaces, after pruning the points no longer open space or no longer worth visiting."""
         p = self.params
         nav = self.nav
-        open_space = nav.all_free_within(min(p.min_clearance_for_open_space, p.clearance_for_open_space))
-        worth = self.gain() >= p.min_worth_cells if p.min_worth_cells > 0 else np.ones(nav.spec.shape, bool)
+        low = min(p.min_clearance_for_open_space, p.clearance_for_open_space)
+        open_space = nav.all_free_within(p.clearance_for_open_space)
+        if low < p.clearance_for_open_space:  # as find_open_spaces: relaxed points keep the safety radius
+            open_space = open_space | (nav.all_free_within(low)
+                                       & (nav.clearance_m() >= p.safety_radius - 1e-9))
+        worth = (self.gain() >= worth_threshold(nav, p) if p.min_worth_cells > 0
+                 else np.ones(nav.spec.shape, bool))
         keep = []
         for pt in self.s.to_visit:
             ix, iy = nav.cell_of(*pt.xy)
@@ -511,14 +570,15 @@ class TargetNavigator:
     def _levels(self) -> list[Level]:
         """The grids A* searches for a destination (clearance_levels; only the thesis's clearance unless
         astar_relax_clearance)."""
-        levels = clearance_levels(self.passable, self.params)
+        levels = clearance_levels(self.nav, self.params, passable=self.passable)
         return levels if self.params.astar_relax_clearance else levels[:1]
 
     def _select_by_astar(self, xy: XY, stamp: float | None) -> Goal | None:
         """Algorithm 7: the point with the least-cost A* path, and that path as waypoints. Points without a
         path (at any allowed clearance) get a failed try."""
         nav, p = self.nav, self.params
-        for passable, cost, _ in self._levels():
+        for level in self._levels():
+            passable, cost = level.passable, level.cost
             start = nearest_passable(passable, nav.cell_of(*xy), p.start_search_radius)
             if start is None:
                 continue

@@ -11,7 +11,7 @@ from scipy.sparse import lil_matrix
 from scipy.sparse.csgraph import shortest_path
 
 from quadscout.common.grids import GridSpec
-from quadscout.services.navigation import make_navigator
+from quadscout.services.navigation import make_navigator, visibility
 from quadscout.services.navigation.astar import SQRT2, air_distance, astar, dijkstra, turning_points
 from quadscout.services.navigation.navgrid import build_navgrid
 from quadscout.services.navigation.params import ALGORITHMS, FrontierParams, NavigationParams, TargetParams
@@ -117,20 +117,60 @@ def test_worth_visiting_rule():
     nav = build_navgrid(spec, occ)
     pts = find_open_spaces(nav, TargetParams(), [], [])
     assert pts and all(x >= (29 - 8) * 0.5 - 0.5 for x, _ in pts)  # within worth_radius (4 m) of the frontier
-    # unknown space behind a wall is not a frontier: closed room next to unknown has nothing to see
+    # unknown space behind a wall is not in sight: a closed room next to unknown has nothing to see
     rows = [r + "?" * 5 for r in box_room(20, 12)]
     spec, occ = fine_grid(rows)
     assert find_open_spaces(build_navgrid(spec, occ), TargetParams(), [], []) == []
-    # a free cell not yet seen well counts
+    # free cells not yet seen well count with what is still unknown of them (here 1/2 each)
     rows = box_room(20, 12)
-    rows[5] = rows[5][:10] + "h" + rows[5][11:]
+    for r in (4, 5, 6):
+        rows[r] = rows[r][:8] + "hhhhh" + rows[r][13:]
     spec, occ = fine_grid(rows)
     nav = build_navgrid(spec, occ)
     assert nav.free[6, 10] and nav.known_fraction[6, 10] == 0.5
     gain = information_gain(nav, 4.0, 0.9)
-    assert gain[6, 10] == 1 and gain.max() == 1
-    pts = find_open_spaces(nav, TargetParams(), [], [])
-    assert pts and all(math.hypot(x - 5.25, y - 3.25) < 4.0 for x, y in pts)
+    assert gain.max() == pytest.approx(7.5)  # all 15 half-seen cells in sight of the best cells
+    p = TargetParams(min_worth_cells=8)
+    assert find_open_spaces(nav, p, [], []) == []  # 7.5 < 8: not worth a visit
+    p = TargetParams(min_worth_cells=6)
+    pts = find_open_spaces(nav, p, [], [])
+    assert pts and all(gain[nav.cell_of(x, y)[1], nav.cell_of(x, y)[0]] >= 6 for x, y in pts)
+
+
+def test_a_wall_hides_what_is_behind_it():
+    # two corridors side by side, one wall between: the east one is unknown at its north end. A viewpoint
+    # in the west corridor, next to it, sees none of it; one in the east corridor does.
+    grid = np.full((20, 11), "#")
+    grid[1:19, 1:5] = "."  # west corridor, ix 1..4
+    grid[1:19, 6:10] = "."  # east corridor, ix 6..9
+    grid[13:19, 6:10] = "?"  # its north end not seen yet
+    grid[19, 6:10] = "?"
+    grid[0, 5] = grid[0, 1] = "."
+    grid[1, 5] = "."  # a door at the south end joins them
+    rows = ["".join(r) for r in grid[::-1]]
+    spec, occ = fine_grid(rows)
+    nav = build_navgrid(spec, occ)
+    gain = information_gain(nav, 4.0, 0.9)
+    assert gain[12, 3] == 0.0  # west of the wall, 0.5 m from the unknown: sees nothing of it
+    assert gain[12, 8] >= 8.0  # east corridor, below the unknown end
+    v = visibility.visible_within(nav, *nav.centre_of(3, 12), 4.0)
+    assert v[12, 3] and not v[12, 8] and not v[14, 7]
+    # FindOpenSpaces: a visited point west of the wall does not stop a point in the east corridor 1.5 m away
+    p = TargetParams(min_worth_cells=4, clearance_for_open_space=1, min_clearance_for_open_space=1,
+                     safety_radius=0.5)
+    pts = find_open_spaces(nav, p, [nav.centre_of(3, 11)], [], gain=gain)
+    assert any(nav.cell_of(x, y)[0] >= 6 and math.dist((x, y), nav.centre_of(3, 11)) < 4.0 for x, y in pts)
+
+
+def test_expected_information_counts_each_cell_once_and_stops_at_walls():
+    spec, occ = fine_grid(["#######", "#?????#", "#.....#", "#.....#", "#######"])
+    nav = build_navgrid(spec, occ)
+    g = visibility.expected_information(nav, 10.0, 0.9)
+    assert g[2, 3] == pytest.approx(5.0)  # the five unknown cells, each once; not the walls, not beyond
+    info, counts = visibility.cluster_views(nav, np.where(nav.unknown & (np.arange(7)[None, :] < 4), 0,
+                                                           np.where(nav.unknown, 1, -1)), 2, 10.0, 0.9,
+                                            np.array([2]), np.array([3]))
+    assert info[0] == pytest.approx(5.0) and counts[0].tolist() == [3, 2]  # ix 1-3 and 4-5
 
 
 # ------------------------------------------------------------------------------------------------- isFlyable
@@ -360,7 +400,7 @@ def test_unreachable_point_is_dropped_after_bounded_tries():
     # two rooms with no door; the right one is open to unknown space (a frontier) so it is worth visiting
     rows = box_room(30, 12)
     rows = [r[:14] + "#" + r[15:] for r in rows]
-    rows = [r[:-1] + ("?" if 3 <= i <= 8 else r[-1]) for i, r in enumerate(rows)]
+    rows = [r[:-1] + ("?" if 3 <= i <= 8 else r[-1]) + "?" * 4 for i, r in enumerate(rows)]
     spec, occ = fine_grid(rows)
     p = TargetParams(max_tries=3, retry_interval=2.0)
     nav = make_navigator("target", p)
@@ -396,16 +436,17 @@ def test_flight_failures_and_timeouts_drop_a_point():
 
 def test_frontier_planner_prefers_gain_and_replans_when_blocked():
     rows = box_room(40, 12)
-    rows = [r[:-1] + ("?" if 3 <= i <= 8 else r[-1]) for i, r in enumerate(rows)]
+    rows = [r[:-1] + ("?" if 3 <= i <= 8 else r[-1]) + "?" * 4 for i, r in enumerate(rows)]
     spec, occ = fine_grid(rows)
     nav = make_navigator("frontier", FrontierParams())
     d = nav.update(spec, occ, (2.25, 2.75, 0.0), None, 0.0)
     assert d.action == "goal" and d.goal.destination[0] > 14.0  # goes towards the frontier on the right
-    # an obstacle appears across the straight line: the planner replans at once, around it
+    # an obstacle appears across the straight line: the planner replans at once, around it (through the
+    # 1.5 m gap it leaves, whose middle cell keeps 0.75 m, more than the 0.55 m safety radius)
     dest = d.goal.destination
     occ2 = occ.copy()
     ix0 = int(10.0 / FINE)
-    occ2[0 : int(4.5 / FINE), ix0 : ix0 + 4] = 100
+    occ2[0 : int(4.0 / FINE), ix0 : ix0 + 4] = 100
     d2 = nav.update(spec, occ2, (3.25, 2.75, 0.0), None, 1.0)
     assert d2.action == "goal" and d2.goal.mode in ("path", "straight")
     prev = (3.25, 2.75)

@@ -15,7 +15,7 @@ from scipy import ndimage
 
 from quadscout.common.grids import GridSpec
 from quadscout.services.navigation import make_navigator
-from quadscout.services.navigation.params import FrontierParams, TargetParams
+from quadscout.services.navigation.params import FrontierParams, TargetParams, TourParams
 from quadscout.services.navigation.target import Decision
 
 RES = 0.05
@@ -168,7 +168,7 @@ def run(kind: str, algorithm: str, params, start=None, max_goals: int = 200) -> 
     }
 
 
-ALGORITHMS = [("target", TargetParams()), ("frontier", FrontierParams())]
+ALGORITHMS = [("target", TargetParams()), ("frontier", FrontierParams()), ("tour", TourParams())]
 OTHER_STARTS = [
     ("rooms", (12.0, 3.0)),
     ("rooms", (22.5, 1.0)),

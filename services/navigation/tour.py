@@ -1,0 +1,423 @@
+"""`tour`: frontier clusters, viewpoints by expected information, a global tour by an asymmetric TSP.
+
+After FUEL (Zhou et al., "FUEL: Fast UAV Exploration using Incremental Frontier Structure and Hierarchical
+Planning", IEEE RA-L 2021), on the navigation grid of the target planner (same cells, clearance ladder,
+isFlyable, bounded tries and the same termination rule):
+
+1. Frontier cells: cells still to see (unknown, or free but not seen well) next to a free cell. They are
+   grouped into clusters (8-connected), and a cluster wider than cluster_size is split in two along its
+   principal axis, again and again (FUEL's PCA split), so that one viewpoint can see one cluster.
+2. Viewpoints: the cells the vehicle may stop at (FindOpenSpaces' clearance rules: the full open-space
+   square, or the relaxed one with the safety radius) within view_radius of a frontier cell and reachable
+   now. For each, in one ray-cast pass (visibility.cluster_views): its expected information within
+   worth_radius (the target planner's measure) and how many cells of each cluster are in its line of sight
+   within view_radius. A cluster's candidates are those that see at least half as many of its cells as its
+   best one; of them, the one with the most expected information is its viewpoint.
+3. Termination (the same rule as target): a cluster whose viewpoint's expected information is below
+   target.worth_threshold is not worth a visit; the exploration is done when no cluster is.
+4. The global tour: an open asymmetric travelling-salesman path from the vehicle over the clusters'
+   viewpoints (at most max_viewpoints, the most informative), on path lengths along the clearance ladder's
+   costs (one many-source Dijkstra), the first leg costing yaw_cost per radian the vehicle must turn to
+   set off towards it (the asymmetry: FUEL's motion-consistency cost). OR-Tools' routing local search
+   (no metaheuristic, no time limit: the same inputs give the same tour, and it is bounded, ~5-25 ms for
+   30 nodes); exact by enumeration for up to 7 viewpoints.
+5. Local refinement: for the first refine_depth clusters of the tour, the viewpoint is chosen again among each
+   cluster's candidates (its refine_candidates most informative) to minimise the path through them and on
+   to the next viewpoint of the tour (a small dynamic programme).
+6. Flying: the path to the first refined viewpoint, shortened by line of sight (as frontier). On every new
+   map the goal is checked: if its viewpoint no longer has enough to see, or the rest of its path is
+   blocked, the tour is planned again on the new map at once; when it is reached, likewise. Each plan
+   re-clusters the grown map's frontier, so the tour follows the map as it grows.
+
+Failures (no path, flight failure, goal timeout) count against the cell of the viewpoint; after max_tries the
+cell is dropped and no viewpoint is chosen within min_discover_distance / 2 of it again.
+
+Pure: grids in, decisions out; world frame (ENU) metres.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse.csgraph import dijkstra as csgraph_dijkstra
+
+from quadscout.services.navigation import visibility
+from quadscout.services.navigation.astar import grid_graph
+from quadscout.services.navigation.params import TourParams
+from quadscout.services.navigation.target import (
+    XY,
+    Decision,
+    Goal,
+    Level,
+    Point,
+    TargetNavigator,
+    is_flyable,
+    nearest_passable,
+    to_see,
+    worth_threshold,
+)
+
+MAX_REPLANS = 8  # per goal, then the goal's viewpoint gets a failed try
+
+
+def split_cluster(cells: np.ndarray, max_size: float) -> list[np.ndarray]:
+    """Split a cluster (cells (n, 2) of x, y in metres) recursively along its principal axis at the mean
+    until every part fits in a circle of diameter max_size. Returns index arrays into `cells`."""
+    out = []
+    todo = [np.arange(len(cells))]
+    while todo:
+        idx = todo.pop()
+        pts = cells[idx]
+        c = pts.mean(axis=0)
+        if len(idx) < 2 or 2.0 * np.max(np.hypot(*(pts - c).T)) <= max_size:
+            out.append(idx)
+            continue
+        cov = np.cov((pts - c).T)
+        axis = np.linalg.eigh(cov)[1][:, -1]
+        side = (pts - c) @ axis >= 0
+        if side.all() or not side.any():
+            out.append(idx)
+            continue
+        todo += [idx[side], idx[~side]]
+    return out
+
+
+def open_tsp(C: np.ndarray) -> list[int]:
+    """An open path 0 → … over every node of the cost matrix C (asymmetric, finite): the order of 1..n-1.
+    Exact for up to 8 nodes; OR-Tools' routing local search (deterministic, no time limit) above."""
+    n = C.shape[0]
+    if n <= 1:
+        return []
+    if n <= 8:
+        best, order = math.inf, []
+        for perm in itertools.permutations(range(1, n)):
+            c = C[0, perm[0]] + sum(C[perm[i], perm[i + 1]] for i in range(len(perm) - 1))
+            if c < best:
+                best, order = c, list(perm)
+        return order
+    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+    big = 10**9
+    M = np.zeros((n + 1, n + 1), np.int64)
+    M[:n, :n] = np.round(np.minimum(C, 1e6) * 100).astype(np.int64)  # cm
+    M[n, :] = big  # the dummy end: reached from everywhere for free, left never
+    M[:, 0] = big
+    M[n, 0] = 0
+    M[:n, n] = 0
+    M[n, n] = 0
+    manager = pywrapcp.RoutingIndexManager(n + 1, 1, [0], [n])
+    routing = pywrapcp.RoutingModel(manager)
+    routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitMatrix(M.tolist()))
+    prm = pywrapcp.DefaultRoutingSearchParameters()
+    prm.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    sol = routing.SolveWithParameters(prm)
+    if sol is None:  # cannot happen with a complete finite matrix; greedy as a fallback
+        return sorted(range(1, n), key=lambda j: C[0, j])
+    order, idx = [], routing.Start(0)
+    while not routing.IsEnd(idx):
+        node = manager.IndexToNode(idx)
+        if node not in (0, n):
+            order.append(node)
+        idx = sol.Value(routing.NextVar(idx))
+    return order
+
+
+class TourNavigator(TargetNavigator):
+    """Same interface as TargetNavigator; goal modes "tour" (a path), "straight", "shortcut"."""
+
+    name = "tour"
+
+    def __init__(self, params: TourParams | None = None) -> None:
+        super().__init__(params if params is not None else TourParams())
+        self._yaw = 0.0
+        self._pose: XY = (0.0, 0.0)
+        self._goal_start: XY = (0.0, 0.0)
+        self._wp_index = 0
+        self._replans = 0
+        self._graph = None
+        self._tries: dict[tuple[int, int], tuple[int, float]] = {}  # cell → (failed tries, last try stamp)
+        self._tour: list[XY] = []
+        self.last_plan: dict = {}  # what the last plan saw (clusters, viewpoints, tour), for tests and views
+
+    # --------------------------------------------------------------------------------------------- state
+
+    def update(self, grid_spec, occupancy, pose, flight_status=None, stamp=None, goal_id=None) -> Decision:
+        self._yaw = float(pose[2])
+        self._pose = (float(pose[0]), float(pose[1]))
+        return super().update(grid_spec, occupancy, pose, flight_status, stamp, goal_id)
+
+    def _set_map(self, grid_spec, occupancy) -> None:
+        super()._set_map(grid_spec, occupancy)
+        self._graph = None
+
+    def _relaxed(self) -> Level:
+        """The ladder's last level (every cell that keeps the safety radius, costed by missing clearance)."""
+        return self._levels()[-1]
+
+    def graph(self):
+        """The relaxed level as a graph (csgraph), weighted by its clearance costs; cached per map."""
+        if self._graph is None:
+            lv = self._relaxed()
+            self._graph = grid_graph(lv.passable, self.nav.spec.resolution, lv.cost)
+        return self._graph
+
+    # ------------------------------------------------------------------------------------------- planning
+
+    def _refresh_points(self) -> None:  # the tour has no standing list of points: _plan builds it
+        return
+
+    def _blocked_by_failures(self) -> np.ndarray:
+        """Cells within min_discover_distance / 2 of a dropped viewpoint."""
+        spec = self.nav.spec
+        out = np.zeros(spec.shape, bool)
+        if not self.s.dropped:
+            return out
+        iy, ix = np.mgrid[0 : spec.height, 0 : spec.width]
+        cx, cy = spec.cell_to_world(ix, iy)
+        r = 0.5 * self.params.min_discover_distance
+        for (x, y), _ in self.s.dropped:
+            out |= (cx - x) ** 2 + (cy - y) ** 2 < r * r
+        return out
+
+    def plan_tour(self, xy: XY) -> dict:
+        """Steps 1-5 of the module docstring on the current map, from the vehicle at xy. Returns
+        {"clusters": n, "viewpoints": [(x, y, info)], "tour": [(x, y)], "path": cells to the first, ...};
+        "tour" is empty when nothing is worth a visit, "unreachable" lists clusters with no reachable view."""
+        nav, p = self.nav, self.params
+        res = nav.spec.resolution
+        relaxed = self._relaxed()
+        start = nearest_passable(relaxed.passable, nav.cell_of(*xy), p.start_search_radius)
+        out = {"clusters": 0, "viewpoints": [], "tour": [], "start": start}
+        if start is None:
+            return out
+        # 1. frontier clusters
+        near_free = ndimage.binary_dilation(nav.free, structure=np.ones((3, 3), bool))
+        frontier = to_see(nav, p.seen_well_fraction) & near_free & ~nav.occupied
+        lab, n = ndimage.label(frontier, structure=np.ones((3, 3), bool))
+        labels = np.full(nav.spec.shape, -1, np.int64)
+        n_clusters = 0
+        for k in range(1, n + 1):
+            iy, ix = np.nonzero(lab == k)
+            cx, cy = nav.spec.cell_to_world(ix, iy)
+            for part in split_cluster(np.column_stack([cx, cy]), p.cluster_size):
+                labels[iy[part], ix[part]] = n_clusters
+                n_clusters += 1
+        out["clusters"] = n_clusters
+        if n_clusters == 0:
+            return out
+        # 2. candidate viewpoints: open-space cells near the frontier, reachable now
+        d_start = csgraph_dijkstra(self.graph(), indices=start[1] * nav.spec.width + start[0])
+        reach = np.isfinite(d_start).reshape(nav.spec.shape)
+        low = min(p.min_clearance_for_open_space, p.clearance_for_open_space)
+        stand = nav.all_free_within(p.clearance_for_open_space) | (
+            nav.all_free_within(low) & (nav.clearance_m() >= p.safety_radius - 1e-9))
+        rv = p.view_radius / res
+        dy, dx = np.mgrid[-int(rv) - 1 : int(rv) + 2, -int(rv) - 1 : int(rv) + 2]
+        near_frontier = ndimage.binary_dilation(frontier, structure=(dx * dx + dy * dy) <= rv * rv)
+        cand = stand & reach & near_frontier & ~self._blocked_by_failures()
+        cy_, cx_ = np.nonzero(cand)
+        if cy_.size == 0:
+            return out
+        classes = visibility.cell_classes(nav)
+        info, _ = visibility.cluster_views(nav, labels, n_clusters, p.worth_radius, p.seen_well_fraction,
+                                           cy_, cx_, classes)
+        _, counts = visibility.cluster_views(nav, labels, n_clusters, p.view_radius, p.seen_well_fraction,
+                                             cy_, cx_, classes)
+        # a cluster's candidates and viewpoint; 3. the termination rule
+        threshold = worth_threshold(nav, p)
+        views = []  # (info, cluster, [candidate indices, most informative first])
+        for c in range(n_clusters):
+            seen = counts[:, c]
+            best = seen.max()
+            if best <= 0:
+                continue
+            ok = np.flatnonzero(seen >= 0.5 * best)
+            ok = ok[np.argsort(-info[ok], kind="stable")]
+            if info[ok[0]] < threshold:
+                continue
+            views.append((float(info[ok[0]]), c, ok[: p.refine_candidates]))
+        out["viewpoints"] = [(*nav.centre_of(int(cx_[v[2][0]]), int(cy_[v[2][0]])), v[0]) for v in views]
+        if not views:
+            return out
+        # one viewpoint per cell: clusters sharing a best viewpoint are visited together
+        uniq: dict[int, tuple] = {}
+        for v in views:
+            key = int(v[2][0])
+            if key not in uniq or v[0] > uniq[key][0]:
+                uniq[key] = v
+        views = sorted(uniq.values(), key=lambda v: -v[0])[: p.max_viewpoints]
+        # 4. the global tour on path costs (weighted as the relaxed level) from the vehicle
+        nodes = [start] + [(int(cx_[v[2][0]]), int(cy_[v[2][0]])) for v in views]
+        flat = [c[1] * nav.spec.width + c[0] for c in nodes]
+        D = csgraph_dijkstra(self.graph(), indices=flat)[:, flat]
+        C = np.where(np.isfinite(D), D, 1e6)
+        for j in range(1, len(nodes)):
+            bx, by = nav.centre_of(*nodes[j])
+            turn = abs(math.remainder(math.atan2(by - xy[1], bx - xy[0]) - self._yaw, 2.0 * math.pi))
+            C[0, j] += p.yaw_cost * turn
+        order = open_tsp(C)
+        # 5. local refinement of the first clusters' viewpoints
+        chosen = [nodes[j] for j in order]
+        depth = min(p.refine_depth, len(order))
+        if depth and p.refine_candidates > 1:
+            options = [[(int(cx_[k]), int(cy_[k])) for k in views[j - 1][2]] for j in order[:depth]]
+            after = chosen[depth] if depth < len(chosen) else None
+            chosen[:depth] = self._refine(start, options, after)
+        out["tour"] = [nav.centre_of(*c) for c in chosen]
+        out["tour_cells"] = chosen
+        out["info"] = [views[j - 1][0] for j in order]
+        return out
+
+    def _refine(self, start, options: list[list[tuple[int, int]]], after) -> list[tuple[int, int]]:
+        """The viewpoints of the first clusters (one of each cluster's options, in tour order) minimising
+        the path start → v1 → … → vk (→ after)."""
+        w = self.nav.spec.width
+        cells = [start] + [c for opts in options for c in opts] + ([after] if after is not None else [])
+        flat = [c[1] * w + c[0] for c in cells]
+        D = csgraph_dijkstra(self.graph(), indices=flat)[:, flat]
+        index = {c: i for i, c in enumerate(cells)}
+        # dynamic programme over the layers
+        best = {start: (0.0, [])}
+        for opts in options:
+            nxt = {}
+            for c in opts:
+                for prev, (cost, path) in best.items():
+                    v = cost + D[index[prev], index[c]]
+                    if c not in nxt or v < nxt[c][0]:
+                        nxt[c] = (v, path + [c])
+            best = nxt
+        if after is not None:
+            best = {c: (cost + D[index[c], index[after]], path) for c, (cost, path) in best.items()}
+        return min(best.values(), key=lambda t: t[0])[1]
+
+    def _plan(self, xy: XY, stamp: float | None) -> Decision:
+        self._pose = xy
+        plan = self.plan_tour(xy)
+        self.last_plan = plan
+        self._tour = plan["tour"]
+        # the status's points: the tour's viewpoints
+        self.s.to_visit = [Point(v) for v in self._tour]
+        if not self._tour:
+            self.s.done_reason = (f"no frontier worth a visit: {len(self.s.visited)} viewpoints visited, "
+                                  f"{len(self.s.dropped)} dropped")
+            return Decision("done", None, self.status(), self.s.done_reason)
+        goal = self._goal_to(xy, plan["tour_cells"][0], plan["start"])
+        if goal is None:
+            self._failed(self._tour[0], "no path", stamp, count_always=True)
+            return Decision("wait", None, self.status(), "no path to the tour's first viewpoint now")
+        return self._issue(goal, stamp)
+
+    def _goal_to(self, xy: XY, cell: tuple[int, int], start: tuple[int, int]) -> Goal | None:
+        nav = self.nav
+        dest = nav.centre_of(*cell)
+        if self.flyable(xy, dest):
+            return self._new_goal(dest, [dest], "straight", xy)
+        w = nav.spec.width
+        _, pred = csgraph_dijkstra(self.graph(), indices=start[1] * w + start[0], return_predecessors=True)
+        cur, path = cell[1] * w + cell[0], []
+        src = start[1] * w + start[0]
+        while cur != src:
+            if cur < 0:
+                return None
+            path.append((cur % w, cur // w))
+            cur = int(pred[cur])
+        path.append(start)
+        path.reverse()
+        waypoints = [nav.centre_of(*c) for c in path]
+        if start != nav.cell_of(*xy):
+            waypoints = [nav.centre_of(*start), *waypoints]
+        waypoints = self.smooth(xy, waypoints)
+        return self._new_goal(dest, waypoints, "tour", xy)
+
+    def smooth(self, xy: XY, waypoints: list[XY]) -> list[XY]:
+        """Line-of-sight shortening on the relaxed level (isFlyable at its step): from the pose, jump to the
+        farthest waypoint still flyable."""
+        lv = self._relaxed()
+        out: list[XY] = []
+        anchor, i, n = xy, 0, len(waypoints)
+        while i < n:
+            j = n - 1
+            while j > i and not is_flyable(self.nav, anchor, waypoints[j], lv.passable, lv.step):
+                j -= 1
+            out.append(waypoints[j])
+            anchor, i = waypoints[j], j + 1
+        return out
+
+    # ------------------------------------------------------------------------------------------ in flight
+
+    def _issue(self, goal: Goal, stamp: float | None) -> Decision:
+        self._wp_index = 0
+        self._goal_start = self._pose
+        return super()._issue(goal, stamp)
+
+    def _in_flight(self, xy: XY, stamp: float | None) -> Decision | None:
+        g, p = self.goal, self.params
+        self._pose = xy
+        wps = g.waypoints
+        while self._wp_index < len(wps) - 1 and math.dist(wps[self._wp_index], xy) < 0.75:
+            self._wp_index += 1
+        ix, iy = self.nav.cell_of(*g.destination)
+        inside = self.nav.spec.contains(ix, iy)
+        reason = None
+        if not inside or not self.nav.free[iy, ix]:
+            reason = "viewpoint not free"
+        else:
+            info = visibility.expected_information(self.nav, p.worth_radius, p.seen_well_fraction,
+                                                   self._cell_mask(ix, iy))[iy, ix]
+            if info < worth_threshold(self.nav, p):
+                reason = "viewpoint seen"
+            elif not self._rest_flyable(wps[self._wp_index - 1] if self._wp_index else self._goal_start,
+                                        wps[self._wp_index:]):
+                reason = "path blocked"
+        if reason is None:
+            if p.shortcut and len(wps) - self._wp_index > 1 and self.flyable(xy, g.destination):
+                return self._issue(self._new_goal(g.destination, [g.destination], "shortcut", xy), stamp)
+            return None
+        self._replans += 1
+        if reason == "viewpoint seen":  # nothing left to see there: not a failure
+            self.s.visited.append(g.destination)
+            self.goal = None
+            self._replans = 0
+        elif self._replans > MAX_REPLANS:
+            self._replans = 0
+            self._failed(g.destination, "path kept being blocked", stamp, count_always=True)
+            self.goal = None
+        else:
+            self.goal = None
+        d = self._plan(xy, stamp)
+        return d if d.action != "wait" else Decision("wait", None, self.status(), f"replan ({reason}): {d.reason}")
+
+    def _cell_mask(self, ix: int, iy: int) -> np.ndarray:
+        m = np.zeros(self.nav.spec.shape, bool)
+        m[iy, ix] = True
+        return m
+
+    def _rest_flyable(self, start: XY, rest: list[XY]) -> bool:
+        lv = self._relaxed()
+        prev = start
+        for w in rest:
+            if not is_flyable(self.nav, prev, w, lv.passable, lv.step):
+                return False
+            prev = w
+        return True
+
+    def _reached(self, goal: Goal) -> None:
+        self._replans = 0
+        super()._reached(goal)
+
+    def _failed(self, xy: XY, reason: str, stamp: float | None, count_always: bool = False) -> None:
+        """A failed try on the viewpoint's cell; the cell is dropped after max_tries (no viewpoint near it
+        again). No-path tries count at most every retry_interval."""
+        if self.goal is not None and self.goal.destination == xy:
+            self.goal = None
+        cell = self.nav.cell_of(*xy) if self.nav is not None else (0, 0)
+        tries, last = self._tries.get(cell, (0, -math.inf))
+        if not count_always and stamp is not None and stamp - last < self.params.retry_interval:
+            return
+        tries += 1
+        self._tries[cell] = (tries, stamp if stamp is not None else last)
+        if tries >= self.params.max_tries:
+            self.s.dropped.append((xy, f"{reason} ({tries} tries)"))
