@@ -13,6 +13,7 @@ from quadscout.common.config import ConfigError, add_config_args, load_config
 EXTERNAL = {
     "explore": ("quadscout.explore", "fly one mission and write its report"),
     "experiment": ("quadscout.experiment", "run the thesis's experiment matrix"),
+    "oracle": ("quadscout.oracle", "the known-map reference: a short tour that sees 95 % of a world"),
     "slam-log": ("quadscout.slam_log", "run the mapper on a CARMEN log"),
     "slam-eval": ("quadscout.slam_eval", "relative pose error of a trajectory against benchmark relations"),
     "map": ("quadscout.map_cli", "render a world file, or save the running stack's map"),
