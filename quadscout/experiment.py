@@ -41,11 +41,14 @@ THESIS = {
                        "wall": {"d": 181.5, "P_d": 0.215111, "t": 1393, "H": 0.23923}},
 }
 TABLE = {"map1": "5.1", "map1_obstacles": "5.2", "map2": "5.3", "map2_obstacles": "5.4"}
-ALGORITHMS = {"map1": ["opening", "target", "wall", "frontier"],
-              "map1_obstacles": ["opening", "target", "wall", "frontier"],
-              "map2": ["target", "wall", "opening", "frontier"],
-              "map2_obstacles": ["target", "wall", "opening", "frontier"]}
+ALGORITHMS = {"map1": ["opening", "target", "wall", "frontier", "tour"],
+              "map1_obstacles": ["opening", "target", "wall", "frontier", "tour"],
+              "map2": ["target", "wall", "opening", "frontier", "tour"],
+              "map2_obstacles": ["target", "wall", "opening", "frontier", "tour"]}
+OTHER_MAPS = ["target", "tour"]  # the algorithms flown on any other world (the must-show of issue 17)
 METRICS = ("d", "P_d", "t", "H")
+# like with like (docs/metrics.md): the thesis's exploration is d_explore / t_explore; d95 to 95 % coverage
+EXPLORATION = ("d_explore", "t_explore", "d95", "t95", "d95_over_oracle")
 EXTRA = ("coverage", "collisions", "wall_s")
 
 
@@ -73,7 +76,7 @@ def plan(maps: list[str], algorithms: list[str] | None, seeds: list[int], quick:
     runs = []
     for m in maps:
         starts = range(len(load_world(m).starts))
-        for a in algorithms or ALGORITHMS.get(m, ["target"]):
+        for a in algorithms or ALGORITHMS.get(m, OTHER_MAPS):
             runs += [Run(m, a, s, seed) for s in starts for seed in seeds]
     return runs
 
@@ -121,9 +124,22 @@ def fly(run: Run, out: Path, args: argparse.Namespace) -> dict[str, Any]:
     t0 = time.monotonic()
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout + 120)
     wall = time.monotonic() - t0
+    _annotate(folder)
     report = _read_report(folder / "report.json")
     return {"run": run, "folder": folder, "exit": proc.returncode, "wall_s": wall, "report": report,
             "stderr": proc.stderr.strip().splitlines()[-1:] if proc.stderr else []}
+
+
+def _annotate(folder: Path) -> None:
+    """d_oracle and d95 / d_oracle into the run's report.json (quadscout.oracle, cached per map and start)."""
+    if not (folder / "report.json").exists() or "d_oracle" in _read_report(folder / "report.json"):
+        return
+    try:
+        from quadscout.oracle import annotate
+
+        annotate(folder)
+    except Exception as e:  # the reference is an addition: a failure must not cost the run
+        print(f"  (no oracle for {folder.name}: {type(e).__name__}: {e})", file=sys.stderr)
 
 
 def row_of(result: dict[str, Any]) -> dict[str, Any]:
@@ -132,6 +148,8 @@ def row_of(result: dict[str, Any]) -> dict[str, Any]:
     return {"map": r.map, "algorithm": r.algorithm, "start": r.start, "seed": r.seed,
             "completed": result["exit"] == 0, "end_reason": rep.get("end_reason", ""),
             "d": rep.get("d"), "P_d": rep.get("P_d"), "t": rep.get("t"), "H": rep.get("H"),
+            **{k: rep.get(k) for k in EXPLORATION}, "d_oracle": rep.get("d_oracle"),
+            "explore_tail": (rep.get("exploration") or {}).get("tail_fraction"),
             "coverage": cov.get("final") if isinstance(cov, dict) else None,
             "collisions": (rep.get("collisions") or {}).get("count"),
             "min_clearance_m": rep.get("min_clearance_m"), "wall_s": round(result["wall_s"], 1),
@@ -154,7 +172,10 @@ def _fmt(x: float, nd: int = 3) -> str:
 def results_markdown(rows: list[dict[str, Any]]) -> str:
     lines = ["# Experiment results", "",
              "Ours: mean ± standard deviation over the start poses (and seeds) of the runs that completed; "
-             "the thesis's value in brackets. d in m, P_d = d / A in 1/m, t in sim s, H the thesis's "
+             "the thesis's value in brackets, beside d_explore and t_explore (until the explorer declared the "
+             "map done, before the return: what the thesis measured). d95 / t95: to 95 % of the reachable free "
+             "space; d95_over_oracle: d95 / the known-map tour's length (quadscout oracle). d, t: the whole "
+             "flight, take-off to landing. d in m, P_d = d / A in 1/m, t in sim s, H the thesis's "
              "entropy (docs/metrics.md). Coverage: of the reachable free space.", ""]
     for m in list(THESIS) + sorted({r["map"] for r in rows} - set(THESIS)):
         mine = [r for r in rows if r["map"] == m]
@@ -163,12 +184,13 @@ def results_markdown(rows: list[dict[str, Any]]) -> str:
         algs = [a for a in ALGORITHMS.get(m, []) if any(r["algorithm"] == a for r in mine)]
         lines += [f"## Table {TABLE.get(m, '')}: {m}", "",
                   "| | " + " | ".join(algs) + " |", "|---|" + "---|" * len(algs)]
-        for metric in (*METRICS, "coverage", "collisions"):
+        for metric in (*EXPLORATION, *METRICS, "coverage", "collisions"):
             cells = []
             for a in algs:
                 runs = [r for r in mine if r["algorithm"] == a and r["completed"]]
-                mean, std, _ = _stats([r[metric] for r in runs])
-                thesis = THESIS.get(m, {}).get(a, {}).get(metric)
+                mean, std, _ = _stats([r.get(metric) for r in runs])
+                thesis = THESIS.get(m, {}).get(a, {}).get({"d_explore": "d", "t_explore": "t"}.get(metric, metric))
+                thesis = None if metric in ("d", "t") else thesis  # the thesis's d and t are exploration
                 cell = f"{_fmt(mean)} ± {_fmt(std, 2)}" if runs else "—"
                 cells.append(cell + (f" [{thesis}]" if thesis is not None else ""))
             lines.append(f"| {metric} | " + " | ".join(cells) + " |")

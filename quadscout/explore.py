@@ -42,6 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=3600.0, help="wall-clock limit, s")
     p.add_argument("--record", action="store_true", help="also record every message into DIR/run.mcap")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--no-oracle", action="store_true",
+                   help="do not add the known-map reference d_oracle to the report (quadscout oracle)")
     add_config_args(p)
     return p
 
@@ -110,6 +112,30 @@ def wait_for_report(out: Path, timeout: float) -> dict[str, Any] | None:
                 pass
         time.sleep(0.2)
     return None
+
+
+def with_oracle(out: Path) -> dict[str, Any] | None:
+    """The run's report with d_oracle (quadscout oracle: the known-map reference tour of its map and start,
+    cached), written into it; None if that failed (said on stderr: the run's result stands without it)."""
+    try:
+        from quadscout.oracle import annotate
+
+        annotate(out)
+        return json.loads((out / REPORT).read_text())
+    except Exception as e:  # noqa: BLE001 - the reference is an addition, never the run's failure
+        print(f"(no known-map reference: {type(e).__name__}: {e})", file=sys.stderr)
+        return None
+
+
+def like_with_like(report: dict[str, Any]) -> str:
+    """'; d_explore 42.1 m, d95 26.6 m (1.4 x d_oracle 18.7 m)' for the closing line."""
+    def m(v):
+        return "—" if v is None else f"{v:.1f} m"
+
+    text = f"; d_explore {m(report.get('d_explore'))}, d95 {m(report.get('d95'))}"
+    if report.get("d_oracle") is not None and report.get("d95_over_oracle") is not None:
+        text += f" ({report['d95_over_oracle']:.2f} x d_oracle {m(report['d_oracle'])})"
+    return text
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -194,11 +220,13 @@ def main(argv: list[str] | None = None) -> int:
         report = wait_for_report(out, 5.0)
     ended = progress.ended
     wall = time.monotonic() - wall0
+    if report is not None and not args.no_oracle:
+        report = with_oracle(out) or report
     if ended is not None and ended.success and report is not None:
         cov = report.get("coverage", {}).get("final")
         print(f"mission complete in {wall:.0f} s wall: {ended.reason}; coverage "
               f"{cov if cov is None else f'{100 * cov:.1f}%'}, collisions {report.get('collisions', {}).get('count')}"
-              f"; report in {out / REPORT}")
+              f"{like_with_like(report)}; report in {out / REPORT}")
         return 0
     why = reason or (f"mission ended without success: {ended.reason}" if ended else "mission did not end")
     print(f"mission not completed: {why}. Run folder: {out}"

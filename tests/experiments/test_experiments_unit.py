@@ -20,16 +20,19 @@ def test_the_plan_covers_the_thesis_matrix() -> None:
 
 def row(alg: str, start: int, d: float | None, completed: bool = True) -> dict:
     return {"map": "map1", "algorithm": alg, "start": start, "seed": 0, "completed": completed,
-            "end_reason": "" if completed else "time limit", "d": d, "P_d": d and d / 281.25, "t": 100.0,
+            "end_reason": "" if completed else "time limit", "d": d and d + 20.0, "d_explore": d,
+            "P_d": d and d / 281.25, "t": 100.0,
             "H": 0.2, "coverage": 0.97, "collisions": 0, "min_clearance_m": 0.4, "wall_s": 5.0, "folder": "x"}
 
 
 def test_tables_show_mean_std_and_the_thesis_value() -> None:
     md = results_markdown([row("target", 0, 30.0), row("target", 1, 40.0), row("wall", 0, None, False)])
     assert "## Table 5.1: map1" in md
-    line = next(ln for ln in md.splitlines() if ln.startswith("| d |"))
+    # the thesis's exploration d stands beside d_explore; the whole flight's d has no thesis value
+    line = next(ln for ln in md.splitlines() if ln.startswith("| d_explore |"))
     assert "35 ± 7.1 [36.32]" in line  # mean 35, sample std 7.07
     assert "— [45]" in line  # wall did not complete: no number of ours
+    assert next(ln for ln in md.splitlines() if ln.startswith("| d |")) == "| d | 55 ± 7.1 | — |"
     assert "wall start 0 seed 0: time limit" in md
     assert "| completed | 2/2 | 0/1 |" in md
 
