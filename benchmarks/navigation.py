@@ -8,6 +8,13 @@ timed, median of N repetitions:
 
 With --compare it also runs the closed-loop test's floor plans (tests/navigation/...closed_loop.py: perfect
 8 m sensor, point vehicle) for both planners from several starts and prints path length, goals and coverage.
+
+With --missions it flies whole missions in the in-process mini stack (tests/navigation/ministack.py: the real
+navigation, flight and mission services, a ray-cast LIDAR, the mapper's grid on the true pose) and times every
+step of navigation's loop (each map, flight status and timer tick it handles) in CPU time of its thread, which
+moves less with the machine's load than wall time: the planner step must never block the loop > 50 ms.
+
+    python benchmarks/navigation.py --missions [--maps map2 map2_obstacles office warehouse] [--algorithms ...]
 """
 
 from __future__ import annotations
@@ -76,19 +83,51 @@ def reveal(
 
 
 def median_ms(fn, reps: int) -> float:
+    """Median CPU time (ms, this thread) of fn(): less sensitive to the machine's load than wall time."""
+    fn()  # the first call may load numba's cached kernels
     times = []
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         fn()
-        times.append((time.perf_counter() - t0) * 1e3)
+        times.append((time.thread_time() - t0) * 1e3)
     return statistics.median(times)
+
+
+def missions(maps: list[str], algorithms: list[str]) -> None:
+    """Whole missions in the mini stack: the CPU time of every step of navigation's loop."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "tests/navigation/ministack.py"
+    spec = importlib.util.spec_from_file_location("ministack", path)
+    ms = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ms)
+    print(f"| {'map':<15} | {'planner':<8} | {'steps':>6} | {'median ms':>9} | {'p99 ms':>7} | {'max ms':>7} | "
+          f"{'steps > 50 ms':>13} | {'d_explore m':>11} | {'coverage':>8} |")
+    print("|" + "|".join("-" * (n + 2) for n in (15, 8, 6, 9, 7, 7, 13, 11, 8)) + "|")
+    for m in maps:
+        for alg in algorithms:
+            r = ms.fly(m, alg, 0)
+            cpu = np.asarray(r.planner_ms[1:])  # the first handles the start-up (the look-around's first tick)
+            busy = cpu[cpu > 0.05]
+            cov = r.report["coverage"]["final"]
+            d = r.report["d_explore"]
+            print(f"| {m:<15} | {alg:<8} | {busy.size:6d} | {np.median(busy):9.2f} | {np.percentile(busy, 99):7.2f} | "
+                  f"{busy.max():7.1f} | {int((busy > 50).sum()):13d} | {d if d is None else round(d, 1)!s:>11} | "
+                  f"{100 * cov:7.1f}% |", flush=True)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--reps", type=int, default=20)
     ap.add_argument("--compare", action="store_true", help="closed-loop comparison of target and frontier")
+    ap.add_argument("--missions", action="store_true", help="time navigation's loop over whole missions")
+    ap.add_argument("--maps", nargs="+", default=["map2", "map2_obstacles", "office", "warehouse"])
+    ap.add_argument("--algorithms", nargs="+", default=["target", "frontier", "tour"])
     args = ap.parse_args()
+    if args.missions:
+        missions(args.maps, args.algorithms)
+        return
     if args.compare:
         compare()
     spec, walls = office()
@@ -143,6 +182,14 @@ def main() -> None:
             median_ms(lambda: f.update(spec, occ, (4.0, 12.0, 0.0), None, 1.0), args.reps),
         )
     )
+    from quadscout.services.navigation.params import TourParams
+
+    rows.append(("tour: first update (clusters, views, TSP, refinement)",
+                 median_ms(first_update("tour", TourParams()), args.reps)))
+    tn = make_navigator("tour", TourParams())
+    tn.update(spec, occ, pose, None, 0.0)
+    rows.append(("tour: update in flight (viewpoint and path checks)",
+                 median_ms(lambda: tn.update(spec, occ, (4.0, 12.0, 0.0), None, 1.0), args.reps)))
     print(
         f"map {W:.0f} m x {H:.0f} m at {RES} m = {spec.width} x {spec.height} cells; "
         f"nav grid {nav.spec.width} x {nav.spec.height} at {nav.spec.resolution} m; "

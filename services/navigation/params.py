@@ -311,10 +311,22 @@ class TourParams(TargetParams):
         metadata={"doc": "a viewpoint counts the cluster cells in its line of sight within this", "unit": "m",
                   "min": 0.5, "max": 30.0},
     )
+    viewpoint_stride: int = field(
+        default=2,
+        metadata={"doc": "candidate viewpoints on every this-many-th navigation cell each way (2: a 1 m "
+                  "lattice at 0.5 m): neighbouring cells see almost the same, and it bounds the ray casting",
+                  "min": 1, "max": 10},
+    )
     max_viewpoints: int = field(
         default=30,
         metadata={"doc": "the tour visits at most this many viewpoints (the most informative): it bounds the "
                   "TSP's cost", "min": 1, "max": 500},
+    )
+    order: str = field(
+        default="information",
+        metadata={"doc": "the tour's order: 'distance' (the asymmetric TSP's shortest path, as FUEL) or "
+                  "'information' (that path improved for the information-weighted distance at which each "
+                  "viewpoint is reached: the most to see, the sooner)", "choices": ("distance", "information")},
     )
     yaw_cost: float = field(
         default=0.5,

@@ -41,6 +41,8 @@ import itertools
 import math
 
 import numpy as np
+from numba import njit
+from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 from scipy import ndimage
 from scipy.sparse.csgraph import dijkstra as csgraph_dijkstra
 
@@ -67,6 +69,8 @@ def split_cluster(cells: np.ndarray, max_size: float) -> list[np.ndarray]:
     """Split a cluster (cells (n, 2) of x, y in metres) recursively along its principal axis at the mean
     until every part fits in a circle of diameter max_size. Returns index arrays into `cells`."""
     out = []
+    if len(cells) and np.hypot(*(cells.max(axis=0) - cells.min(axis=0))) <= max_size:
+        return [np.arange(len(cells))]  # fits: its bounding box's diagonal does
     todo = [np.arange(len(cells))]
     while todo:
         idx = todo.pop()
@@ -98,8 +102,6 @@ def open_tsp(C: np.ndarray) -> list[int]:
             if c < best:
                 best, order = c, list(perm)
         return order
-    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
-
     big = 10**9
     M = np.zeros((n + 1, n + 1), np.int64)
     M[:n, :n] = np.round(np.minimum(C, 1e6) * 100).astype(np.int64)  # cm
@@ -125,6 +127,64 @@ def open_tsp(C: np.ndarray) -> list[int]:
     return order
 
 
+@njit(cache=True)
+def _latency(C, w, seq):
+    """Σ w[seq[k]] · (path cost from 0 to seq[k] along 0 → seq[0] → …)."""
+    total, run, prev = 0.0, 0.0, 0
+    for k in range(seq.shape[0]):
+        run += C[prev, seq[k]]
+        total += w[seq[k]] * run
+        prev = seq[k]
+    return total
+
+
+@njit(cache=True)
+def _latency_search(C, w, seq, max_passes):
+    """Or-opt local search (move one node to any other place in the path), first improvement, for the
+    information-weighted arrival cost (_latency). Deterministic; at most max_passes passes."""
+    n = seq.shape[0]
+    best = _latency(C, w, seq)
+    trial = np.empty_like(seq)
+    for _ in range(max_passes):
+        improved = False
+        for i in range(n):
+            for j in range(n):
+                if i == j:
+                    continue
+                # seq without element i, then element i inserted at position j
+                node = seq[i]
+                m = 0
+                for k in range(n):
+                    if k == i:
+                        continue
+                    if m == j:
+                        trial[m] = node
+                        m += 1
+                    trial[m] = seq[k]
+                    m += 1
+                if m == j:
+                    trial[m] = node
+                v = _latency(C, w, trial)
+                if v < best - 1e-9:
+                    best = v
+                    seq[:] = trial
+                    improved = True
+        if not improved:
+            break
+    return seq
+
+
+def latency_order(C: np.ndarray, weight: np.ndarray, order: list[int], max_passes: int = 20) -> list[int]:
+    """The open path `order` (nodes 1..n-1 of C, from node 0) improved for Σ weight · distance flown by the
+    time the node is reached: the information-weighted arrival cost, what the coverage curve against
+    distance (and so d95) measures. Or-opt moves from the TSP's path; deterministic."""
+    if len(order) < 2:
+        return list(order)
+    seq = _latency_search(np.ascontiguousarray(C, np.float64), np.ascontiguousarray(weight, np.float64),
+                          np.array(order, np.int64), max_passes)
+    return [int(v) for v in seq]
+
+
 class TourNavigator(TargetNavigator):
     """Same interface as TargetNavigator; goal modes "tour" (a path), "straight", "shortcut"."""
 
@@ -132,6 +192,8 @@ class TourNavigator(TargetNavigator):
 
     def __init__(self, params: TourParams | None = None) -> None:
         super().__init__(params if params is not None else TourParams())
+        open_tsp(np.ones((9, 9)))  # OR-Tools' first solve loads its solver: before the first map, not in it
+        latency_order(np.ones((3, 3)), np.ones(3), [1, 2])  # and numba's kernel (compiled or loaded)
         self._yaw = 0.0
         self._pose: XY = (0.0, 0.0)
         self._goal_start: XY = (0.0, 0.0)
@@ -141,6 +203,7 @@ class TourNavigator(TargetNavigator):
         self._tries: dict[tuple[int, int], tuple[int, float]] = {}  # cell → (failed tries, last try stamp)
         self._tour: list[XY] = []
         self.last_plan: dict = {}  # what the last plan saw (clusters, viewpoints, tour), for tests and views
+        self.history: list[tuple] = []  # (stamp, pose xy, first viewpoint, its information, tour length)
 
     # --------------------------------------------------------------------------------------------- state
 
@@ -199,8 +262,13 @@ class TourNavigator(TargetNavigator):
         lab, n = ndimage.label(frontier, structure=np.ones((3, 3), bool))
         labels = np.full(nav.spec.shape, -1, np.int64)
         n_clusters = 0
-        for k in range(1, n + 1):
-            iy, ix = np.nonzero(lab == k)
+        flat_lab = lab.ravel()
+        cells_of = np.argsort(flat_lab, kind="stable")  # the cells of each label, label by label
+        bounds = np.searchsorted(flat_lab[cells_of], np.arange(1, n + 2))
+        w = nav.spec.width
+        for k in range(n):
+            idx = cells_of[bounds[k] : bounds[k + 1]]
+            iy, ix = idx // w, idx % w
             cx, cy = nav.spec.cell_to_world(ix, iy)
             for part in split_cluster(np.column_stack([cx, cy]), p.cluster_size):
                 labels[iy[part], ix[part]] = n_clusters
@@ -208,37 +276,35 @@ class TourNavigator(TargetNavigator):
         out["clusters"] = n_clusters
         if n_clusters == 0:
             return out
-        # 2. candidate viewpoints: open-space cells near the frontier, reachable now
-        d_start = csgraph_dijkstra(self.graph(), indices=start[1] * nav.spec.width + start[0])
+        # 2. candidate viewpoints: open-space cells near the frontier, reachable now (every viewpoint_stride-th
+        # cell each way: the view of a cell and of its neighbour differ little, and this bounds the cost)
+        d_start = csgraph_dijkstra(self.graph(), indices=start[1] * w + start[0])
         reach = np.isfinite(d_start).reshape(nav.spec.shape)
         low = min(p.min_clearance_for_open_space, p.clearance_for_open_space)
         stand = nav.all_free_within(p.clearance_for_open_space) | (
             nav.all_free_within(low) & (nav.clearance_m() >= p.safety_radius - 1e-9))
-        rv = p.view_radius / res
-        dy, dx = np.mgrid[-int(rv) - 1 : int(rv) + 2, -int(rv) - 1 : int(rv) + 2]
-        near_frontier = ndimage.binary_dilation(frontier, structure=(dx * dx + dy * dy) <= rv * rv)
-        cand = stand & reach & near_frontier & ~self._blocked_by_failures()
+        near_frontier = ndimage.distance_transform_edt(~frontier) <= p.view_radius / res
+        lattice = np.zeros(nav.spec.shape, bool)
+        lattice[:: p.viewpoint_stride, :: p.viewpoint_stride] = True
+        cand = stand & reach & near_frontier & lattice & ~self._blocked_by_failures()
+        cand[start[1], start[0]] |= stand[start[1], start[0]]  # where the vehicle is counts too
         cy_, cx_ = np.nonzero(cand)
         if cy_.size == 0:
             return out
-        classes = visibility.cell_classes(nav)
-        info, _ = visibility.cluster_views(nav, labels, n_clusters, p.worth_radius, p.seen_well_fraction,
-                                           cy_, cx_, classes)
-        _, counts = visibility.cluster_views(nav, labels, n_clusters, p.view_radius, p.seen_well_fraction,
-                                             cy_, cx_, classes)
-        # a cluster's candidates and viewpoint; 3. the termination rule
+        info, counts = visibility.cluster_views(nav, labels, n_clusters, p.worth_radius, p.view_radius,
+                                                p.seen_well_fraction, cy_, cx_, visibility.cell_classes(nav))
+        # a cluster's candidates (seeing >= half as many of its cells as its best) and viewpoint (the most
+        # informative of them); 3. the termination rule
         threshold = worth_threshold(nav, p)
+        best = counts.max(axis=0)
+        ok = (counts >= 0.5 * best[None, :]) & (best[None, :] > 0)
+        ranked = np.argsort(-np.where(ok, info[:, None], -np.inf), axis=0, kind="stable")  # per cluster
         views = []  # (info, cluster, [candidate indices, most informative first])
-        for c in range(n_clusters):
-            seen = counts[:, c]
-            best = seen.max()
-            if best <= 0:
-                continue
-            ok = np.flatnonzero(seen >= 0.5 * best)
-            ok = ok[np.argsort(-info[ok], kind="stable")]
-            if info[ok[0]] < threshold:
-                continue
-            views.append((float(info[ok[0]]), c, ok[: p.refine_candidates]))
+        for c in np.flatnonzero(best > 0):
+            top = ranked[:, c][: p.refine_candidates]
+            top = top[ok[top, c]]
+            if info[top[0]] >= threshold:
+                views.append((float(info[top[0]]), int(c), top))
         out["viewpoints"] = [(*nav.centre_of(int(cx_[v[2][0]]), int(cy_[v[2][0]])), v[0]) for v in views]
         if not views:
             return out
@@ -259,6 +325,10 @@ class TourNavigator(TargetNavigator):
             turn = abs(math.remainder(math.atan2(by - xy[1], bx - xy[0]) - self._yaw, 2.0 * math.pi))
             C[0, j] += p.yaw_cost * turn
         order = open_tsp(C)
+        if p.order == "information":
+            weight = np.zeros(len(nodes))
+            weight[1:] = [v[0] for v in views]
+            order = latency_order(C, weight, order)
         # 5. local refinement of the first clusters' viewpoints
         chosen = [nodes[j] for j in order]
         depth = min(p.refine_depth, len(order))
@@ -305,6 +375,7 @@ class TourNavigator(TargetNavigator):
                                   f"{len(self.s.dropped)} dropped")
             return Decision("done", None, self.status(), self.s.done_reason)
         goal = self._goal_to(xy, plan["tour_cells"][0], plan["start"])
+        self.history.append((stamp, xy, self._tour[0], plan["info"][0], len(self._tour)))
         if goal is None:
             self._failed(self._tour[0], "no path", stamp, count_always=True)
             return Decision("wait", None, self.status(), "no path to the tour's first viewpoint now")

@@ -118,45 +118,53 @@ def _visible_kernel(classes, cy, cx, radius, nrays, out):
 
 
 @njit(cache=True)
-def _cluster_kernel(classes, weight, labels, n_labels, cand_y, cand_x, radius, nrays):
-    """Per candidate: the weighted cells in sight (as _gain_kernel) and, per label >= 0, how many cells of
-    that label are in sight."""
+def _cluster_kernel(classes, weight, labels, n_labels, cand_y, cand_x, radius, count_radius, nrays):
+    """Per candidate: the weighted cells in sight within `radius` (as _gain_kernel) and, per label >= 0, how
+    many cells of that label are in sight within count_radius. One ray cast out to the larger radius."""
     h, w = classes.shape
     info = np.zeros(cand_y.shape[0])
     counts = np.zeros((cand_y.shape[0], n_labels), np.int32)
     stamp = np.full((h, w), -1, np.int64)
     seen = np.zeros((h, w), np.bool_)
+    rmax = max(radius, count_radius)
     for k in range(cand_y.shape[0]):
         cy, cx = cand_y[k], cand_x[k]
-        seen[:] = False
+        R = int(rmax) + 2
+        y0, y1 = max(cy - R, 0), min(cy + R + 1, h)
+        x0, x1 = max(cx - R, 0), min(cx + R + 1, w)
+        seen[y0:y1, x0:x1] = False
         stamp[cy, cx] = k
-        total = weight[cy, cx]
         seen[cy, cx] = True
         for r in range(nrays):
-            total += _cast(classes, cx + 0.5, cy + 0.5, 2.0 * math.pi * (r + 0.5) / nrays, radius, stamp, k,
-                           weight, seen)
-        info[k] = total
-        y0, y1 = max(cy - int(radius) - 1, 0), min(cy + int(radius) + 2, h)
-        x0, x1 = max(cx - int(radius) - 1, 0), min(cx + int(radius) + 2, w)
+            _cast(classes, cx + 0.5, cy + 0.5, 2.0 * math.pi * (r + 0.5) / nrays, rmax, stamp, k, weight, seen)
+        total = 0.0
         for iy in range(y0, y1):
             for ix in range(x0, x1):
-                if seen[iy, ix] and labels[iy, ix] >= 0:
-                    counts[k, labels[iy, ix]] += 1
+                if seen[iy, ix]:
+                    d2 = (iy - cy) * (iy - cy) + (ix - cx) * (ix - cx)
+                    if d2 <= radius * radius:
+                        total += weight[iy, ix]
+                    if labels[iy, ix] >= 0 and d2 <= count_radius * count_radius:
+                        counts[k, labels[iy, ix]] += 1
+        info[k] = total
     return info, counts
 
 
-def cluster_views(nav: NavGrid, labels: np.ndarray, n_labels: int, radius: float, seen_well_fraction: float,
-                  cand_y: np.ndarray, cand_x: np.ndarray,
+def cluster_views(nav: NavGrid, labels: np.ndarray, n_labels: int, radius: float, count_radius: float,
+                  seen_well_fraction: float, cand_y: np.ndarray, cand_x: np.ndarray,
                   classes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """For each candidate viewpoint (cells cand_y, cand_x): its expected information within `radius` m (as
-    expected_information) and, for each label 0 … n_labels − 1 of `labels` (int, −1 for none), how many cells
-    of that label it has in sight: (info (n,), counts (n, n_labels))."""
+    """For each candidate viewpoint (cells cand_y, cand_x): its expected information within `radius` m (the
+    cells in sight whose centres are within it, weighted as expected_information) and, for each label
+    0 … n_labels − 1 of `labels` (int, −1 for none), how many cells of that label it has in sight within
+    count_radius m: (info (n,), counts (n, n_labels))."""
     cls = cell_classes(nav) if classes is None else classes
-    r = radius / nav.spec.resolution
+    res = nav.spec.resolution
+    r, rc = radius / res, count_radius / res
     if len(cand_y) == 0 or n_labels == 0:
         return np.zeros(len(cand_y)), np.zeros((len(cand_y), n_labels), np.int32)
     return _cluster_kernel(cls, unseen_weight(nav, seen_well_fraction), labels.astype(np.int64), int(n_labels),
-                           np.asarray(cand_y, np.int64), np.asarray(cand_x, np.int64), float(r), n_rays(r))
+                           np.asarray(cand_y, np.int64), np.asarray(cand_x, np.int64), float(r), float(rc),
+                           n_rays(max(r, rc)))
 
 
 def expected_information(nav: NavGrid, radius: float, seen_well_fraction: float,
@@ -198,4 +206,4 @@ def warm_up() -> None:
     _gain_kernel(cls, np.zeros((4, 4)), np.array([1], np.int64), np.array([1], np.int64), 2.0, 16)
     _visible_kernel(cls, 1.5, 1.5, 2.0, 16, np.zeros((4, 4), bool))
     _cluster_kernel(cls, np.zeros((4, 4)), np.full((4, 4), -1, np.int64), 1, np.array([1], np.int64),
-                    np.array([1], np.int64), 2.0, 16)
+                    np.array([1], np.int64), 2.0, 2.0, 16)

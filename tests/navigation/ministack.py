@@ -121,10 +121,12 @@ class Result:
     phase: str
     nav_counters: dict
     wall_s: float
-    planner_ms: list[float] = field(default_factory=list)  # wall ms of each navigation handler call
+    planner_ms: list[float] = field(default_factory=list)  # CPU ms (thread time) of each navigation slot
+    planner_wall_ms: list[float] = field(default_factory=list)  # the same in wall ms (load-dependent)
     trajectory: np.ndarray | None = None  # (N, 3): t, x, y (truth, whole run)
     goals: list[tuple[float, list]] = field(default_factory=list)  # (stamp, waypoints) of every nav/goal
     contacts: int = 0
+    navigation: Any = None  # the NavigationService at the end (its planner, counters, return path)
 
     def summary(self) -> str:
         r = self.report
@@ -195,6 +197,7 @@ def fly(world_name: str, algorithm: str, start: int = 0, overrides: list[str] | 
     beam = ANGLE_MIN + ANGLE_INC * np.arange(N_BEAMS)
     last_update: tuple[float, float, float] | None = None
     planner_ms: list[float] = []
+    planner_wall: list[float] = []
     traj: list[tuple[float, float, float]] = []
     contacts, in_contact = 0, False
     _, dist_field = world.distance_field(metrics_params.coverage_resolution, z=metrics_params.truth_z)
@@ -209,7 +212,7 @@ def fly(world_name: str, algorithm: str, start: int = 0, overrides: list[str] | 
         for name in order:
             node = nodes[name]
             node.now = now
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             bus.deliver(now, name, nodes)
             if name == "sim" and tick % SIM_EVERY == 0:
                 if tick > 0:
@@ -250,12 +253,13 @@ def fly(world_name: str, algorithm: str, start: int = 0, overrides: list[str] | 
                 if tick % period == 0:
                     handler(now)
             if name == "navigation":
-                planner_ms.append((time.perf_counter() - t0) * 1e3)
+                planner_ms.append((time.thread_time() - c0) * 1e3)
+                planner_wall.append((time.perf_counter() - t0) * 1e3)
         tick += 1
     report = acc.report()
     return Result(report, mission_state.get("reason", ""), bool(mission_state.get("success")),
                   mission_state.get("phase", ""), dict(nodes["navigation"].counters), time.monotonic() - wall0,
-                  planner_ms, np.asarray(traj), goals, contacts)
+                  planner_ms, planner_wall, np.asarray(traj), goals, contacts, nav_svc)
 
 
 if __name__ == "__main__":
@@ -270,4 +274,4 @@ if __name__ == "__main__":
     a = ap.parse_args()
     res = fly(a.world, a.algorithm, a.start, a.overrides, log=a.log)
     print(f"{a.world} {a.algorithm} s{a.start}: {res.summary()}  [{res.wall_s:.0f} s wall, "
-          f"planner max {max(res.planner_ms):.0f} ms]")
+          f"navigation's loop: max {max(res.planner_ms):.0f} ms CPU per step]")

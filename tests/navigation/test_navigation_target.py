@@ -167,10 +167,12 @@ def test_expected_information_counts_each_cell_once_and_stops_at_walls():
     nav = build_navgrid(spec, occ)
     g = visibility.expected_information(nav, 10.0, 0.9)
     assert g[2, 3] == pytest.approx(5.0)  # the five unknown cells, each once; not the walls, not beyond
-    info, counts = visibility.cluster_views(nav, np.where(nav.unknown & (np.arange(7)[None, :] < 4), 0,
-                                                           np.where(nav.unknown, 1, -1)), 2, 10.0, 0.9,
-                                            np.array([2]), np.array([3]))
+    labels = np.where(nav.unknown & (np.arange(7)[None, :] < 4), 0, np.where(nav.unknown, 1, -1))
+    info, counts = visibility.cluster_views(nav, labels, 2, 10.0, 10.0, 0.9, np.array([2]), np.array([3]))
     assert info[0] == pytest.approx(5.0) and counts[0].tolist() == [3, 2]  # ix 1-3 and 4-5
+    # the radii (cell centres within): 0.5 m holds the cell above; 1.0 m that one and its two neighbours
+    info, counts = visibility.cluster_views(nav, labels, 2, 0.5, 1.0, 0.9, np.array([2]), np.array([3]))
+    assert info[0] == pytest.approx(1.0) and counts[0].tolist() == [2, 1]
 
 
 # ------------------------------------------------------------------------------------------------- isFlyable
