@@ -54,6 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--port", type=int, default=None,
                    help="the router's TCP port on 127.0.0.1 (default: a free one; a port in use is an error)")
+    p.add_argument("--no-oracle", action="store_true",
+                   help="do not add the known-map reference d_oracle to the report (quadscout oracle)")
     add_config_args(p)
     return p
 
@@ -163,6 +165,30 @@ def wait_for_report(out: Path, timeout: float, *, final: bool = True) -> dict[st
     return None
 
 
+def with_oracle(out: Path) -> dict[str, Any] | None:
+    """The run's report with d_oracle (quadscout oracle: the known-map reference tour of its map and start,
+    cached), written into it; None if that failed (said on stderr: the run's result stands without it)."""
+    try:
+        from quadscout.oracle import annotate
+
+        annotate(out)
+        return json.loads((out / REPORT).read_text())
+    except Exception as e:  # noqa: BLE001 - the reference is an addition, never the run's failure
+        print(f"(no known-map reference: {type(e).__name__}: {e})", file=sys.stderr)
+        return None
+
+
+def like_with_like(report: dict[str, Any]) -> str:
+    """'; d_explore 42.1 m, d95 26.6 m (1.4 x d_oracle 18.7 m)' for the closing line."""
+    def m(v):
+        return "—" if v is None else f"{v:.1f} m"
+
+    text = f"; d_explore {m(report.get('d_explore'))}, d95 {m(report.get('d95'))}"
+    if report.get("d_oracle") is not None and report.get("d95_over_oracle") is not None:
+        text += f" ({report['d95_over_oracle']:.2f} x d_oracle {m(report['d_oracle'])})"
+    return text
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -174,6 +200,8 @@ def main(argv: list[str] | None = None) -> int:
     ended, report, reason = fly(args, cfg, algorithm, out, overrides, wall0)
     if report is None:  # the stack has stopped: metrics wrote its last report at shutdown, or a partial one is all
         report = wait_for_report(out, 5.0) or wait_for_report(out, 0.5, final=False)
+    if report is not None and not args.no_oracle:
+        report = with_oracle(out) or report
     return conclude(ended, report, reason, out, time.monotonic() - wall0)
 
 
@@ -296,7 +324,7 @@ def conclude(ended: M.MissionStatus | None, report: dict[str, Any] | None, reaso
         cov = report.get("coverage", {}).get("final")
         print(f"mission complete in {wall:.0f} s wall: {report.get('end_reason') or ended.reason}; coverage "
               f"{cov if cov is None else f'{100 * cov:.1f}%'}, collisions {report.get('collisions', {}).get('count')}"
-              f"; report in {out / REPORT}")
+              f"{like_with_like(report)}; report in {out / REPORT}")
         return 0
     if reason:
         why = reason
