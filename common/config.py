@@ -61,6 +61,10 @@ class StackParams:
                                   metadata={"doc": "per-service lag the sim allows (default lockstep_delay)", "unit": "s"})
     stall_timeout: float = field(default=10.0, metadata={"doc": "wall s without progress before a service is named",
                                                           "unit": "s", "min": 0.1})
+    progress_wait: float = field(default=10.0, metadata={
+        "doc": "wall s a progress report waits for the messages it announces (they travel on other keys and can "
+               "be late on a loaded machine) before it is applied without them; a run that had to says it is no "
+               "longer reproducible. Short waits made loaded runs fly differently", "unit": "s", "min": 0.01})
     restart_wait: float = field(default=60.0, metadata={
         "doc": "wall s a service waits for a dead producer to come back (the supervisor restarts it in about a "
                "second, plus its start-up: numba's cache and a busy machine can make that tens of seconds) before "

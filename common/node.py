@@ -106,7 +106,7 @@ class Node:
                                       if hasattr(cls, "SAMPLE") and self.producer_of(t) == self.service])
         self.counters: dict[str, Any] = defaultdict(int)
         self.now = 0.0
-        self.progress_wait = 1.0  # wall s to wait for the messages a progress report announces
+        self.progress_wait = st.progress_wait  # wall s to wait for the messages a report announces
         self._stop = threading.Event()
         self._inbox = Inbox()
         self._producers = Upstreams(st.restart_wait)

@@ -56,8 +56,10 @@ def test_a_sweep_is_every_combination_of_its_axes(tmp_path: Path) -> None:
 def test_the_shipped_sweeps_load() -> None:
     thesis = load_sweep(None)  # the default
     assert Path(thesis.source) == SWEEPS_DIR / "thesis.toml"
-    assert len(thesis.missions()) == 40  # 4 maps × 4 algorithms × their start poses (3, 3, 2, 2)
-    assert thesis.reference is not None and thesis.reference.value("map1", "target", "d") == 36.32
+    assert len(thesis.missions()) == 50  # 4 maps × 5 algorithms × their start poses (3, 3, 2, 2)
+    # the thesis's d is its exploration's: it stands beside d_explore, never beside the whole flight's d
+    assert thesis.reference is not None and thesis.reference.value("map1", "target", "d_explore") == 36.32
+    assert thesis.reference.value("map1", "target", "d") is None
     assert thesis.reference.titles["map2"] == "Table 5.3"
     smoke = load_sweep("smoke")
     assert [m.name for m in smoke.missions()] == ["map1-target-s0-seed0", "map1-target-s0-seed1"]
