@@ -218,7 +218,7 @@ def _decode_array(raw: Any, spec: ArraySpec, err) -> np.ndarray:
     # same size and finiteness checks. `err(reason)` makes the DecodeError (only called on failure).
     usual = (type(raw) is dict and len(raw) == 3 and raw.get("dtype") == spec.dtype
              and type(shape := raw.get("shape")) is list and type(data := raw.get("data")) is bytes
-             and spec.fits(shape))
+             and spec.fits(shape) and len(data) <= spec.max_bytes)
     if not usual:
         data, shape = _checked_array_map(raw, spec, err)
     if len(data) % spec.np_dtype.itemsize:
@@ -482,10 +482,17 @@ def field_notes(cls: type) -> dict[str, str]:
     import io
     import tokenize
 
+    sample = getattr(cls, "SAMPLE", None)
+    if sample is not None:  # a batch (made by batch(), no source of its own): its sample's notes, row by row
+        own = field_notes(sample)
+        own.update(header="the newest sample's stamp, the samples' frame", stamps="sim time of each sample, s",
+                   progress="the producer's progress report it carries (s); NaN between reports",
+                   seqs="the report's topic → header.seq of its last message")
+        return {n: own.get(n, "") for n, _, _ in cls._FIELDS}
     try:
         src = inspect.getsource(cls)
     except (OSError, TypeError):  # no source (a frozen build): the notes are not essential
-        return {}
+        return {n: "" for n, _, _ in cls._FIELDS}
     fields = {n for n, _, _ in cls._FIELDS}
     notes: dict[str, str] = {}
     above: list[str] = []  # comment lines right above the current line

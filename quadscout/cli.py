@@ -43,7 +43,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
     Subcommand("experiment", "quadscout.experiment:main",
                "run a sweep of missions (default sweeps/thesis.toml, the thesis's matrix) and tabulate them"),
     Subcommand("oracle", "quadscout.oracle:main",
-               "the known-map reference: a short tour that sees 95 % of a world (d_oracle)"),
+               "the known-map reference: a short tour that sees nearly all of a world (d_oracle)"),
     Subcommand("slam-log", "quadscout.slam_log:main", "run the mapper on a CARMEN log"),
     Subcommand("slam-eval", "quadscout.slam_eval:main",
                "relative pose error of a trajectory against benchmark relations"),
@@ -89,12 +89,13 @@ def _guarded(func, args: argparse.Namespace) -> int:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    from quadscout.preflight import check_world
+    from quadscout.preflight import check_state_dir, check_world
     from quadscout.supervisor import Supervisor
 
     try:
         cfg = load_config(args.config_file or args.config, args.overrides)
         check_world(cfg)  # before any process starts: a bad map or start is said here, not in sim's log
+        check_state_dir(cfg)
         if not cfg.stack.services:  # nothing to start: say so rather than wait for ever
             raise ConfigError(cfg.source, "stack.services", "at least one service to start (in dependency order)")
     except ConfigError as e:

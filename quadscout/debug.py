@@ -180,14 +180,15 @@ def not_published(session: zenoh.Session, expr: str, waited: float) -> str:
 def cmd_hz(args: argparse.Namespace) -> int:
     session, _, k = _session(args)
     expr = resolve_key(k, args.key)
-    # per key: (wall arrival time, header stamp or NaN) of the last `window` messages
+    # per key: (wall arrival time, first sample stamp, last sample stamp, samples) of the last `window` messages
     arrivals: dict[str, deque] = defaultdict(lambda: deque(maxlen=args.window))
     lock = threading.Lock()
 
     def on_sample(sample: zenoh.Sample) -> None:
-        h = M.peek_header(sample.payload.to_bytes())
+        key = str(sample.key_expr)
+        entry = (time.monotonic(), *sample_stamps(key, sample.payload.to_bytes(), str(sample.encoding)))
         with lock:
-            arrivals[str(sample.key_expr)].append((time.monotonic(), h.stamp if h is not None else math.nan))
+            arrivals[key].append(entry)
 
     sub = session.declare_subscriber(expr, on_sample)
     end = time.monotonic() + args.duration if args.duration else math.inf
@@ -197,7 +198,7 @@ def cmd_hz(args: argparse.Namespace) -> int:
             with lock:
                 rows = {key: np.asarray(ts) for key, ts in arrivals.items() if len(ts) > 2}
             for key, ts in sorted(rows.items()):
-                print(rate_line(key, ts[:, 0], ts[:, 1]), flush=True)
+                print(rate_line(key, ts[:, 0], ts[:, 1], ts[:, 2], ts[:, 3]), flush=True)
             if not rows:
                 print(f"(no messages on {expr} yet)", flush=True)
     except KeyboardInterrupt:
@@ -208,12 +209,36 @@ def cmd_hz(args: argparse.Namespace) -> int:
     return 0
 
 
-def rate_line(key: str, wall: np.ndarray, stamps: np.ndarray) -> str:
-    """One line of `hz`: the rate in sim time (from the header stamps: what the sensor's rate means, whatever
-    the real-time factor) beside the rate of arrival in wall-clock time, with the wall-clock jitter."""
+def sample_stamps(key: str, payload: bytes, encoding: str) -> tuple[float, float, int]:
+    """(first stamp, last stamp, samples) a message carries: a batch's (sensor/imu at 200 Hz goes out as one
+    batch per progress report), else its header's stamp once; NaN stamps when it has no readable header."""
+    try:
+        topic = K.split_key(key)[1]
+    except ValueError:
+        topic = ""
+    if hasattr(M.expected_type(topic), "SAMPLE"):
+        try:
+            stamps = M.decode(key, payload, encoding).stamps
+        except M.DecodeError:
+            return math.nan, math.nan, 0
+        return (float(stamps[0]), float(stamps[-1]), len(stamps)) if len(stamps) else (math.nan, math.nan, 0)
+    h = M.peek_header(payload)
+    return (h.stamp, h.stamp, 1) if h is not None else (math.nan, math.nan, 1)
+
+
+def rate_line(key: str, wall: np.ndarray, first: np.ndarray, last: np.ndarray | None = None,
+              samples: np.ndarray | None = None) -> str:
+    """One line of `hz`: the rate of samples in sim time (from their stamps: what the sensor's rate means,
+    whatever the real-time factor and however they are batched) beside the rate of arrival of messages in
+    wall-clock time, with the wall-clock jitter. `first`/`last`: each message's first and last sample stamp
+    (s), `samples` how many it carries (default one each, stamped `first`)."""
+    last = first if last is None else last
+    samples = np.ones(len(wall)) if samples is None else samples
     dt = np.diff(wall)
-    span = stamps[-1] - stamps[0] if len(stamps) and np.isfinite(stamps).all() else math.nan
-    sim = f"{(len(stamps) - 1) / span:8.2f} Hz sim" if span > 0 else "       — Hz sim"
+    ok = np.isfinite(first) & np.isfinite(last) & (samples > 0)
+    span = last[ok][-1] - first[ok][0] if ok.all() and ok.any() else math.nan
+    n = float(samples[ok].sum())
+    sim = f"{(n - 1) / span:8.2f} Hz sim" if span > 0 else "       — Hz sim"
     return (f"{key}: {sim}  {1.0 / dt.mean():8.2f} Hz wall  jitter {dt.std() * 1e3:7.3f} ms  "
             f"min {dt.min() * 1e3:7.3f} ms  max {dt.max() * 1e3:7.3f} ms  (n={len(wall)})")
 

@@ -212,11 +212,12 @@ def prepare_run(args: argparse.Namespace) -> tuple[Config, str, Path, list[str]]
     given on the command line) before the run folder is created, so a rejected run leaves no folder behind
     and no process is started.
     """
-    from quadscout.preflight import check_world
+    from quadscout.preflight import check_state_dir, check_world
 
     labels = option_overrides(args)
     base = load_config(args.config, [*args.overrides, *labels], labels=labels)
     check_world(base)
+    check_state_dir(base)
     check_port(args, base)
     st = base.stack
     algorithm = getattr(base.service("navigation"), "algorithm", "target")

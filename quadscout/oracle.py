@@ -631,7 +631,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="write the tour as JSON here")
     ap.add_argument("--png", default=None, help="draw the tour over the world here")
     ap.add_argument("--no-cache", action="store_true", help="compute afresh (and replace the cached tour)")
-    ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     add_config_args(ap)
     args = ap.parse_args(argv)
     try:

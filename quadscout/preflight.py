@@ -9,6 +9,7 @@ command's own option) and the key.
 from __future__ import annotations
 
 import difflib
+import os
 from pathlib import Path
 
 from quadscout.common.config import REPO_ROOT, Config, ConfigError
@@ -57,3 +58,21 @@ def check_world(cfg: Config) -> World | None:
         raise ConfigError(cfg.source_of("stack.start"), "stack.start",
                           f"start {st.start} but the world {world.name} ({shown(path)}) has {poses}")
     return world
+
+
+def check_state_dir(cfg: Config) -> None:
+    """`stack.state_dir`, when set, must be a folder this user can write, or one that can be made in such a folder
+    (explore's run folder does not exist yet). Raises ConfigError."""
+    if not cfg.stack.state_dir:
+        return
+    existing = Path(cfg.stack.state_dir)
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        why = f"{existing} is not a folder"
+    elif not os.access(existing, os.W_OK | os.X_OK):
+        why = f"{existing} is not writable by this user"
+    else:
+        return
+    raise ConfigError(cfg.source_of("stack.state_dir"), "stack.state_dir",
+                      f"{why}: expected a folder for the stack's state (snapshots, credentials)")

@@ -34,10 +34,10 @@ def quadscout_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "quadscout.cli", *args]
 
 
-def run_quadscout(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    """`quadscout ARGS` as a process, its output captured. The bound is generous: on a loaded machine Python's
-    start-up and imports alone can take tens of seconds."""
-    return subprocess.run(quadscout_cmd(*args), cwd=REPO, capture_output=True, text=True, timeout=timeout)
+def run_quadscout(*args: str, timeout: float = 120.0, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """`quadscout ARGS` as a process, its output captured (`env`: its environment, default this one's). The
+    bound is generous: on a loaded machine Python's start-up and imports alone can take tens of seconds."""
+    return subprocess.run(quadscout_cmd(*args), cwd=REPO, capture_output=True, text=True, timeout=timeout, env=env)
 
 
 def drive_sim(sim, until: float, dt: float, publish, deadline: float) -> None:

@@ -147,7 +147,12 @@ class Mission:
         if command is not None:
             self._seq, self._cmd, self._new = int(command.seq), command, False
         self._sent_t = -math.inf  # the command in force goes out again at the first step
-        self._best_home, self._best_home_t = math.inf, stamp  # the return's progress is measured afresh
+        # the return's progress is measured afresh, along the path of the goto in force
+        if command is not None and command.kind == "goto" and command.waypoints:
+            self._path = tuple((float(x), float(y)) for x, y in command.waypoints)
+        self._path_index = 0
+        self._best_left, self._best_left_t = math.inf, stamp
+        self._replan_t = stamp
 
     def _issue(self, stamp: float, kind: str, **kw: Any) -> None:
         self._seq += 1

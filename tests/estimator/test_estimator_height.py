@@ -94,7 +94,7 @@ def test_an_altitude_estimate_that_is_off_is_corrected_not_taken_for_a_ground_le
     run = fly(est, flight)
     c = est.counters
     assert c["sonar_z_resets"] >= 1 and c["sonar_steps"] == 0, c
-    assert est.ground_offset == 0.0
+    assert est.ground_offset == pytest.approx(0.0, abs=1e-4)  # the floor (a Kalman update moves it by µm)
     late = run.t > 3.0  # 0.5 s of gated samples, then the reset
     assert np.max(np.abs(run.z_error()[late])) <= 0.05
 

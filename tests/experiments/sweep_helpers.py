@@ -46,7 +46,8 @@ def load_json(path: Path) -> dict:
 
 # report.json keys that differ between two flights of the same mission: where and how fast it ran
 VOLATILE = {("run",), ("params", "out_dir"), ("config", "metrics", "out_dir"), ("config", "zenoh", "connect"),
-            ("config", "zenoh", "router_listen"), ("config", "stack", "vehicle")}
+            ("config", "zenoh", "router_listen"), ("config", "stack", "vehicle"), ("config", "stack", "state_dir"),
+            ("config", "zenoh", "credentials")}
 
 
 def flight_of(report: dict) -> dict:

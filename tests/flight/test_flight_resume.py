@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from pointmass import PointMass
+from pointmass import SONAR_MAX, SONAR_MIN, PointMass, sonar_range
 
 from quadscout.common import protocol as fi
 from quadscout.common.protocol import Goal, MissionOrder
@@ -20,8 +20,9 @@ PATH = ((2.0, 0.0), (4.0, 0.0), (4.0, 3.0))
 def fly(fc: FlightController, pm: PointMass, t: float, until: float, dt: float = 0.02, check=None) -> float:
     while t < until - 1e-9:
         t = round(t + dt, 9)
-        fc.on_pose(t, *pm.pos, pm.yaw)
+        fc.on_pose(t, *pm.pos, pm.yaw, vz=float(pm.vel[2]))
         fc.on_scan(OPEN, ANGLES, stamp=t)
+        fc.on_sonar(t, sonar_range(float(pm.pos[2])), SONAR_MIN, SONAR_MAX)  # touch-down needs contact
         cmd, armed, st = fc.step(t)
         if check is not None:
             check(armed, st)

@@ -56,7 +56,7 @@ def test_a_stacks_own_producers_and_liveliness_tokens() -> None:
     alive = {r["id"]: r["key_exprs"] for r in acl["rules"] if r["messages"] == ["liveliness_token"]}
     assert alive == {"demo_talker is alive": ["@quadscout/v7/node/demo_talker"],
                      "demo_listener is alive": ["@quadscout/v7/node/demo_listener"]}
-    subjects = {s["id"]: s["usernames"] for s in acl["subjects"]}
+    subjects = {s["id"]: s.get("usernames", []) for s in acl["subjects"]}  # the router certificate has a CN
     assert subjects[access.ROUTER] == [access.ROUTER] and "demo_listener" in subjects
 
 

@@ -37,7 +37,7 @@ def refused(*args: str) -> tuple[str, float]:
 
 @pytest.mark.parametrize(("args", "expected"), [
     (["--map", "mapp1"], "error: --map mapp1: stack.map: maps/mapp1.toml: file not found (maps in maps/: "
-                         "map1, map1_obstacles, map2, map2_obstacles; did you mean map1?)"),
+                         f"{', '.join(map_names())}; did you mean map1?)"),
     (["--start", "7"], "error: --start 7: stack.start: start 7 but the world map1 (maps/map1.toml) has 3 start "
                        "poses (0-2)"),
     (["--map", "map2", "--start", "2"], "start 2 but the world map2 (maps/map2.toml) has 2 start poses (0-1)"),
@@ -81,7 +81,7 @@ def test_check_world_in_process(tmp_path: Path) -> None:
     one.write_text("name = 'one'\nextends = 'map1'\n[[starts]]\nposition = [3.75, 3.0]\nyaw_deg = 0.0\n")
     with pytest.raises(ConfigError, match=r"has 1 start pose \(0\)"):
         check_world(load_config(None, [f"stack.map={str(one)!r}", "stack.start=1"]))
-    assert map_names()[:2] == ["map1", "map1_obstacles"]
+    assert {"map1", "map1_obstacles", "map2", "map2_obstacles"} <= set(map_names()) and map_names() == sorted(map_names())
 
 
 def test_an_override_error_names_the_override_and_a_file_error_the_file(tmp_path: Path) -> None:
@@ -101,3 +101,13 @@ def test_an_override_error_names_the_override_and_a_file_error_the_file(tmp_path
     with pytest.raises(ConfigError) as e:
         load_config(None, ["sim.truth_hz=250"])  # a section's own check (validate()) of an overridden value
     assert e.value.source == "--set sim.truth_hz=250" and e.value.key == "sim"
+
+
+def test_a_state_folder_that_cannot_be_one_is_refused_before_the_start(tmp_path: Path) -> None:
+    """stack.state_dir on a file (it used to end in a NotADirectoryError traceback from the supervisor)."""
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    err, _ = refused("up", "--set", f"stack.state_dir={str(afile / 'state')!r}")
+    assert f"stack.state_dir: {afile} is not a folder: expected a folder for the stack's state" in err
+    err, _ = refused("explore", "--set", f"stack.state_dir={str(afile)!r}", "--out", str(tmp_path / "run"))
+    assert "stack.state_dir" in err and not (tmp_path / "run").exists()

@@ -155,7 +155,7 @@ def test_explore_help_lists_the_maps(capsys) -> None:
 
     with pytest.raises(SystemExit):
         cli.main(["explore", "--help"])
-    out = capsys.readouterr().out
+    out = " ".join(capsys.readouterr().out.split())  # argparse wraps the list
     assert f"maps in maps/: {', '.join(map_names())}" in out
     assert "counted from 0" in out  # --start's convention, said where it is typed
 
@@ -164,5 +164,6 @@ def test_slam_log_help_has_its_whole_description(capsys) -> None:
     with pytest.raises(SystemExit):
         cli.main(["slam-log", "--help"])
     out = " ".join(capsys.readouterr().out.split())
-    assert "over a CARMEN log, the log's odometry as the motion prior, and writes one line per scan" in out
+    assert "over a CARMEN log, the log's odometry as a motion prior it does not have to trust" in out
     assert "which starts at the first scan's odometry pose)." in out
+    assert out.rstrip().split("positional arguments:")[0].rstrip().endswith("the pose graph corrected.")

@@ -48,14 +48,15 @@ def test_up_starts_every_service_at_once_and_says_each_as_it_comes_up(port) -> N
 
 @pytest.mark.timeout(120)
 def test_a_service_that_dies_at_start_up_is_shown_with_its_last_lines(port, tmp_path) -> None:
-    world = tmp_path / "broken.toml"
-    world.write_text('name = "broken"\n')  # a world file with nothing in it: the sim cannot load it
-    out = run_quadscout("up", *sets(*endpoint_overrides(port), 'stack.services=["sim"]', 'stack.required=["sim"]',
-                                    f"stack.map={json.dumps(str(world))}"), timeout=100)
+    """A broken install (pybullet that fails to import): what a check before the start cannot see."""
+    (tmp_path / "pybullet.py").write_text('raise ImportError("pybullet is broken in this test")\n')
+    env = dict(os.environ, PYTHONPATH=str(tmp_path))
+    out = run_quadscout("up", *sets(*endpoint_overrides(port), 'stack.services=["sim"]', 'stack.required=["sim"]'),
+                        timeout=100, env=env)
     assert out.returncode == 1, out.stdout + out.stderr
-    head, _, tail = out.stdout.partition("sim exited with code 2 before it came up; its last lines:")
-    assert tail, out.stdout
-    assert "cannot start" in tail and str(world) in tail  # the reason, which used to be only in sim.log
+    head, sep, tail = out.stdout.partition("sim exited with code 1 before it came up; its last lines:")
+    assert sep, out.stdout
+    assert "pybullet is broken in this test" in tail  # the reason, which used to be only in sim.log
     assert "see its output above" not in out.stdout
     assert processes_with(f"127.0.0.1:{port}") == []
 

@@ -177,7 +177,7 @@ def test_pub_fills_the_defaults_and_names_every_missing_field_at_once(router) ->
 def test_hz_shows_the_sim_time_rate_from_the_stamps_beside_the_wall_rate(router) -> None:
     ep, session = router
     # a 200 Hz sensor (stamps 5 ms apart) arriving at 25 Hz of wall time: a stack at a quarter of real time
-    imu = lambda i: M.Imu(M.Header(0.005 * i, frame="body"), np.zeros(3), np.zeros(3))  # noqa: E731
+    imu = lambda i: M.ImuBatch.of([M.Imu(M.Header(0.005 * i, frame="body"), np.zeros(3), np.zeros(3))])  # noqa: E731
     with Publishing(session, "quadscout/uav1/sensor/imu", imu, 0.04):
         res = run_quadscout("hz", "sensor/imu", "--duration", "4", "--window", "40", "--connect", ep,
                             timeout=LIMIT)
@@ -188,6 +188,23 @@ def test_hz_shows_the_sim_time_rate_from_the_stamps_beside_the_wall_rate(router)
     assert m, lines[-1]
     assert float(m.group(1)) == pytest.approx(200.0, rel=1e-3)  # exact: the stamps are
     assert float(m.group(2)) < 60.0  # the wall rate is the arrival rate (≤ 25 Hz; a burst cannot make 200)
+
+
+def test_hz_counts_the_samples_of_a_batch_in_its_sim_time_rate() -> None:
+    """sensor/imu at 200 Hz goes out as one batch of 10 samples per 50 ms report: the sim-time rate is the
+    samples' (200 Hz), the wall rate the messages'."""
+    from quadscout.debug import rate_line, sample_stamps
+
+    key = "quadscout/uav1/sensor/imu"
+    rows = []
+    for b in range(5):
+        batch = M.ImuBatch.of([M.Imu(M.Header(0.05 * b + 0.005 * (j + 1), frame="body"), np.zeros(3), np.zeros(3))
+                               for j in range(10)])
+        rows.append((float(b), *sample_stamps(key, *M.encode(batch))))
+    a = np.asarray(rows)
+    assert a[0, 1:].tolist() == pytest.approx([0.005, 0.05, 10])
+    line = rate_line(key, a[:, 0], a[:, 1], a[:, 2], a[:, 3])
+    assert re.search(r" 200.00 Hz sim +1.00 Hz wall", line), line
 
 
 def test_rate_line_without_stamps_shows_no_sim_rate() -> None:
