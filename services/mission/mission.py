@@ -312,9 +312,10 @@ class Mission:
             elif stalled > p.return_stuck_time:
                 self._land(now.stamp, "return blocked: no path home in the known map: landing here"
                            + self._where(here, left))
-        elif stalled > p.return_stuck_time:
+        elif stalled > p.return_stuck_time and not _get(now.nav, "return_path"):
+            # never while navigation knows a path home: then it re-plans (above) until return_timeout
             self._land(now.stamp, f"return blocked (no progress along the path home in {p.return_stuck_time:.0f} s,"
-                       f" {self._replans} re-plans): landing here" + self._where(here, left))
+                       f" {self._replans} re-plans, no path home now): landing here" + self._where(here, left))
 
     def _where(self, here: tuple[float, float] | None, left: float) -> str:
         """' at (x, y), D m from home, L m of path left' for a reason."""

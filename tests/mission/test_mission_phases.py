@@ -119,6 +119,23 @@ def test_return_blocked_and_timeout_land():
     assert st.phase == LANDING and "return timeout" in st.reason
 
 
+def test_a_stalled_return_never_lands_while_navigation_knows_a_path_home():
+    """Issue 17: 'no progress' means no path. With a path home it re-plans every return_replan_time and flies
+    on until return_timeout; without one it lands after return_stuck_time."""
+    m = Mission(MissionParams(return_stuck_time=10.0, return_replan_time=3.0, return_timeout=40.0))
+    to_exploring(m)
+    nav = {"state": "done", "reason": "all visited", "return_path": [(4.0, 4.0), (2.0, 2.0)]}
+    m.step(2.0, nav, fs(2.0, fi.HOVERING, (6, 6, 0.5), seq=2))
+    seqs = set()
+    for t in range(3, 40):
+        cmd, st = m.step(float(t), nav, fs(float(t), fi.FLYING_TO_DESTINATION, (5.9, 6, 0.5), seq=3))
+        seqs.add(cmd.seq if cmd is not None else None)
+        assert st.phase == RETURNING, (t, st.reason)
+    assert len(seqs - {None}) >= 5  # re-planned, again and again
+    cmd, st = m.step(43.0, nav, fs(43.0, fi.FLYING_TO_DESTINATION, (5.9, 6, 0.5), seq=3))
+    assert st.phase == LANDING and "return timeout" in st.reason
+
+
 def test_takeoff_timeout_lands():
     m = Mission(MissionParams(takeoff_timeout=5.0))
     m.step(0.0, None, fs(0.0))
