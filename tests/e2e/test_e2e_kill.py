@@ -90,8 +90,11 @@ def decode_errors(run: FaultRun, service: str) -> int:
 @pytest.mark.timeout(2400)
 def test_a_killed_flight_resumes_and_hostile_clients_and_bombs_change_nothing(tmp_path) -> None:
     run = FaultRun(tmp_path)
-    run.at(30.0, "hostile clients", hostile).at(35.0, "zlib bombs", bombs(bomb_payload())).kill("flight", KILL_AT)
-    run.at(KILL_AT + 5.0, "bomb counts", lambda r: r.events.append(
+    # the bombs after the kill: sending 3 MB through the router blocks this harness for seconds of sim time
+    # (the stack flies on meanwhile), which would make the kill late
+    run.at(30.0, "hostile clients", hostile).kill("flight", KILL_AT).at(KILL_AT + 5.0, "zlib bombs",
+                                                                       bombs(bomb_payload()))
+    run.at(KILL_AT + 30.0, "bomb counts", lambda r: r.events.append(
         f"decode errors on map/grid: navigation {decode_errors(r, 'navigation')}, metrics {decode_errors(r, 'metrics')}"))
     run.run()
     print(run.summary(), run.events)
