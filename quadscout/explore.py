@@ -165,13 +165,14 @@ def wait_for_report(out: Path, timeout: float, *, final: bool = True) -> dict[st
     return None
 
 
-def with_oracle(out: Path) -> dict[str, Any] | None:
+def with_oracle(out: Path, overrides: list[str] = (), config: str | None = None) -> dict[str, Any] | None:
     """The run's report with d_oracle (quadscout oracle: the known-map reference tour of its map and start,
-    cached), written into it; None if that failed (said on stderr: the run's result stands without it)."""
+    planned with the run's config and overrides, cached), written into it; None if that failed (said on
+    stderr: the run's result stands without it)."""
     try:
         from quadscout.oracle import annotate
 
-        annotate(out)
+        annotate(out, list(overrides), config)
         return json.loads((out / REPORT).read_text())
     except Exception as e:  # noqa: BLE001 - the reference is an addition, never the run's failure
         print(f"(no known-map reference: {type(e).__name__}: {e})", file=sys.stderr)
@@ -201,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     if report is None:  # the stack has stopped: metrics wrote its last report at shutdown, or a partial one is all
         report = wait_for_report(out, 5.0) or wait_for_report(out, 0.5, final=False)
     if report is not None and not args.no_oracle:
-        report = with_oracle(out) or report
+        report = with_oracle(out, args.overrides, args.config) or report
     return conclude(ended, report, reason, out, time.monotonic() - wall0)
 
 

@@ -566,9 +566,12 @@ def get(world_name: str, start: int = 0, overrides: list[str] | tuple[str, ...] 
     return data
 
 
-def annotate(folder: str | Path, log=None) -> dict | None:
+def annotate(folder: str | Path, overrides: list[str] | tuple[str, ...] = (), config: str | None = None,
+             log=None) -> dict | None:
     """Add the oracle of a run's map and start to its report.json (oracle {d_oracle, viewpoints, ...},
-    d95_over_oracle) and write oracle.json beside it. Returns the oracle, or None without a report."""
+    d95_over_oracle) and write oracle.json beside it. `config` and `overrides`: the run's own (a run at another
+    altitude or clearance is compared with the tour planned with them). Returns the oracle, or None without a
+    report."""
     folder = Path(folder)
     rp = folder / "report.json"
     if not rp.exists():
@@ -579,7 +582,7 @@ def annotate(folder: str | Path, log=None) -> dict | None:
     start = info.get("start", 0)
     if world is None:
         return None
-    orc = get(world, int(start), log=log)
+    orc = get(world, int(start), overrides, config, log=log)
     write_json_atomic(folder / "oracle.json", orc)
     d95 = rep.get("d95")
     rep["oracle"] = {"d_oracle": orc["d_oracle"], "viewpoints": len(orc["viewpoints"]), "coverage": orc["coverage"]}

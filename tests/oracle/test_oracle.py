@@ -147,6 +147,10 @@ def test_cache_cli_and_annotation(world_file, tmp_path, monkeypatch, capsys):
     assert rep["d_oracle"] == pytest.approx(tour["d_oracle"])
     assert rep["d95_over_oracle"] == pytest.approx(2.0)
     assert (run / "oracle.json").exists()
+    # a run flown at another altitude is compared with the tour planned at that altitude, not the default's
+    O.annotate(run, ["vehicle.operating_altitude=1.2"])
+    assert json.loads((run / "oracle.json").read_text())["cached"] is False  # planned afresh, not the cached one
+    assert O.cache_key(world_file, 0, ["vehicle.operating_altitude=1.2"], None) != O.cache_key(world_file, 0, [], None)
     # bad input: a clear error, no traceback
     assert O.main(["--map", str(tmp_path / "missing.toml")]) == 2
     assert O.main(["--map", world_file, "--start", "7"]) == 2
