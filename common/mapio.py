@@ -23,14 +23,16 @@ OCCUPIED_THRESH = 0.65  # map_server's occupied_thresh (probability)
 FREE_THRESH = 0.196  # map_server's free_thresh (probability), map_saver's default
 
 
-def atomic_write(path: str | Path, write: Callable[[IO[bytes]], Any]) -> None:
-    """Call `write(fh)` on a temporary binary file beside `path`, fsync it, and rename it to `path`."""
+def atomic_write(path: str | Path, write: Callable[[IO[bytes]], Any], fsync: bool = True) -> None:
+    """Call `write(fh)` on a temporary binary file beside `path`, fsync it (unless not `fsync`: a file that only
+    has to survive its writer's death, not the machine's), and rename it to `path`."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     with open(tmp, "wb") as fh:
         write(fh)
-        fh.flush()
-        os.fsync(fh.fileno())
+        if fsync:
+            fh.flush()
+            os.fsync(fh.fileno())
     os.replace(tmp, path)
 
 

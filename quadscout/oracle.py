@@ -222,50 +222,11 @@ class Roads:
 
 
 def solve_open_tsp(D: np.ndarray, time_limit: float = 2.0) -> list[int]:
-    """An open path from node 0 through every node (asymmetric costs D, m): the order of nodes 1..n-1.
-    OR-Tools routing with guided local search; exact by enumeration for up to 7 nodes."""
-    n = D.shape[0]
-    if n <= 1:
-        return []
-    if n <= 8:
-        import itertools
+    """An open path from node 0 through every node (asymmetric costs D, m): the order of nodes 1..n-1. The
+    tour planner's solver (exact for up to 8 nodes), with guided local search for `time_limit` s above."""
+    from quadscout.services.navigation.tour import open_tsp
 
-        best, order = math.inf, None
-        for perm in itertools.permutations(range(1, n)):
-            c = D[0, perm[0]] + sum(D[perm[i], perm[i + 1]] for i in range(len(perm) - 1))
-            if c < best:
-                best, order = c, list(perm)
-        return order
-    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
-
-    # an open path: a dummy end node reached from everywhere at no cost
-    big = int(1e7)
-    C = np.full((n + 1, n + 1), 0, dtype=np.int64)
-    finite = np.where(np.isfinite(D), D, big / 100.0)
-    C[:n, :n] = np.round(finite * 100).astype(np.int64)  # cm
-    C[n, :] = big
-    C[n, n] = 0
-    C[:, 0] = big
-    C[n, 0] = 0
-    manager = pywrapcp.RoutingIndexManager(n + 1, 1, [0], [n])
-    routing = pywrapcp.RoutingModel(manager)
-
-    cb = routing.RegisterTransitMatrix(C.tolist())
-    routing.SetArcCostEvaluatorOfAllVehicles(cb)
-    prm = pywrapcp.DefaultRoutingSearchParameters()
-    prm.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    prm.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
-    prm.time_limit.FromMilliseconds(int(time_limit * 1000))
-    sol = routing.SolveWithParameters(prm)
-    if sol is None:
-        raise RuntimeError("the TSP solver found no tour")
-    order, idx = [], routing.Start(0)
-    while not routing.IsEnd(idx):
-        node = manager.IndexToNode(idx)
-        if node not in (0, n):
-            order.append(node)
-        idx = sol.Value(routing.NextVar(idx))
-    return order
+    return open_tsp(D, time_limit=time_limit)
 
 
 def path_cost(D: np.ndarray, order: list[int]) -> float:

@@ -19,7 +19,6 @@ import json
 import logging
 import math
 import os
-import pickle
 import platform
 import time
 from array import array
@@ -34,6 +33,7 @@ from quadscout.common.config import service_state_dir
 from quadscout.common.grids import GridSpec
 from quadscout.common.mapio import save_map_server, write_json_atomic
 from quadscout.common.node import Node, run_service
+from quadscout.common.snapshot import load_snapshot, save_snapshot
 from quadscout.common.world import load_world
 from quadscout.services.metrics.accumulator import MetricsAccumulator, TruthGrids, json_safe
 from quadscout.services.metrics.params import MetricsParams
@@ -126,10 +126,7 @@ class MetricsService:
     def snapshot(self) -> None:
         """Save the accumulators and the service's own state in the stack's state folder (tmp + rename)."""
         try:
-            blob = pickle.dumps(self._state(), protocol=pickle.HIGHEST_PROTOCOL)
-            tmp = self.snapshot_path.with_name(f".{SNAPSHOT}.tmp")
-            tmp.write_bytes(blob)
-            os.replace(tmp, self.snapshot_path)  # no fsync: a killed process loses nothing the kernel holds
+            save_snapshot(self.snapshot_path, self._state())
         except Exception as e:  # a failed snapshot costs a restart its history, never the run
             self.node.counters["snapshot_errors"] += 1
             log.warning("metrics: snapshot to %s failed: %s", self.snapshot_path, e)
@@ -139,15 +136,10 @@ class MetricsService:
     def resume(self) -> bool:
         """A restart (Node.is_restart) goes on from the snapshot of this run; a first start discards one left in
         the folder."""
-        if not self.snapshot_path.exists():
-            return False
-        if not self.node.is_restart():
-            self.snapshot_path.unlink(missing_ok=True)
-            return False
         try:
-            state = pickle.loads(self.snapshot_path.read_bytes())
-            if state.get("meta") != self._meta():
-                raise ValueError(f"another run's ({state.get('meta')})")
+            state = load_snapshot(self.snapshot_path, self.node.is_restart(), self._meta())
+            if state is None:
+                return False
             for k, v in state["acc"].items():
                 setattr(self.acc, k, _unpacked(v))
             for k in SNAPSHOT_FIELDS:

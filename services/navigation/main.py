@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import pickle
 
 import numpy as np
@@ -43,7 +42,9 @@ from quadscout.common import messages as M
 from quadscout.common.config import service_state_dir
 from quadscout.common.geometry import wrap_angle
 from quadscout.common.grids import GridSpec
+from quadscout.common.mapio import atomic_write
 from quadscout.common.node import Node, run_service
+from quadscout.common.snapshot import load_snapshot
 from quadscout.services.navigation import make_navigator, visibility
 from quadscout.services.navigation.navgrid import NavGrid, build_navgrid
 from quadscout.services.navigation.params import NavigationParams, TargetParams
@@ -145,11 +146,9 @@ class NavigationService:
         if blob == self._saved:
             return
         try:
-            # a temporary file renamed into place: a kill mid-write leaves the last snapshot whole (no fsync: a
-            # killed process loses nothing the kernel has; only a machine crash would, and then the run is over)
-            tmp = self.snapshot_path.with_name(f".{SNAPSHOT}.tmp")
-            tmp.write_bytes(blob)
-            os.replace(tmp, self.snapshot_path)
+            # no fsync: a killed process loses nothing the kernel has; only a machine crash would, and then the
+            # run is over
+            atomic_write(self.snapshot_path, lambda fh: fh.write(blob), fsync=False)
         except OSError as e:
             self.node.counters["snapshot_errors"] += 1
             log.warning("navigation: snapshot to %s failed: %s", self.snapshot_path, e)
@@ -160,19 +159,9 @@ class NavigationService:
     def resume(self) -> bool:
         """At start-up: go on from this stack's snapshot when this is a restart (the stack holds this service's last
         progress report); a first start deletes a snapshot left in the folder (a run folder used again)."""
-        if not self.snapshot_path.exists():
-            return False
-        if not self.node.is_restart():
-            self.snapshot_path.unlink(missing_ok=True)
-            return False
         try:
-            blob = self.snapshot_path.read_bytes()
-        except OSError:
-            return False
-        try:
-            state = pickle.loads(blob)
-            if state.get("meta") != self.meta:
-                log.info("navigation: %s is another run's (%s): starting afresh", self.snapshot_path, state.get("meta"))
+            state = load_snapshot(self.snapshot_path, self.node.is_restart(), self.meta)
+            if state is None:
                 return False
             for k, v in state["planner"].items():
                 setattr(self.planner, k, v)
@@ -182,7 +171,6 @@ class NavigationService:
             log.warning("navigation: cannot resume from %s (%s: %s): starting afresh", self.snapshot_path,
                         type(e).__name__, e)
             return False
-        self._saved = blob
         self.node.counters["resumed"] = 1
         self.last_status = None  # say where we are at once
         log.warning("navigation: resumed from %s: %s, %s, goal %d, home %s", self.snapshot_path, self.state,

@@ -89,9 +89,11 @@ def split_cluster(cells: np.ndarray, max_size: float) -> list[np.ndarray]:
     return out
 
 
-def open_tsp(C: np.ndarray) -> list[int]:
-    """An open path 0 → … over every node of the cost matrix C (asymmetric, finite): the order of 1..n-1.
-    Exact for up to 8 nodes; OR-Tools' routing local search (deterministic, no time limit) above."""
+def open_tsp(C: np.ndarray, time_limit: float | None = None) -> list[int]:
+    """An open path 0 → … over every node of the cost matrix C (asymmetric, m; inf or huge: no way): the order
+    of 1..n-1. Exact for up to 8 nodes; above, OR-Tools' routing from its cheapest-arc first solution,
+    deterministic, or with `time_limit` (s) improved by guided local search for that long (the oracle: better
+    tours, at the price of a result that depends on the machine's speed)."""
     n = C.shape[0]
     if n <= 1:
         return []
@@ -104,7 +106,7 @@ def open_tsp(C: np.ndarray) -> list[int]:
         return order
     big = 10**9
     M = np.zeros((n + 1, n + 1), np.int64)
-    M[:n, :n] = np.round(np.minimum(C, 1e6) * 100).astype(np.int64)  # cm
+    M[:n, :n] = np.round(np.minimum(np.nan_to_num(C, posinf=1e6), 1e6) * 100).astype(np.int64)  # cm
     M[n, :] = big  # the dummy end: reached from everywhere for free, left never
     M[:, 0] = big
     M[n, 0] = 0
@@ -115,6 +117,9 @@ def open_tsp(C: np.ndarray) -> list[int]:
     routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitMatrix(M.tolist()))
     prm = pywrapcp.DefaultRoutingSearchParameters()
     prm.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    if time_limit is not None:
+        prm.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+        prm.time_limit.FromMilliseconds(int(time_limit * 1000))
     sol = routing.SolveWithParameters(prm)
     if sol is None:  # cannot happen with a complete finite matrix; greedy as a fallback
         return sorted(range(1, n), key=lambda j: C[0, j])
