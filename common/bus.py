@@ -220,16 +220,14 @@ class Bus:
         On a batch topic `msg` may be one sample (an Imu on sensor/imu): it goes out with the others of the
         same frame at the next flush() (batching on), or at once as a batch of one."""
         kind = messages.TOPIC_TYPES.get(topic)
-        if kind is not None and type(msg) is getattr(kind, "SAMPLE", None):
-            if not self.batching:
-                msg = kind.of([msg])
-            else:
-                pending = self._pending.setdefault(topic, [])
-                if pending and (not msg.header.stamp > pending[-1].header.stamp
-                                or not messages.same_batch(kind, msg, pending[-1])):
-                    self.flush(topic)  # a batch has increasing stamps, one frame, its shared fields alike
-                pending.append(kind.snapshot(msg))
-                return
+        if self.batching and kind is not None and type(msg) is getattr(kind, "SAMPLE", None):
+            pending = self._pending.setdefault(topic, [])
+            if pending and (not msg.header.stamp > pending[-1].header.stamp
+                            or not messages.same_batch(kind, msg, pending[-1])):
+                self.flush(topic)  # a batch has increasing stamps, one frame, its shared fields alike
+            pending.append(kind.snapshot(msg))
+            return
+        msg = messages.as_sent(topic, msg)
         self._seq[topic] += 1
         msg.header.seq = self._seq[topic]  # the lockstep runtime matches progress reports against these
         cpu = self.cpu

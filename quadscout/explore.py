@@ -20,6 +20,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -165,7 +166,7 @@ def wait_for_report(out: Path, timeout: float, *, final: bool = True) -> dict[st
     return None
 
 
-def with_oracle(out: Path, overrides: list[str] = (), config: str | None = None) -> dict[str, Any] | None:
+def with_oracle(out: Path, overrides: Sequence[str] = (), config: str | None = None) -> dict[str, Any] | None:
     """The run's report with d_oracle (quadscout oracle: the known-map reference tour of its map and start,
     planned with the run's config and overrides, cached), written into it; None if that failed (said on
     stderr: the run's result stands without it)."""

@@ -52,6 +52,7 @@ from scipy.sparse.csgraph import dijkstra
 from quadscout.common.config import ConfigError, add_config_args, load_config
 from quadscout.common.mapio import write_json_atomic
 from quadscout.common.world import World, load_world, resolve_world_path
+from quadscout.services.navigation.tour import open_tsp
 
 VERSION = 1  # of the algorithm: part of the cache key
 COVERAGE = 0.95
@@ -221,14 +222,6 @@ class Roads:
 # ------------------------------------------------------------------------------------------------- tour
 
 
-def solve_open_tsp(D: np.ndarray, time_limit: float = 2.0) -> list[int]:
-    """An open path from node 0 through every node (asymmetric costs D, m): the order of nodes 1..n-1. The
-    tour planner's solver (exact for up to 8 nodes), with guided local search for `time_limit` s above."""
-    from quadscout.services.navigation.tour import open_tsp
-
-    return open_tsp(D, time_limit=time_limit)
-
-
 def path_cost(D: np.ndarray, order: list[int]) -> float:
     seq = [0, *order]
     return float(sum(D[seq[i], seq[i + 1]] for i in range(len(seq) - 1)))
@@ -358,7 +351,7 @@ def plan(pb: Problem, log=None) -> list[int]:
     chosen = [] if pb.covered0.sum() >= pb.need else greedy_cover(pb.sets, pb.n_cells, pb.need, pb.covered0)
     say(f"greedy set cover: {len(chosen)} viewpoints")
     sel = [0] + [i + 1 for i in chosen]
-    order = solve_open_tsp(pb.D_all[np.ix_(sel, sel)], pb.params.tsp_time_limit)
+    order = open_tsp(pb.D_all[np.ix_(sel, sel)], time_limit=pb.params.tsp_time_limit)
     tour = [chosen[k - 1] for k in order]
     if pb.params.local_search and tour:
         tour = _improve(tour, pb.sets, pb.covered0, pb.need, pb.pts, pb.D_all, pb.params, say)
@@ -461,7 +454,7 @@ def _improve(tour: list[int], sets: list[np.ndarray], covered0: np.ndarray, need
                 tour, length, improved = new, best[0], True
         if tour:
             sel = [0] + [i + 1 for i in tour]
-            order = solve_open_tsp(D_all[np.ix_(sel, sel)], op.tsp_time_limit)
+            order = open_tsp(D_all[np.ix_(sel, sel)], time_limit=op.tsp_time_limit)
             re = [tour[k - 1] for k in order]
             if cost(re) < length - 1e-6:
                 tour, length, improved = re, cost(re), True
