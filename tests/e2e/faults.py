@@ -88,6 +88,19 @@ class FaultRun:
             run.events.append(f"t={run.stamp:.2f}: SIGKILL {service} (pid {pid})")
         return self.at(stamp, f"kill {service}", action)
 
+    def living_pids(self, timeout: float = 15.0) -> dict[str, int]:
+        """Service → pid once every service's newest heartbeat names a living process (a restarted
+        service's first heartbeat can come a second or two after the restart); waits at most timeout
+        wall s, then returns the living ones only."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._lock:
+                pids = dict(self.pids)
+            alive = {s: p for s, p in pids.items() if not math.isnan(rss_mb(p))}
+            if len(alive) == len(SERVICES) or time.monotonic() > deadline:
+                return alive
+            time.sleep(0.1)
+
     # --- running ------------------------------------------------------------------------------------
     def run(self) -> FaultRun:
         args = ["explore", "--map", self.map_name, "--algorithm", self.algorithm, "--start", str(self.start),

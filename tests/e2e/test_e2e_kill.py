@@ -71,12 +71,13 @@ def bombs(payload: bytes):
     """Three zlib bombs on map/grid, with the mapper's own credential (a mapper gone wrong: the only client
     allowed to publish the key); RSS of every service before and after."""
     def action(run: FaultRun) -> None:
-        run.rss_before = {s: rss_mb(p) for s, p in run.pids.items()}
+        pids = run.living_pids()  # the restarted flight's pid, not the killed one's
+        run.rss_before = {s: rss_mb(p) for s, p in pids.items()}
         s = _client(run, "mapper")
         for _ in range(3):
             s.put("quadscout/uav1/map/grid", payload, encoding=zenoh.Encoding(M.OccupancyGrid.ENCODING))
         time.sleep(3.0)
-        run.rss_after = {s: rss_mb(p) for s, p in run.pids.items()}
+        run.rss_after = {s: rss_mb(p) for s, p in pids.items()}
         s.close()
         run.events.append(f"t={run.stamp:.2f}: 3 zlib bombs of {len(payload)} bytes (1 GiB inflated) on map/grid")
     return action
@@ -106,7 +107,9 @@ def test_a_killed_flight_resumes_and_hostile_clients_and_bombs_change_nothing(tm
     assert "GroundAtRest" not in flight.split("resumed after a restart", 1)[1].split("\n", 1)[0], run.explain()
     assert "unauthenticated client refused" in " ".join(run.events), run.explain()
     grown = {s: run.rss_after[s] - run.rss_before[s] for s in run.rss_before if s in run.rss_after}
-    assert grown and max(grown.values()) < 50.0, f"RSS growth (MB) after the bombs: {grown}\n{run.explain()}"
+    # every service measured, none grown by 50 MB (NaN, a service gone meanwhile, fails too)
+    assert len(grown) == len(SERVICES) and all(g < 50.0 for g in grown.values()), \
+        f"RSS growth (MB) after the bombs: {grown}\n{run.explain()}"
     counted = [e for e in run.events if e.startswith("decode errors")]
     assert counted and "navigation 3" in counted[0] and "metrics 3" in counted[0], run.explain()
 
