@@ -22,38 +22,19 @@ from quadscout.common.world import MAX_FILE_BYTES, WorldError, load_world
 from quadscout.replay import RecordingError, Replayer
 
 from ..conftest import REPO, free_port, quadscout_cmd, router_at
+from ..worlds import room_walls, world_toml
 
 BINARY = bytes(range(256)) * 4
 
 # --- world files ---------------------------------------------------------------------------------------
 
-WORLD = """name = "box room"
-floor_area = 40.0
-[[walls]]
-from = [0, 0]
-to = [8, 0]
-[[walls]]
-from = [8, 0]
-to = [8, 5]
-[[walls]]
-from = [8, 5]
-to = [0, 5]
-[[walls]]
-from = [0, 5]
-to = [0, 0]
-thickness = 0.2
-[[anchors]]
-id = 1
-position = [0.2, 0.2, 2.0]
-[[anchors]]
-id = 2
-position = [7.8, 0.2, 2.0]
-[[anchors]]
-id = 3
-position = [4.0, 4.8, 2.0]
-[[starts]]
-position = [2.0, 2.0]
-"""
+WORLD = world_toml(
+    "box room",
+    40.0,
+    [*room_walls(8, 5)[:3], {**room_walls(8, 5)[3], "thickness": 0.2}],
+    anchors={1: [0.2, 0.2, 2.0], 2: [7.8, 0.2, 2.0], 3: [4.0, 4.8, 2.0]},
+    starts=[{"position": [2.0, 2.0]}],
+)
 
 WORLD_CASES = [
     ("empty", b"", "field 'name'"),

@@ -12,58 +12,29 @@ import pytest
 
 from quadscout import oracle as O
 
+from ..worlds import room_walls, wall, world_toml, write_world
+
 # Three rooms: A (start, 0..6 x 0..4) and B (6..12 x 0..4) open only onto C (0..12 x 4..8), through 2.5 m
 # doorways in the wall y = 4. No viewpoint sees all three; a good tour looks into B from its door.
-THREE_ROOMS = """
-name = "three_rooms"
-floor_area = 96.0
-[[walls]]
-from = [0.0, 0.0]
-to = [12.0, 0.0]
-[[walls]]
-from = [12.0, 0.0]
-to = [12.0, 8.0]
-[[walls]]
-from = [12.0, 8.0]
-to = [0.0, 8.0]
-[[walls]]
-from = [0.0, 8.0]
-to = [0.0, 0.0]
-[[walls]]
-from = [0.0, 4.0]
-to = [1.5, 4.0]
-[[walls]]
-from = [4.0, 4.0]
-to = [8.0, 4.0]
-[[walls]]
-from = [10.5, 4.0]
-to = [12.0, 4.0]
-[[walls]]
-from = [6.0, 0.0]
-to = [6.0, 4.0]
-[[boxes]]
-center = [9.5, 6.6]
-size = [1.0, 1.0]
-height = 1.5
-[[anchors]]
-id = 0
-position = [0.3, 0.3, 2.2]
-[[anchors]]
-id = 1
-position = [11.7, 0.3, 2.2]
-[[anchors]]
-id = 2
-position = [6.0, 7.7, 2.2]
-[[starts]]
-position = [3.0, 1.5]
-"""
+THREE_ROOMS = world_toml(
+    "three_rooms",
+    96.0,
+    [
+        *room_walls(12.0, 8.0),
+        wall((0.0, 4.0), (1.5, 4.0)),
+        wall((4.0, 4.0), (8.0, 4.0)),
+        wall((10.5, 4.0), (12.0, 4.0)),
+        wall((6.0, 0.0), (6.0, 4.0)),
+    ],
+    boxes=[{"center": [9.5, 6.6], "size": [1.0, 1.0], "height": 1.5}],
+    anchors={0: [0.3, 0.3, 2.2], 1: [11.7, 0.3, 2.2], 2: [6.0, 7.7, 2.2]},
+    starts=[{"position": [3.0, 1.5]}],
+)
 
 
 @pytest.fixture(scope="module")
 def world_file(tmp_path_factory):
-    p = tmp_path_factory.mktemp("oracle") / "three_rooms.toml"
-    p.write_text(THREE_ROOMS)
-    return str(p)
+    return str(write_world(tmp_path_factory.mktemp("oracle"), THREE_ROOMS, "three_rooms.toml"))
 
 
 def exact_optimum(pb: O.Problem, max_size: int) -> tuple[float, tuple[int, ...]]:

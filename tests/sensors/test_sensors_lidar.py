@@ -13,34 +13,20 @@ from quadscout.services.sensors.lidar import Lidar
 from quadscout.services.sensors.params import LidarParams
 from quadscout.services.sensors.raycast import PybulletRaycaster, Raycaster
 
-ROOM = """
-name = "box room"
-floor_area = 80.0
-[defaults]
-wall_thickness = 0.2
-wall_height = 2.5
-[[walls]]
-from = [0, 0]
-to = [10, 0]
-[[walls]]
-from = [10, 0]
-to = [10, 8]
-[[walls]]
-from = [10, 8]
-to = [0, 8]
-[[walls]]
-from = [0, 8]
-to = [0, 0]
-[[starts]]
-position = [4.0, 3.0]
-"""
+from ..worlds import room_walls, world_toml, write_world
+
+ROOM = world_toml(
+    "box room",
+    80.0,
+    room_walls(10, 8),
+    defaults={"wall_thickness": 0.2, "wall_height": 2.5},
+    starts=[{"position": [4.0, 3.0]}],
+)
 
 
 @pytest.fixture(scope="module")
 def room(tmp_path_factory):
-    p = tmp_path_factory.mktemp("room") / "room.toml"
-    p.write_text(ROOM)
-    return load_world(str(p), min_anchors=0)  # geometry only: no UWB
+    return load_world(str(write_world(tmp_path_factory.mktemp("room"), ROOM, "room.toml")), min_anchors=0)  # geometry only: no UWB
 
 
 def expected_room_ranges(ox, oy, angles, yaw=0.0):
@@ -136,12 +122,14 @@ def test_pitch_forward_beam_to_floor(room):
 
 def test_mount_offset_under_the_body(tmp_path):
     """A box top at 1.0 m: the body at 1.05 m sees over it, the laser 0.097 m under the body hits it."""
-    p = tmp_path / "b.toml"
-    p.write_text(
-        'name="b"\nfloor_area=1\n[[boxes]]\ncenter=[3.0,0.0]\nsize=[1.0,4.0]\nheight=1.0\n'
-        "[[cylinders]]\ncenter=[-2.0,0.0]\nradius=0.1\nheight=0.1\n[[starts]]\nposition=[0.0,0.0]\n"
+    text = world_toml(
+        "b",
+        1,
+        boxes=[{"center": [3.0, 0.0], "size": [1.0, 4.0], "height": 1.0}],
+        cylinders=[{"center": [-2.0, 0.0], "radius": 0.1, "height": 0.1}],
+        starts=[{"position": [0.0, 0.0]}],
     )
-    w = load_world(str(p), min_anchors=0)
+    w = load_world(str(write_world(tmp_path, text, "b.toml")), min_anchors=0)
     q = rpy_to_quat(0, 0, 0)
     pos = np.array([0.0, 0.0, 1.05])
     i = 540

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import textwrap
 
 import numpy as np
 import pytest
@@ -17,54 +16,25 @@ from quadscout.services.sensors.sonar import Sonar
 from quadscout.services.sensors.suite import SensorSuite
 from quadscout.services.sensors.uwb import Uwb, anchor_table
 
+from ..worlds import room_walls, wall, world_toml, write_world
+
 LEVEL = np.array([0.0, 0.0, 0.0, 1.0])
 
 # a 10 x 8 room split by a wall at x = 5 (door at its north end), a crate and an anchor on each side
-WORLD = """
-name = "two rooms"
-floor_area = 80.0
-[[walls]]
-from = [0, 0]
-to = [10, 0]
-[[walls]]
-from = [10, 0]
-to = [10, 8]
-[[walls]]
-from = [10, 8]
-to = [0, 8]
-[[walls]]
-from = [0, 8]
-to = [0, 0]
-[[walls]]
-from = [5, 0]
-to = [5, 6]
-[[boxes]]
-center = [2.0, 2.0]
-size = [1.0, 1.0]
-height = 0.6
-[[cylinders]]
-center = [8.0, 2.0]
-radius = 0.5
-height = 0.4
-[[anchors]]
-id = 1
-position = [1.0, 1.0, 2.0]
-[[anchors]]
-id = 2
-position = [9.0, 1.0, 2.0]
-[[anchors]]
-id = 7
-position = [9.0, 7.0, 2.0]
-[[starts]]
-position = [3.0, 4.0]
-"""
+WORLD = world_toml(
+    "two rooms",
+    80.0,
+    [*room_walls(10, 8), wall((5, 0), (5, 6))],
+    boxes=[{"center": [2.0, 2.0], "size": [1.0, 1.0], "height": 0.6}],
+    cylinders=[{"center": [8.0, 2.0], "radius": 0.5, "height": 0.4}],
+    anchors={1: [1.0, 1.0, 2.0], 2: [9.0, 1.0, 2.0], 7: [9.0, 7.0, 2.0]},
+    starts=[{"position": [3.0, 4.0]}],
+)
 
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
-    p = tmp_path_factory.mktemp("w") / "two_rooms.toml"
-    p.write_text(textwrap.dedent(WORLD))
-    return load_world(str(p))
+    return load_world(str(write_world(tmp_path_factory.mktemp("w"), WORLD, "two_rooms.toml")))
 
 
 # ---- IMU ---------------------------------------------------------------------------------------

@@ -10,45 +10,19 @@ import pytest
 
 from quadscout.common.world import MAPS_DIR, Box, Wall, WorldError, load_world
 
+from ..worlds import room_walls, world_toml
+
 MAPS = ("map1", "map1_obstacles", "map2", "map2_obstacles")
 
-GOOD = """
-name = "room"
-floor_area = 20.0
-[[walls]]
-from = [0, 0]
-to = [5, 0]
-[[walls]]
-from = [5, 0]
-to = [5, 4]
-[[walls]]
-from = [5, 4]
-to = [0, 4]
-[[walls]]
-from = [0, 4]
-to = [0, 0]
-[[boxes]]
-center = [2.5, 2.0]
-size = [1.0, 0.5]
-height = 1.0
-yaw_deg = 90
-[[cylinders]]
-center = [4.0, 3.0]
-radius = 0.2
-height = 2.0
-[[anchors]]
-id = 3
-position = [0.5, 0.5, 2.0]
-[[anchors]]
-id = 4
-position = [4.5, 0.5, 2.0]
-[[anchors]]
-id = 5
-position = [2.5, 3.9, 2.0]
-[[starts]]
-position = [1.0, 1.0]
-yaw_deg = 45
-"""
+GOOD = world_toml(
+    "room",
+    20.0,
+    room_walls(5, 4),
+    boxes=[{"center": [2.5, 2.0], "size": [1.0, 0.5], "height": 1.0, "yaw_deg": 90}],
+    cylinders=[{"center": [4.0, 3.0], "radius": 0.2, "height": 2.0}],
+    anchors={3: [0.5, 0.5, 2.0], 4: [4.5, 0.5, 2.0], 5: [2.5, 3.9, 2.0]},
+    starts=[{"position": [1.0, 1.0], "yaw_deg": 45}],
+)
 
 
 def write(tmp_path, text, name="w.toml"):

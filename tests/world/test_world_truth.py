@@ -9,6 +9,8 @@ from scipy import ndimage
 from quadscout.common.world import WorldError, load_world
 from quadscout.services.sensors.raycast import Raycaster
 
+from ..worlds import world_toml, write_world
+
 MAPS = ("map1", "map1_obstacles", "map2", "map2_obstacles")
 FOUR = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]])
 
@@ -22,12 +24,16 @@ def inside_mask(w, spec):
 
 
 def test_occupancy_box_room_exact(tmp_path):
-    p = tmp_path / "r.toml"
-    p.write_text(
-        'name="r"\nfloor_area=1\n[[boxes]]\ncenter=[1.0,1.0]\nsize=[1.0,0.5]\nheight=1.0\n'
-        "[[boxes]]\ncenter=[3.0,1.0]\nsize=[0.5,0.5]\nheight=0.3\n[[starts]]\nposition=[2.2,1.0]\n"
+    text = world_toml(
+        "r",
+        1,
+        boxes=[
+            {"center": [1.0, 1.0], "size": [1.0, 0.5], "height": 1.0},
+            {"center": [3.0, 1.0], "size": [0.5, 0.5], "height": 0.3},
+        ],
+        starts=[{"position": [2.2, 1.0]}],
     )
-    w = load_world(str(p), min_anchors=0)
+    w = load_world(str(write_world(tmp_path, text, "r.toml")), min_anchors=0)
     spec, occ = w.occupancy(0.25, z=0.5)
     assert spec.origin_x == pytest.approx(0.25) and spec.resolution == 0.25
     # box 1 spans x 0.5..1.5, y 0.75..1.25 → cells touching it (closed squares)
