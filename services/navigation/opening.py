@@ -42,7 +42,7 @@ import numpy as np
 
 from quadscout.common.geometry import wrap_angle
 from quadscout.common.protocol import VelocityRequest
-from quadscout.services.navigation.params import OpeningParams
+from quadscout.services.navigation.params import OpeningParams, WallParams
 
 
 def clean_ranges(ranges: np.ndarray, range_min: float = 0.0, range_max: float = 30.0) -> np.ndarray:
@@ -159,25 +159,80 @@ class ReactiveStatus:
     target: tuple[float, float] | None = None
 
 
-class OpeningExplorer:
-    """Drive with step(); it returns the velocity request for the flight controller (None once ended)."""
+class ReactiveNavigator:
+    """What the reactive navigators (opening, wall) share: the ending (done or failed, with a reason), the
+    mission clock from the first step, the time limit and stuck detection. Drive with step(); it returns the
+    velocity request for the flight controller (None once ended). A subclass writes `_advance` (one step of
+    a run that has begun) and `status`; `first_state` is its state at the first step."""
 
-    def __init__(self, params: OpeningParams | None = None) -> None:
-        self.p = params or OpeningParams()
+    first_state = "exploring"
+
+    def __init__(self, params: OpeningParams | WallParams) -> None:
+        self.p = params
         self.state = "idle"
         self.reason = ""
         self.failed = False
-        self.target: Opening | None = None
-        self.targets: list[tuple[float, float]] = []  # every target chosen (for the ending rule only)
-        self._chosen_at = -math.inf
-        self._t0: float | None = None
-        self._revisits = 0
-        self._reached = 0
-        self._look_heading: float | None = None
-        self._monitor = ProgressMonitor(self.p.stuck_window, self.p.stuck_distance)
+        self._t0: float | None = None  # sim time of the first step, s
+        self._monitor = ProgressMonitor(params.stuck_window, params.stuck_distance)
 
     def _end(self, reason: str, failed: bool) -> None:
         self.state, self.reason, self.failed = ("failed" if failed else "done"), reason, failed
+
+    def step(
+        self,
+        stamp: float,
+        pose: tuple[float, float, float],
+        ranges: np.ndarray,
+        angles: np.ndarray,
+        range_min: float = 0.0,
+        range_max: float = 30.0,
+    ) -> tuple[VelocityRequest | None, ReactiveStatus]:
+        """One control step at sim time stamp (s). pose = (x, y, yaw) world; scan in the body frame."""
+        if self.state in ("done", "failed"):
+            return None, self.status()
+        if self._t0 is None:
+            self._t0 = stamp
+            self.state = self.first_state
+        return self._advance(stamp, pose, ranges, angles, range_min, range_max)
+
+    def _advance(
+        self,
+        stamp: float,
+        pose: tuple[float, float, float],
+        ranges: np.ndarray,
+        angles: np.ndarray,
+        range_min: float,
+        range_max: float,
+    ) -> tuple[VelocityRequest | None, ReactiveStatus]:
+        raise NotImplementedError
+
+    def status(self) -> ReactiveStatus:
+        raise NotImplementedError
+
+    def _timed_out_or_stuck(self, stamp: float, x: float, y: float) -> bool:
+        """End the run (failed) when past the time limit or stuck at (x, y) (m, world); True when it ended."""
+        p = self.p
+        if stamp - self._t0 > p.time_limit:
+            self._end(f"time limit {p.time_limit:.0f} s", failed=True)
+            return True
+        if self._monitor.update(stamp, x, y):
+            self._end(f"stuck: moved < {p.stuck_distance} m in {p.stuck_window:.0f} s", failed=True)
+            return True
+        return False
+
+
+class OpeningExplorer(ReactiveNavigator):
+    """The opening explorer (thesis §3.4.3.2): fly to an opening detected in the scan, turning round once to see
+    behind before concluding there is none."""
+
+    def __init__(self, params: OpeningParams | None = None) -> None:
+        super().__init__(params or OpeningParams())
+        self.target: Opening | None = None
+        self.targets: list[tuple[float, float]] = []  # every target chosen (for the ending rule only)
+        self._chosen_at = -math.inf
+        self._revisits = 0
+        self._reached = 0
+        self._look_heading: float | None = None
 
     def _select(self, stamp: float, pose: tuple[float, float, float], ranges, angles, rmin, rmax) -> bool:
         p = self.p
@@ -211,28 +266,10 @@ class OpeningExplorer:
             return False
         return True
 
-    def step(
-        self,
-        stamp: float,
-        pose: tuple[float, float, float],
-        ranges: np.ndarray,
-        angles: np.ndarray,
-        range_min: float = 0.0,
-        range_max: float = 30.0,
-    ) -> tuple[VelocityRequest | None, ReactiveStatus]:
-        """One control step at sim time stamp (s). pose = (x, y, yaw) world; scan in the body frame."""
+    def _advance(self, stamp, pose, ranges, angles, range_min, range_max):
         p = self.p
         x, y, yaw = pose
-        if self.state in ("done", "failed"):
-            return None, self.status()
-        if self._t0 is None:
-            self._t0 = stamp
-            self.state = "exploring"
-        if stamp - self._t0 > p.time_limit:
-            self._end(f"time limit {p.time_limit:.0f} s", failed=True)
-            return None, self.status()
-        if self._monitor.update(stamp, x, y):
-            self._end(f"stuck: moved < {p.stuck_distance} m in {p.stuck_window:.0f} s", failed=True)
+        if self._timed_out_or_stuck(stamp, x, y):
             return None, self.status()
         if self.state == "looking":
             if abs(float(wrap_angle(self._look_heading - yaw))) > 0.1:

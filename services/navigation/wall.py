@@ -48,7 +48,7 @@ import numpy as np
 
 from quadscout.common.geometry import wrap_angle
 from quadscout.common.protocol import VelocityRequest
-from quadscout.services.navigation.opening import ProgressMonitor, ReactiveStatus, avoidance_velocity
+from quadscout.services.navigation.opening import ReactiveNavigator, ReactiveStatus, avoidance_velocity
 from quadscout.services.navigation.params import WallParams
 
 TURN_CCW = "turn_counter_clockwise"
@@ -105,15 +105,15 @@ def left_wall_distance(r1: float, r2: float, offset: float) -> float:
     return abs(float(p1[0] * p2[1] - p1[1] * p2[0])) / chord
 
 
-class WallFollower:
-    """Drive with step(); it returns the velocity request for the flight controller (None once ended)."""
+class WallFollower(ReactiveNavigator):
+    """The wall follower (thesis §3.4.3.1): seek a wall, keep it on the left, and end on a clockwise lap of the
+    room. States: idle, seeking, following, turning, done, failed."""
+
+    first_state = "seeking"
 
     def __init__(self, params: WallParams | None = None) -> None:
-        self.p = params or WallParams()
-        self.state = "idle"  # idle, seeking, following, turning, done, failed
+        super().__init__(params or WallParams())
         self.action = ""
-        self.reason = ""
-        self.failed = False
         self.lap_start: tuple[float, float] | None = None  # the trail point the completed lap came back to
         self.travelled = 0.0  # m along the trail (since it first followed a wall, or since the last escape)
         self.heading_change = 0.0  # rad, net signed, along the trail
@@ -127,11 +127,6 @@ class WallFollower:
         self._after_turn = "following"
         self._arc_start: float | None = None
         self._last: tuple[float, float, float] | None = None
-        self._t0: float | None = None
-        self._monitor = ProgressMonitor(self.p.stuck_window, self.p.stuck_distance)
-
-    def _end(self, reason: str, failed: bool) -> None:
-        self.state, self.reason, self.failed = ("failed" if failed else "done"), reason, failed
 
     def _odometry(self, x: float, y: float, yaw: float, on_trail: bool = True) -> None:
         """Integrate distance and net heading; drop a trail point every trail_spacing metres."""
@@ -198,23 +193,9 @@ class WallFollower:
         hit = self.lap_closed(x, y, self._last[2] if yaw is None and self._last else (yaw or 0.0))
         return hit is not None and hit[1] < 0.0
 
-    def step(
-        self,
-        stamp: float,
-        pose: tuple[float, float, float],
-        ranges: np.ndarray,
-        angles: np.ndarray,
-        range_min: float = 0.0,
-        range_max: float = 30.0,
-    ) -> tuple[VelocityRequest | None, ReactiveStatus]:
-        """One control step at sim time stamp (s). pose = (x, y, yaw) world; scan in the body frame."""
+    def _advance(self, stamp, pose, ranges, angles, range_min, range_max):
         p = self.p
         x, y, yaw = pose
-        if self.state in ("done", "failed"):
-            return None, self.status()
-        if self._t0 is None:
-            self._t0 = stamp
-            self.state = "seeking"
         trail = self.state in ("following", "turning") and self._after_turn != "seeking"
         self._odometry(x, y, yaw, on_trail=trail)
         hit = self.lap_closed(x, y, yaw)
@@ -235,11 +216,7 @@ class WallFollower:
             self._turn_heading = self._escape_heading(pose, ranges, angles, range_min, range_max)
             self.state, self._after_turn = "turning", "seeking"
             self._escaping = True
-        if stamp - self._t0 > p.time_limit:
-            self._end(f"time limit {p.time_limit:.0f} s", failed=True)
-            return None, self.status()
-        if self._monitor.update(stamp, x, y):
-            self._end(f"stuck: moved < {p.stuck_distance} m in {p.stuck_window:.0f} s", failed=True)
+        if self._timed_out_or_stuck(stamp, x, y):
             return None, self.status()
 
         r1, r2, r3 = wall_ranges(ranges, angles, p, range_min, range_max)
