@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import platform
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -23,24 +25,15 @@ from quadscout.services.navigation.opening import OpeningExplorer, detect_openin
 from quadscout.services.navigation.params import OpeningParams, WallParams
 from quadscout.services.navigation.wall import WallFollower
 
-ANGLES = np.deg2rad(-135.0 + 0.25 * np.arange(1081))
+# the reactive-navigation tests' hand-made LIDAR (1081 beams, 270°)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "navigation"))
+from test_navigation_wall_world import ANGLES, scan_of  # noqa: E402
+
 WALLS = np.array(
     [[0, 0, 14, 0], [14, 0, 14, 8], [14, 8, 0, 8], [0, 8, 0, 0], [7, 0, 7, 3], [7, 4.5, 7, 8]], dtype=float
 )
 
 
-def scan_of(pose):
-    x, y, yaw = pose
-    a = ANGLES + yaw
-    dx, dy = np.cos(a)[:, None], np.sin(a)[:, None]
-    x1, y1 = WALLS[:, 0][None], WALLS[:, 1][None]
-    ex, ey = (WALLS[:, 2] - WALLS[:, 0])[None], (WALLS[:, 3] - WALLS[:, 1])[None]
-    den = dx * ey - dy * ex
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = ((x1 - x) * ey - (y1 - y) * ex) / den
-        u = ((x1 - x) * dy - (y1 - y) * dx) / den
-    hit = (np.abs(den) > 1e-12) & (t > 0) & (u >= 0) & (u <= 1)
-    return np.where(hit, t, np.inf).min(axis=1)
 
 
 def timeit(f, n):
@@ -58,30 +51,35 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=2000)
     n = ap.parse_args().n
     pose = (3.0, 3.0, 0.2)
-    scan = scan_of(pose)
+    scan = scan_of(WALLS, pose)
     clock = [0.0]
 
-    fc = FlightController()
-    fc.on_mission_command(MissionOrder("takeoff", 1))
-    fc.on_mission_command(MissionOrder("navigate", 2))
+    def navigating() -> FlightController:
+        """A FlightController told to take off, then to navigate."""
+        c = FlightController()
+        c.on_mission_command(MissionOrder("takeoff", 1))
+        c.on_mission_command(MissionOrder("navigate", 2))
+        return c
 
-    def flight_velocity():
+    def sense(c: FlightController) -> float:
+        """The clock 20 ms on; c given the pose (static) and the scan at that time. Returns the time (s)."""
         clock[0] += 0.02
         t = clock[0]
-        fc.on_pose(t, 3.0, 3.0, 0.5, 0.2)
-        fc.on_scan(scan, ANGLES, stamp=t)
+        c.on_pose(t, 3.0, 3.0, 0.5, 0.2)
+        c.on_scan(scan, ANGLES, stamp=t)
+        return t
+
+    fc = navigating()
+
+    def flight_velocity():
+        t = sense(fc)
         fc.on_velocity(VelocityRequest(0.5, 0.0, yaw_rate=0.1), t)
         fc.step(t)
 
-    fc2 = FlightController()
-    fc2.on_mission_command(MissionOrder("takeoff", 1))
-    fc2.on_mission_command(MissionOrder("navigate", 2))
+    fc2 = navigating()
 
     def flight_goal():
-        clock[0] += 0.02
-        t = clock[0]
-        fc2.on_pose(t, 3.0, 3.0, 0.5, 0.2)
-        fc2.on_scan(scan, ANGLES, stamp=t)
+        t = sense(fc2)
         if fc2.state == fi.HOVERING:
             fc2.on_goal(Goal(((5.0, 3.0), (5.0, 6.0), (2.0, 6.0)), goal_id=int(t * 50)))
         fc2.step(t)

@@ -23,6 +23,9 @@ from quadscout.datasets import intel_lab
 from quadscout.services.mapper.mapper import Mapper
 from quadscout.services.mapper.params import MapperParams
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.lidar2d import segment_ranges  # noqa: E402  (the mapper tests' hand-made LIDAR)
+
 # an office floor 20 m x 12 m: outer walls, a corridor wall with doors, rooms, pillars (not cell-aligned)
 SEGMENTS = [
     ((0.013, 0.021), (20.013, 0.021)),
@@ -45,21 +48,6 @@ SEGMENTS = [
 ]
 
 
-def raycast(pose, angles, range_max=30.0):
-    x, y, th = pose
-    out = np.full(angles.size, np.inf)
-    dx, dy = np.cos(angles + th), np.sin(angles + th)
-    for (ax, ay), (bx, by) in SEGMENTS:
-        ex, ey = bx - ax, by - ay
-        den = dx * (-ey) + dy * ex
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = ((ax - x) * (-ey) + (ay - y) * ex) / den
-            u = (dx * (ay - y) - dy * (ax - x)) / den
-        hit = (t > 0) & (u >= 0) & (u <= 1) & (t < range_max)
-        out = np.where(hit & (t < out), t, out)
-    return out
-
-
 def synthetic(n_scans=1200, seed=0):
     """A flight along the corridor and back at 1 m/s, 40 Hz, 1081 beams / 270 deg / 30 m, 1 cm range noise,
     a few degrees of roll and pitch, the prior = truth + 2 cm / 0.5 deg noise. Returns timing and error
@@ -76,7 +64,7 @@ def synthetic(n_scans=1200, seed=0):
     pose = None
     for k in range(n_scans):
         true = np.array([xs[k], ys[k], yaw[k]])
-        r = np.abs(raycast(true, ang) + rng.normal(0, 0.01, ang.size))
+        r = np.abs(segment_ranges(true, ang, SEGMENTS) + rng.normal(0, 0.01, ang.size))
         roll, pitch = np.radians(rng.normal(0, 2.0)), np.radians(rng.normal(0, 2.0))
         # rays computed in 2D; a small tilt changes the horizontal ranges by cos(tilt) < 0.1 %
         if prev_true is None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ..lidar2d import segment_ranges
+
 # a 8.3 m x 6.2 m room whose walls do not lie on cell boundaries, with a box, a slanted wall and a pillar
 ROOM_SEGMENTS = [
     ((0.013, 0.021), (8.313, 0.021)),
@@ -25,19 +27,7 @@ ROOM_SEGMENTS = [
 
 def raycast(pose, angles, segments=ROOM_SEGMENTS, range_max: float = 30.0) -> np.ndarray:
     """Ranges (m, +inf for no return) of beams at `angles` (rad, sensor frame) from `pose` (x, y, yaw)."""
-    x, y, th = pose
-    out = np.full(angles.size, np.inf)
-    dx = np.cos(angles + th)
-    dy = np.sin(angles + th)
-    for (ax, ay), (bx, by) in segments:
-        ex, ey = bx - ax, by - ay
-        den = dx * (-ey) + dy * ex
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = ((ax - x) * (-ey) + (ay - y) * ex) / den
-            u = (dx * (ay - y) - dy * (ax - x)) / den
-        hit = (t > 0) & (u >= 0) & (u <= 1) & (t < range_max)
-        out = np.where(hit & (t < out), t, out)
-    return out
+    return segment_ranges(pose, angles, segments, range_max)
 
 
 @pytest.fixture

@@ -293,6 +293,29 @@ def get_latched_grid(cfg, timeout: float = 5.0) -> M.OccupancyGrid | None:
     return None
 
 
+def fly_mapper(stack, feeder_type, until: float, *, latched_grid: bool = True, **run_args):
+    """Start the mapper of `stack` and feed it with a feeder_type(cfg) until sim time `until` (s; run_args go
+    to its run_until), waiting for the slam/pose and the heartbeat of the last scan and asserting the mapper
+    lives. Returns (listener, feeder, that heartbeat, the grid a late joiner gets or None): the listener is
+    still open."""
+    cfg, start_mapper, _ = stack
+    listener = Listener(cfg)
+    feeder = feeder_type(cfg)
+    proc = start_mapper()
+    grid = None
+    try:
+        assert feeder.node.wait_alive(["mapper"], 60.0) == [], "mapper did not come up"
+        feeder.run_until(until, **run_args)
+        listener.wait_poses(feeder.scan_stamps[-1])
+        hb = listener.beat_after(feeder.scan_stamps[-1])
+        if latched_grid:
+            grid = get_latched_grid(cfg)
+    finally:
+        feeder.close()
+    assert proc.poll() is None, "mapper died"
+    return listener, feeder, hb, grid
+
+
 def test_pure_helpers() -> None:
     p = MapperParams()
     cov = slam_covariance(np.diag([1e-6, 4e-6, 1e-8]), p)
@@ -317,19 +340,7 @@ def test_no_map_is_started_from_a_scan_without_usable_beams() -> None:
 
 
 def test_service_tracks_the_path_and_serves_the_map(stack) -> None:
-    cfg, start_mapper, tmp = stack
-    listener = Listener(cfg)
-    feeder = Feeder(cfg)
-    proc = start_mapper()
-    try:
-        assert feeder.node.wait_alive(["mapper"], 60.0) == [], "mapper did not come up"
-        feeder.run_until(8.0)
-        listener.wait_poses(feeder.scan_stamps[-1])
-        hb = listener.beat_after(feeder.scan_stamps[-1])
-        grid = get_latched_grid(cfg)
-    finally:
-        feeder.close()
-    assert proc.poll() is None, "mapper died"
+    listener, feeder, hb, grid = fly_mapper(stack, Feeder, 8.0)
     with listener.lock:
         poses, grids = list(listener.poses), list(listener.grids)
     listener.close()
@@ -364,19 +375,7 @@ def test_service_tracks_the_path_and_serves_the_map(stack) -> None:
 def test_the_map_is_in_the_uwb_frame_not_the_first_scans(stack) -> None:
     """The map starts where the estimator was at the first scan, 0.27 m off; the UWB fixes move it (one
     correction, counted in slam/pose.correction) into the anchors' frame while the flight goes on."""
-    cfg, start_mapper, tmp = stack
-    listener = Listener(cfg)
-    feeder = UwbFeeder(cfg)
-    proc = start_mapper()
-    try:
-        assert feeder.node.wait_alive(["mapper"], 60.0) == [], "mapper did not come up"
-        feeder.run_until(18.0)
-        listener.wait_poses(feeder.scan_stamps[-1])
-        hb = listener.beat_after(feeder.scan_stamps[-1])
-        grid = get_latched_grid(cfg)
-    finally:
-        feeder.close()
-    assert proc.poll() is None, "mapper died"
+    listener, feeder, hb, grid = fly_mapper(stack, UwbFeeder, 18.0)
     with listener.lock:
         poses = list(listener.poses)
     listener.close()
@@ -398,18 +397,9 @@ def test_the_map_is_in_the_uwb_frame_not_the_first_scans(stack) -> None:
 
 
 def test_bad_scans_are_counted_and_survived(stack) -> None:
-    cfg, start_mapper, tmp = stack
-    listener = Listener(cfg)
-    feeder = Feeder(cfg, pose_from=1)  # the scan of t = 0 comes before any state/pose
-    proc = start_mapper()
-    try:
-        assert feeder.node.wait_alive(["mapper"], 60.0) == []
-        feeder.run_until(3.0, bad_at=1.0)
-        listener.wait_poses(feeder.scan_stamps[-1])
-        hb = listener.beat_after(feeder.scan_stamps[-1])
-    finally:
-        feeder.close()
-    assert proc.poll() is None, "mapper died"
+    cfg = stack[0]
+    listener, feeder, hb, _ = fly_mapper(  # the scan of t = 0 comes before any state/pose
+        stack, lambda cfg: Feeder(cfg, pose_from=1), 3.0, latched_grid=False, bad_at=1.0)
     with listener.lock:
         poses = list(listener.poses)
     listener.close()

@@ -4,7 +4,6 @@ marked incomplete (issue 18): the service in process, with a stand-in for its no
 from __future__ import annotations
 
 import json
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -13,23 +12,7 @@ from quadscout.common import messages as M
 from quadscout.common.config import load_config
 from quadscout.services.metrics.main import MetricsService
 
-
-class FakeNode:
-    def __init__(self, cfg, restarted: bool) -> None:
-        self.cfg = cfg
-        self.counters: dict = defaultdict(int)
-        self.now = 0.0
-        self.published: list = []
-        self.restarted = restarted
-
-    def header(self, frame: str = "world", stamp: float | None = None) -> M.Header:
-        return M.Header(self.now if stamp is None else stamp, 0, frame)
-
-    def publish(self, topic: str, msg, *, latched: bool = False) -> None:
-        self.published.append((topic, msg))
-
-    def is_restart(self) -> bool:
-        return self.restarted
+from ..fakes import FakeNode
 
 
 def service(tmp_path: Path, restarted: bool = False) -> MetricsService:

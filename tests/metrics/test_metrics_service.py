@@ -23,6 +23,7 @@ from quadscout.common.node import Node
 from quadscout.common.world import load_world
 
 from ..conftest import drive_sim, router_at, stack_config, start_service
+from ..fakes import FakeNode
 
 pytestmark = pytest.mark.integration
 
@@ -204,27 +205,6 @@ def test_metrics_writes_the_report_on_shutdown_when_no_mission_ended(stack) -> N
     assert (run_dir / "trajectory.png").read_bytes().startswith(PNG_MAGIC)
     assert not (run_dir / "map.pgm").exists()
     assert "map.pgm" not in rep["run"]["files"]
-
-
-class FakeNode:
-    """What MetricsService uses of a Node, without a bus: for the write-once rules, in process."""
-
-    def __init__(self, cfg) -> None:
-        from collections import defaultdict
-
-        self.cfg = cfg
-        self.counters: dict = defaultdict(int)
-        self.now = 0.0
-        self.published: list = []
-
-    def header(self, frame: str = "world", stamp: float | None = None) -> M.Header:
-        return M.Header(self.now if stamp is None else stamp, 0, frame)
-
-    def publish(self, topic: str, msg, *, latched: bool = False) -> None:
-        self.published.append((topic, msg))
-
-    def is_restart(self) -> bool:  # a first start
-        return False
 
 
 def service(tmp_path: Path, run_dir: Path):

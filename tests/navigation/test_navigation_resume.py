@@ -4,29 +4,12 @@ folder, with a stand-in for its node."""
 from __future__ import annotations
 
 import json
-from collections import defaultdict
 
-from quadscout.common import messages as M
 from quadscout.common.config import load_config
 from quadscout.services.navigation.main import NavigationService
 from quadscout.services.navigation.target import Goal, Point
 
-
-class FakeNode:
-    def __init__(self, cfg, restarted: bool) -> None:
-        self.cfg, self.restarted = cfg, restarted
-        self.counters: dict = defaultdict(int)
-        self.now = 0.0
-        self.published: list = []
-
-    def header(self, frame: str = "world", stamp: float | None = None) -> M.Header:
-        return M.Header(self.now if stamp is None else stamp, 0, frame)
-
-    def publish(self, topic: str, msg, *, latched: bool = False) -> None:
-        self.published.append((topic, msg))
-
-    def is_restart(self) -> bool:
-        return self.restarted
+from ..fakes import FakeNode
 
 
 def service(tmp_path, restarted: bool = False, seed: int = 0) -> NavigationService:
