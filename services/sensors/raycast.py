@@ -30,19 +30,25 @@ from quadscout.common.world import World
 
 
 @njit(cache=True, fastmath=False, inline="always")
+def _clip_to_slab(o, d, lo, hi, tn, tf):
+    """The ray's interval [tn, tf] (m along it) narrowed to the slab lo ≤ o + t·d ≤ hi of one axis (o: the
+    ray's origin, d: its direction on that axis): (tn, tf, True), or (tn, tf, False) when the ray runs parallel
+    to the slab outside it (the slab test of a box's axis, or of a shape's height)."""
+    if d != 0.0:
+        a = (lo - o) / d
+        b = (hi - o) / d
+        if a > b:
+            a, b = b, a
+        return max(tn, a), min(tf, b), True
+    return tn, tf, not (o < lo or o > hi)
+
+
+@njit(cache=True, fastmath=False, inline="always")
 def _clip_to_height(oz, dz, z0, z1, tn, tf):
     """The entry t (m, ≥ 0) of a ray already inside [tn, tf] across the shape's footprint, clipped to the
     shape's height z0..z1 (a ray from height oz with vertical direction dz); np.inf when it misses."""
-    if dz != 0.0:
-        a = (z0 - oz) / dz
-        b = (z1 - oz) / dz
-        if a > b:
-            a, b = b, a
-        tn = max(tn, a)
-        tf = min(tf, b)
-    elif oz < z0 or oz > z1:
-        return np.inf
-    if tf >= tn and tf >= 0.0:
+    tn, tf, inside = _clip_to_slab(oz, dz, z0, z1, tn, tf)
+    if inside and tf >= tn and tf >= 0.0:
         return tn if tn > 0.0 else 0.0
     return np.inf
 
@@ -87,28 +93,12 @@ def _cast_kernel(origin, dirs, tmax, box_c, box_cs, box_h, box_z, cyl_c, cyl_r, 
                 ly = -s * px + c * py
                 ldx = c * dx + s * dy
                 ldy = -s * dx + c * dy
-                tn = -np.inf
-                tf = np.inf
-                # slab x
-                hx = box_h[j, 0]
-                if ldx != 0.0:
-                    a = (-hx - lx) / ldx
-                    b = (hx - lx) / ldx
-                    if a > b:
-                        a, b = b, a
-                    tn = max(tn, a)
-                    tf = min(tf, b)
-                elif lx < -hx or lx > hx:
+                hx, hy = box_h[j, 0], box_h[j, 1]
+                tn, tf, inside = _clip_to_slab(lx, ldx, -hx, hx, -np.inf, np.inf)
+                if not inside:
                     continue
-                hy = box_h[j, 1]
-                if ldy != 0.0:
-                    a = (-hy - ly) / ldy
-                    b = (hy - ly) / ldy
-                    if a > b:
-                        a, b = b, a
-                    tn = max(tn, a)
-                    tf = min(tf, b)
-                elif ly < -hy or ly > hy:
+                tn, tf, inside = _clip_to_slab(ly, ldy, -hy, hy, tn, tf)
+                if not inside:
                     continue
                 z0, z1 = box_z[j, 0], box_z[j, 1]
                 t = _clip_to_height(oz, dz, z0, z1, tn, tf)
