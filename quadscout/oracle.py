@@ -53,6 +53,7 @@ from quadscout.common.config import ConfigError, add_config_args, load_config
 from quadscout.common.mapio import write_json_atomic
 from quadscout.common.world import World, load_world, resolve_world_path
 from quadscout.services.navigation.tour import open_tsp
+from quadscout.services.navigation.visibility import ray_walk_start, ray_walk_step
 
 VERSION = 1  # of the algorithm: part of the cache key
 COVERAGE = 0.95
@@ -102,8 +103,8 @@ class Oracle:
 @njit(cache=True)
 def _view(occ, index, ox, oy, nrays, max_t, stamp, k, buf):
     """Cells (their `index`, >= 0 for the cells that count) seen from (ox, oy) (cell units): rays all round,
-    cell by cell (Amanatides & Woo), each ending at the first occupied cell or at max_t cells. Writes them
-    into buf; returns how many."""
+    cell by cell (the navigator's ray walk), each ending at the first occupied cell or at max_t cells. Writes
+    them into buf; returns how many."""
     h, w = occ.shape
     n = 0
     ix0, iy0 = int(math.floor(ox)), int(math.floor(oy))
@@ -113,23 +114,9 @@ def _view(occ, index, ox, oy, nrays, max_t, stamp, k, buf):
         n += 1
     for r in range(nrays):
         a = 2.0 * math.pi * (r + 0.5) / nrays
-        dx, dy = math.cos(a), math.sin(a)
-        ix, iy = ix0, iy0
-        sx = 1 if dx > 0 else -1
-        sy = 1 if dy > 0 else -1
-        tx = ((ix + (1 if dx > 0 else 0)) - ox) / dx if dx != 0.0 else np.inf
-        ty = ((iy + (1 if dy > 0 else 0)) - oy) / dy if dy != 0.0 else np.inf
-        ddx = abs(1.0 / dx) if dx != 0.0 else np.inf
-        ddy = abs(1.0 / dy) if dy != 0.0 else np.inf
+        ix, iy, sx, sy, tx, ty, ddx, ddy = ray_walk_start(ox, oy, math.cos(a), math.sin(a))
         while True:
-            if tx < ty:
-                t = tx
-                tx += ddx
-                ix += sx
-            else:
-                t = ty
-                ty += ddy
-                iy += sy
+            t, ix, iy, tx, ty = ray_walk_step(ix, iy, sx, sy, tx, ty, ddx, ddy)
             if t > max_t or ix < 0 or iy < 0 or ix >= w or iy >= h or occ[iy, ix]:
                 break
             j = index[iy, ix]

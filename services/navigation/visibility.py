@@ -53,12 +53,11 @@ def n_rays(radius_cells: float) -> int:
 
 
 @njit(cache=True, inline="always")
-def _cast(classes, ox, oy, a, radius, stamp, k, weight, out):
-    """Walk the cells of the ray from (ox, oy) (cell units) at angle a up to `radius`, in order (Amanatides &
-    Woo: every cell the ray enters, so it cannot slip through a wall of edge-connected cells), stopping at the
-    first occupied cell. Cells not yet stamped k are stamped and their weight added; returns the sum."""
-    h, w = classes.shape
-    dx, dy = math.cos(a), math.sin(a)
+def ray_walk_start(ox, oy, dx, dy):
+    """The start of a walk along the cells of a ray (Amanatides & Woo: every cell the ray enters, in order, so
+    it cannot slip through a wall of edge-connected cells) from (ox, oy) along the unit direction (dx, dy),
+    both in cell units: (ix, iy) the start cell, (sx, sy) the step on each axis, (tx, ty) the ray's length to
+    the first cell border on each axis, (ddx, ddy) its length across one cell on each axis."""
     ix, iy = int(math.floor(ox)), int(math.floor(oy))
     sx = 1 if dx > 0 else -1
     sy = 1 if dy > 0 else -1
@@ -66,16 +65,28 @@ def _cast(classes, ox, oy, a, radius, stamp, k, weight, out):
     ty = ((iy + (1 if dy > 0 else 0)) - oy) / dy if dy != 0.0 else np.inf
     ddx = abs(1.0 / dx) if dx != 0.0 else np.inf
     ddy = abs(1.0 / dy) if dy != 0.0 else np.inf
+    return ix, iy, sx, sy, tx, ty, ddx, ddy
+
+
+@njit(cache=True, inline="always")
+def ray_walk_step(ix, iy, sx, sy, tx, ty, ddx, ddy):
+    """One cell on along the walk of ray_walk_start: (t, ix, iy, tx, ty), t the ray's length (cell units) where
+    it enters the new cell (ix, iy)."""
+    if tx < ty:
+        return tx, ix + sx, iy, tx + ddx, ty
+    return ty, ix, iy + sy, tx, ty + ddy
+
+
+@njit(cache=True, inline="always")
+def _cast(classes, ox, oy, a, radius, stamp, k, weight, out):
+    """Walk the cells of the ray from (ox, oy) (cell units) at angle a up to `radius`, in order (ray_walk_start),
+    stopping at the first occupied cell. Cells not yet stamped k are stamped and their weight added; returns
+    the sum."""
+    h, w = classes.shape
+    ix, iy, sx, sy, tx, ty, ddx, ddy = ray_walk_start(ox, oy, math.cos(a), math.sin(a))
     total = 0.0
     while True:
-        if tx < ty:
-            t = tx
-            tx += ddx
-            ix += sx
-        else:
-            t = ty
-            ty += ddy
-            iy += sy
+        t, ix, iy, tx, ty = ray_walk_step(ix, iy, sx, sy, tx, ty, ddx, ddy)
         if t > radius or ix < 0 or iy < 0 or ix >= w or iy >= h:
             break
         if classes[iy, ix] == 1:
