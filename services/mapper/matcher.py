@@ -50,6 +50,15 @@ def interp_with_gradient(prob, ox, oy, res, px, py):
     return m, gx, gy, True
 
 
+@numba.njit(cache=True, nogil=True)
+def map_at_end_point(prob, ox, oy, res, c, s, ex, ey, x, y):
+    """interp_with_gradient at a scan end point (ex, ey) (m, level frame) put at the pose (x, y) (m) with
+    heading cos c, sin s: (M, dM/dx, dM/dy, inside) there (M(S_i) of the module's equations)."""
+    px = c * ex - s * ey + x
+    py = s * ex + c * ey + y
+    return interp_with_gradient(prob, ox, oy, res, px, py)
+
+
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def normal_equations(prob, ox, oy, res, sx, sy, x, y, yaw):
     """H (3x3), g (3), sum of squared residuals, count of end points in the map, at pose (x, y, yaw)."""
@@ -60,6 +69,8 @@ def normal_equations(prob, ox, oy, res, sx, sy, x, y, yaw):
     ssq = 0.0
     n = 0
     for k in range(sx.shape[0]):
+        # map_at_end_point written out: under fastmath the compiled sums depend on the loop's body, and with
+        # the call they differ in the last bits (H by ~1e-11), which is enough for a flight to differ
         px = c * sx[k] - s * sy[k] + x
         py = s * sx[k] + c * sy[k] + y
         m, gx, gy, inside = interp_with_gradient(prob, ox, oy, res, px, py)
@@ -215,9 +226,7 @@ def fit_counts(prob, ox, oy, res, sx, sy, x, y, yaw):
     n_occ = 0
     n_free = 0
     for k in range(sx.shape[0]):
-        px = c * sx[k] - s * sy[k] + x
-        py = s * sx[k] + c * sy[k] + y
-        m, gx, gy, inside = interp_with_gradient(prob, ox, oy, res, px, py)
+        m, _, _, inside = map_at_end_point(prob, ox, oy, res, c, s, sx[k], sy[k], x, y)
         if not inside:
             continue
         n_in += 1
