@@ -1,4 +1,4 @@
-"""Files every part writes or reads: atomic writes, and ROS map_server maps (PGM + YAML).
+"""Files every part writes or reads: atomic writes, reads of bounded size, and ROS map_server maps (PGM + YAML).
 
 map_server PGM (trinary, as map_saver writes it): row 0 is the top of the map (largest y); occupied 0, free
 254, unknown 205; the YAML gives resolution, origin (x, y, yaw of the lower-left pixel) and the thresholds.
@@ -72,18 +72,21 @@ MAX_MAP_CELLS = 8192 * 8192  # the mapper's largest grid (max_size 400 m at 0.05
 _YAML_KEYS = {"image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh", "mode"}
 
 
-def _read_limited(path: Path, limit: int, what: str) -> bytes:
+def read_limited(path: Path, limit: int, what: str, error: type[Exception], missing: str = "no such file") -> bytes:
+    """The bytes of the file at `path`, reading no more than `limit` bytes of it (a huge file is an error, not
+    a memory blow-up). Every failure is an `error` naming the file and `what` it should be (say "a world
+    TOML file"): missing (worded `missing`), a folder, unreadable, larger than limit."""
     try:
         with open(path, "rb") as fh:
             raw = fh.read(limit + 1)
     except FileNotFoundError:
-        raise MapFileError(f"{path}: no such file (expected {what})") from None
+        raise error(f"{path}: {missing} (expected {what})") from None
     except IsADirectoryError:
-        raise MapFileError(f"{path}: is a folder (expected {what})") from None
+        raise error(f"{path}: is a folder (expected {what})") from None
     except OSError as e:
-        raise MapFileError(f"{path}: cannot read it ({e.strerror})") from None
+        raise error(f"{path}: cannot read it ({e.strerror})") from None
     if len(raw) > limit:
-        raise MapFileError(f"{path}: more than {limit} bytes (expected {what})")
+        raise error(f"{path}: more than {limit} bytes (expected {what})")
     return raw
 
 
@@ -102,7 +105,7 @@ def read_map_yaml(yaml_path: str | Path) -> dict[str, Any]:
     file name), resolution (m, > 0), origin ([x, y, yaw]), negate (0/1), occupied_thresh > free_thresh in
     [0, 1], mode trinary. MapFileError names the file and the line."""
     path = Path(yaml_path)
-    raw = _read_limited(path, MAX_YAML_BYTES, "a map_server YAML file")
+    raw = read_limited(path, MAX_YAML_BYTES, "a map_server YAML file", MapFileError)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as e:
@@ -159,7 +162,7 @@ def read_pgm(path: str | Path) -> np.ndarray:
     """An 8-bit binary PGM (P5) as uint8 (height, width), row 0 the file's first; MapFileError names the file and
     what is wrong (header field, size, truncated pixels)."""
     path = Path(path)
-    raw = _read_limited(path, MAX_MAP_CELLS + 4096, "a binary PGM image")
+    raw = read_limited(path, MAX_MAP_CELLS + 4096, "a binary PGM image", MapFileError)
     fields: list[bytes] = []
     pos, n = 0, len(raw)
     while len(fields) < 4:  # magic, width, height, maxval, with whitespace and comments between

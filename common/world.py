@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from quadscout.common.grids import GridSpec
+from quadscout.common.mapio import read_limited
 
 MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
 
@@ -417,17 +418,7 @@ _TOP_KEYS = {
 def _read_doc(path: Path, depth: int = 0) -> dict:
     if depth > 4:
         raise WorldError(f"{path}: field 'extends': expected a chain of at most 4 files")
-    try:
-        with open(path, "rb") as f:
-            raw = f.read(MAX_FILE_BYTES + 1)
-    except FileNotFoundError:
-        raise WorldError(f"{path}: file not found (expected a world TOML file)") from None
-    except IsADirectoryError:
-        raise WorldError(f"{path}: is a folder (expected a world TOML file)") from None
-    except OSError as e:
-        raise WorldError(f"{path}: cannot read it ({e.strerror})") from None
-    if len(raw) > MAX_FILE_BYTES:
-        raise WorldError(f"{path}: more than {MAX_FILE_BYTES} bytes (expected a world TOML file)")
+    raw = read_limited(path, MAX_FILE_BYTES, "a world TOML file", WorldError, missing="file not found")
     try:
         doc = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as e:

@@ -7,6 +7,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -24,6 +25,17 @@ def endpoint_overrides(port: int) -> list[str]:
     ep = f'["tcp/127.0.0.1:{port}"]'
     return [f"zenoh.router_listen={ep}", f"zenoh.connect={ep}"]
 
+
+
+def wait_until(pred, timeout: float, what: str, period: float = 0.05):
+    """pred()'s first true value, asked every `period` s; an AssertionError naming `what` after `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(period)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 @pytest.fixture
 def port() -> int:

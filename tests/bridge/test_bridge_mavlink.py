@@ -25,6 +25,7 @@ from quadscout.common.bus import zenoh_config
 from quadscout.common.config import load_config
 
 from ..conftest import REPO, endpoint_overrides, free_port
+from ..conftest import wait_until as conftest_wait_until
 from . import mav_emulator as emu
 
 pytestmark = pytest.mark.timeout(300)
@@ -43,14 +44,9 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_until(pred, timeout: float, what: str, period: float = 0.02):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(period)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+def wait_until(pred, timeout: float, what: str):
+    """conftest's wait_until, asking every 20 ms (the emulated vehicle's messages come at 50 Hz)."""
+    return conftest_wait_until(pred, timeout, what, period=0.02)
 
 
 class Bus:

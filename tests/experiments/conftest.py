@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from ..conftest import REPO, quadscout_cmd
-from .sweep_helpers import SMOKE, SMOKE_RUNS, mission_processes, wait_for
+from ..conftest import REPO, quadscout_cmd, wait_until
+from .sweep_helpers import SMOKE, SMOKE_RUNS, mission_processes
 
 
 @dataclass
@@ -40,10 +40,10 @@ def smoke_local(tmp_path_factory) -> SmokeLocal:
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)
     try:
-        wait_for(lambda: (out / "runs" / SMOKE_RUNS[0] / "mission.json").exists(), 400, "the first mission")
+        wait_until(lambda: (out / "runs" / SMOKE_RUNS[0] / "mission.json").exists(), 400, "the first mission")
         # the second mission's stack is up and flying
-        wait_for(lambda: any((w / "run" / "stack.log").exists() for w in work.glob(f"{SMOKE_RUNS[1]}-*")), 120,
-                 "the second mission to start")
+        wait_until(lambda: any((w / "run" / "stack.log").exists() for w in work.glob(f"{SMOKE_RUNS[1]}-*")), 120,
+                   "the second mission to start")
         time.sleep(3.0)
         proc.send_signal(signal.SIGINT)
         stdout, _ = proc.communicate(timeout=60)

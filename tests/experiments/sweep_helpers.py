@@ -3,23 +3,12 @@
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 from ..conftest import REPO
 
 SMOKE = REPO / "sweeps" / "smoke.toml"
 SMOKE_RUNS = ("map1-target-s0-seed0", "map1-target-s0-seed1")
-
-
-def wait_for(cond, timeout: float, what: str, poll: float = 0.2):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        got = cond()
-        if got:
-            return got
-        time.sleep(poll)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
 def mission_processes(marker: str) -> list[int]:

@@ -21,21 +21,12 @@ from quadscout.common.messages import json_schema
 from quadscout.recording import schema_name
 from quadscout.replay import is_latched, parse_rate
 
-from ..conftest import REPO, endpoint_overrides, free_port, quadscout_cmd
+from ..conftest import REPO, endpoint_overrides, free_port, quadscout_cmd, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
 SONAR = "quadscout/uav1/sensor/sonar"
 CLOCK = "quadscout/uav1/sim/clock"
-
-
-def wait_until(pred, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 def open_router(port: int) -> zenoh.Session:
