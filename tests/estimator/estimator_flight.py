@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from estimator_synthetic import StateTrace  # next to this file (tests/estimator is on the path)
 
 from quadscout.common import keys as K
 from quadscout.common import messages as M
@@ -377,24 +378,19 @@ def replay(lg: FlightLog, params, *, uwb_gap: tuple[float, float] | None = None)
     events += [(m.header.stamp, 1, k, m) for k, m in enumerate(lg.uwb)]
     events += [(m.header.stamp, 2, k, m) for k, m in enumerate(lg.sonar)]
     events.sort(key=lambda e: (e[0], e[1], e[2]))
-    ts, ps, vs, ys, cs = [], [], [], [], []
+    trace = StateTrace()
     for stamp, kind, _, m in events:
         if kind == 0:
             if est.on_imu(stamp, m.specific_force, m.angular_rate, m.roll, m.pitch, m.yaw):
-                s = est.state()
-                ts.append(s.stamp)
-                ps.append(s.position)
-                vs.append(s.velocity)
-                ys.append(s.yaw)
-                cs.append(s.covariance)
+                trace.record(est.state())
         elif kind == 1:
             if uwb_gap is not None and uwb_gap[0] <= stamp < uwb_gap[1]:
                 continue
             est.on_uwb(stamp, m.anchor_ids.tolist(), m.ranges)
         else:
             est.on_sonar_reading(stamp, m.range, m.min_range, m.max_range)
-    return (np.array(ts), np.array(ps).reshape(-1, 3), np.array(vs).reshape(-1, 3), np.array(ys), np.array(cs),
-            est)
+    return (np.array(trace.t), np.array(trace.pos).reshape(-1, 3), np.array(trace.vel).reshape(-1, 3),
+            np.array(trace.yaw), np.array(trace.P), est)
 
 
 def truth_at(lg: FlightLog, stamps: np.ndarray, velocity: bool = False):

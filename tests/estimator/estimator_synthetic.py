@@ -242,23 +242,38 @@ class RunResult:
         return out
 
 
+class StateTrace:
+    """The estimator's state after each recorded step: stamp (s), position (m) and velocity (m/s) in the world
+    frame, yaw (rad), covariance."""
+
+    def __init__(self) -> None:
+        self.t: list = []
+        self.pos: list = []
+        self.vel: list = []
+        self.yaw: list = []
+        self.P: list = []
+
+    def record(self, s) -> None:
+        """Append the state s (the estimator's state())."""
+        self.t.append(s.stamp)
+        self.pos.append(s.position)
+        self.vel.append(s.velocity)
+        self.yaw.append(s.yaw)
+        self.P.append(s.covariance)
+
+
 def run(estimator, scenario: Scenario, record_every: int = 1) -> RunResult:
     """Feed the scenario's events to the estimator; record the estimate after every IMU sample."""
     est = estimator
     est.set_anchors(ANCHOR_IDS, ANCHORS)
-    rec_t, rec_p, rec_v, rec_y, rec_P, idx = [], [], [], [], [], []
+    trace, idx = StateTrace(), []
     imu_k = -1
     for _, _, kind, payload in scenario.events:
         if kind == "imu":
             imu_k += 1
             est.on_imu(*payload)
             if est.initialized and imu_k % record_every == 0:
-                s = est.state()
-                rec_t.append(s.stamp)
-                rec_p.append(s.position)
-                rec_v.append(s.velocity)
-                rec_y.append(s.yaw)
-                rec_P.append(s.covariance)
+                trace.record(est.state())
                 idx.append(imu_k)
         elif kind == "uwb":
             est.on_uwb(*payload)
@@ -267,5 +282,5 @@ def run(estimator, scenario: Scenario, record_every: int = 1) -> RunResult:
         elif kind == "slam":
             est.on_slam_pose(*payload)
     idx = np.array(idx, dtype=int)
-    return RunResult(np.array(rec_t), np.array(rec_p), np.array(rec_v), np.array(rec_y), np.array(rec_P),
-                     scenario.pos[idx], scenario.vel[idx], scenario.yaw[idx])
+    return RunResult(np.array(trace.t), np.array(trace.pos), np.array(trace.vel), np.array(trace.yaw),
+                     np.array(trace.P), scenario.pos[idx], scenario.vel[idx], scenario.yaw[idx])
