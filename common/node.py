@@ -46,7 +46,7 @@ import threading
 import time
 from collections import defaultdict
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 from quadscout.common import keys as K
 from quadscout.common import messages as M
@@ -512,6 +512,23 @@ def service_arg_parser(service: str) -> argparse.ArgumentParser:
     add_config_args(p)
     p.add_argument("--log-level", default="INFO")
     return p
+
+
+class Controller(Protocol):
+    """A service that steps on a clock of its own and can take over from an earlier run of itself."""
+
+    def on_tick(self, stamp: float) -> None: ...
+
+    def resume_from_stack(self) -> Any: ...
+
+
+def start_control_loop(node: Node, controller: Controller, period: float) -> Controller:
+    """The end of a controller service's setup (flight, mission, navigation): its on_tick every `period` s of
+    sim time, then, if this process is a restart, its state taken over from what the stack kept of the earlier
+    run. Returns the controller (run_service's state)."""
+    node.timer(period, controller.on_tick)
+    controller.resume_from_stack()
+    return controller
 
 
 def run_service(service: str, setup: Callable[[Node], Any], argv: list[str] | None = None,

@@ -27,7 +27,7 @@ import numpy as np
 
 from quadscout.common import keys as K
 from quadscout.common import messages as M
-from quadscout.common.node import Node, run_service
+from quadscout.common.node import Node, run_service, start_control_loop
 from quadscout.common.protocol import Goal, MissionOrder, VelocityRequest
 from quadscout.services.flight.controller import FlightController, Resume
 from quadscout.services.flight.params import FlightParams
@@ -220,9 +220,7 @@ def setup(node: Node) -> FlightService:
     node.subscribe(K.MISSION_COMMAND, svc.on_command)
     node.subscribe(K.NAV_GOAL, svc.on_goal)
     node.subscribe(K.NAV_VELOCITY, svc.on_velocity)
-    node.timer(CONTROL_PERIOD, svc.on_tick)
-    svc.resume_from_stack()
-    return svc
+    return start_control_loop(node, svc, CONTROL_PERIOD)
 
 
 def main(argv: list[str] | None = None) -> int:

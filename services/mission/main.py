@@ -25,7 +25,7 @@ import numpy as np
 
 from quadscout.common import keys as K
 from quadscout.common import messages as M
-from quadscout.common.node import Node, run_service
+from quadscout.common.node import Node, run_service, start_control_loop
 from quadscout.common.protocol import MissionOrder
 from quadscout.services.mission.mission import Mission
 from quadscout.services.mission.params import MissionParams
@@ -120,9 +120,7 @@ def setup(node: Node) -> MissionService:
     svc = MissionService(node)
     node.subscribe(K.NAV_STATUS, svc.on_nav)
     node.subscribe(K.FLIGHT_STATUS, svc.on_flight)
-    node.timer(STEP_PERIOD, svc.on_tick)
-    svc.resume_from_stack()
-    return svc
+    return start_control_loop(node, svc, STEP_PERIOD)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -43,7 +43,7 @@ from quadscout.common.config import service_state_dir
 from quadscout.common.geometry import wrap_angle
 from quadscout.common.grids import GridSpec
 from quadscout.common.mapio import atomic_write
-from quadscout.common.node import Node, run_service
+from quadscout.common.node import Node, run_service, start_control_loop
 from quadscout.common.snapshot import load_snapshot
 from quadscout.services.navigation import make_navigator, visibility
 from quadscout.services.navigation.navgrid import NavGrid, build_navgrid
@@ -156,7 +156,7 @@ class NavigationService:
         self._saved = blob
         self.node.counters["snapshots"] += 1
 
-    def resume(self) -> bool:
+    def resume_from_stack(self) -> bool:
         """At start-up: go on from this stack's snapshot when this is a restart (the stack holds this service's last
         progress report); a first start deletes a snapshot left in the folder (a run folder used again)."""
         try:
@@ -358,9 +358,7 @@ def setup(node: Node) -> NavigationService:
     node.subscribe(K.MAP_GRID, svc.on_map, queue="latest", latched=True)
     node.subscribe(K.MISSION_STATUS, svc.on_mission)
     node.subscribe(K.FLIGHT_STATUS, svc.on_flight)
-    node.timer(CONTROL_PERIOD, svc.on_tick)
-    svc.resume()
-    return svc
+    return start_control_loop(node, svc, CONTROL_PERIOD)
 
 
 def main(argv: list[str] | None = None) -> int:

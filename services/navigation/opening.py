@@ -163,7 +163,8 @@ class ReactiveNavigator:
     """What the reactive navigators (opening, wall) share: the ending (done or failed, with a reason), the
     mission clock from the first step, the time limit and stuck detection. Drive with step(); it returns the
     velocity request for the flight controller (None once ended). A subclass writes `_advance` (one step of
-    a run that has begun) and `status`; `first_state` is its state at the first step."""
+    a run that has begun), `_counts` and `_target_point` (for status); `first_state` is its state at the
+    first step."""
 
     first_state = "exploring"
 
@@ -207,6 +208,21 @@ class ReactiveNavigator:
         raise NotImplementedError
 
     def status(self) -> ReactiveStatus:
+        return ReactiveStatus(
+            state=self.state,
+            done=self.state in ("done", "failed"),
+            failed=self.failed,
+            reason=self.reason,
+            counts=self._counts(),
+            target=self._target_point(),
+        )
+
+    def _counts(self) -> dict:
+        """The navigator's own counters for nav/status."""
+        raise NotImplementedError
+
+    def _target_point(self) -> tuple[float, float] | None:
+        """The point (m, world) nav/status shows as its target."""
         raise NotImplementedError
 
     def _timed_out_or_stuck(self, stamp: float, x: float, y: float) -> bool:
@@ -304,12 +320,8 @@ class OpeningExplorer(ReactiveNavigator):
     def _look(self) -> VelocityRequest:
         return VelocityRequest(0.0, 0.0, heading=self._look_heading, altitude=self.p.altitude)
 
-    def status(self) -> ReactiveStatus:
-        return ReactiveStatus(
-            state=self.state,
-            done=self.state in ("done", "failed"),
-            failed=self.failed,
-            reason=self.reason,
-            counts={"targets": len(self.targets), "reached": self._reached, "revisits": self._revisits},
-            target=self.target.target if self.target else None,
-        )
+    def _counts(self) -> dict:
+        return {"targets": len(self.targets), "reached": self._reached, "revisits": self._revisits}
+
+    def _target_point(self) -> tuple[float, float] | None:
+        return self.target.target if self.target else None

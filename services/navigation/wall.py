@@ -48,7 +48,7 @@ import numpy as np
 
 from quadscout.common.geometry import wrap_angle
 from quadscout.common.protocol import VelocityRequest
-from quadscout.services.navigation.opening import ReactiveNavigator, ReactiveStatus, avoidance_velocity
+from quadscout.services.navigation.opening import ReactiveNavigator, avoidance_velocity
 from quadscout.services.navigation.params import WallParams
 
 TURN_CCW = "turn_counter_clockwise"
@@ -260,18 +260,14 @@ class WallFollower(ReactiveNavigator):
         vy = max(-p.max_side_speed, min(p.max_side_speed, p.k_distance * (d_left - p.wall_distance))) + ay
         return VelocityRequest(p.forward_speed + ax, vy, yaw_rate=wz, altitude=p.altitude), self.status()
 
-    def status(self) -> ReactiveStatus:
-        return ReactiveStatus(
-            state=self.state,
-            done=self.state in ("done", "failed"),
-            failed=self.failed,
-            reason=self.reason,
-            counts={
-                "travelled_m": round(self.travelled, 2),
-                "heading_change_deg": round(math.degrees(self.heading_change), 1),
-                "turns": self.turns,
-                "islands": self.islands,
-                "action": self.action,
-            },
-            target=self.lap_start,
-        )
+    def _counts(self) -> dict:
+        return {
+            "travelled_m": round(self.travelled, 2),
+            "heading_change_deg": round(math.degrees(self.heading_change), 1),
+            "turns": self.turns,
+            "islands": self.islands,
+            "action": self.action,
+        }
+
+    def _target_point(self) -> tuple[float, float] | None:
+        return self.lap_start  # the trail point the completed lap came back to

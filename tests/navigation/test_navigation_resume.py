@@ -16,7 +16,7 @@ def service(tmp_path, restarted: bool = False, seed: int = 0) -> NavigationServi
     cfg = load_config(None, [f"stack.state_dir={json.dumps(str(tmp_path / 'state'))}", f"stack.seed={seed}"],
                       check_services=False)
     svc = NavigationService(FakeNode(cfg, restarted))
-    svc.resume()
+    svc.resume_from_stack()
     return svc
 
 
