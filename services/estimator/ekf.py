@@ -73,7 +73,7 @@ COUNTER_NAMES = (
     "uwb_range_used", "uwb_range_gated", "uwb_range_nlos", "uwb_fix_used", "uwb_fix_gated", "uwb_fix_failed", "uwb_resets",
     "uwb_reacquired",
     "sonar_used", "sonar_gated", "sonar_bad", "sonar_steps", "sonar_step_pending", "sonar_tilted",
-    "sonar_before_init", "sonar_out_of_span", "sonar_floor_returns", "sonar_z_resets",
+    "sonar_before_init", "sonar_out_of_span", "sonar_floor_returns", "sonar_z_resets", "sonar_ground_resets",
     "slam_used", "slam_gated", "slam_bad", "slam_too_old", "slam_before_init", "slam_corrections",
     "ahrs_used", "ahrs_gated", "ahrs_rereferenced",
     "ground_readings", "zaru_used", "zaru_gated", "ground_used", "ground_entered", "ground_resets", "lift_offs",
@@ -777,9 +777,15 @@ class Estimator:
         zero but for noise while the surface stays the same, whatever the vehicle does and however wrong its
         altitude estimate is. A u beyond the noise (sonar_edge_sigma stds, at least sonar_step) starts a jump;
         the samples of the jump are not fused until the range has settled (two consecutive samples agree), and
-        then a settled u that is still beyond the noise is an edge of the surface below: gnd += u. An edge that
-        brings gnd back to within the noise of 0 is the floor again (gnd = 0 fused, which also corrects z
-        through their correlation). Then the sample is fused as h = pz - gnd."""
+        then a settled u that is still beyond the noise is an edge of the surface below: gnd += u, and the
+        sample becomes the reference. An edge that brings gnd back to within the noise of 0, or below it, is
+        the floor again (gnd = 0 fused, which also corrects z through their correlation). Then the sample is
+        fused as h = pz - gnd.
+
+        The reference is the last sample fused (or the edge's): measured from an older one, an error of the
+        estimated vertical speed would add up to false edges (a ratchet of the ground level). So an edge the
+        sonar's cone slides over in pieces each short of sonar_step is partly taken for the vehicle's motion;
+        what that leaves in gnd is corrected later (the ground-level restart in _fuse_sonar, the floor test)."""
         x = self._ekf.x
         lag = self._lag(stamp)
         sample = (stamp, h, self._dz_sum - lag * float(x[IV + 2]), float(x[IGND]))
@@ -792,8 +798,10 @@ class Estimator:
                     return False
                 self._pending.clear()
                 if abs(u) > thr:
-                    self._edge(u, sigma, thr)
-                    sample = (*sample[:3], float(x[IGND]))
+                    self._edge(u, sigma, thr)  # (may replace the state array: read it again)
+                    sample = (*sample[:3], float(self._ekf.x[IGND]))
+                    # the edge took up the change: later samples are measured from here, fused or gated
+                    self._sonar_ref = sample
         return self._fuse_sonar(sample, lag)
 
     def _unexplained(self, a: tuple, b: tuple) -> tuple[float, float]:
@@ -827,9 +835,11 @@ class Estimator:
         self._over_floor = False
         self.counters["sonar_steps"] += 1
         self._gated_run.clear()
-        if abs(float(ekf.x[IGND])) <= max(thr, 3.0 * math.sqrt(float(ekf.P[IGND, IGND]))):
-            # back at the floor's height: the step has ended. The floor is known exactly, and what the filter
-            # learnt about gnd over the step (correlated with z) corrects z as well
+        if float(ekf.x[IGND]) <= max(thr, 3.0 * math.sqrt(float(ekf.P[IGND, IGND]))):
+            # back at the floor's height, or below it: the step has ended (nothing stands lower than the floor;
+            # a ground level below it is what a step down measured across a sloped or half-seen edge leaves).
+            # The floor is known exactly, and what the filter learnt about gnd over the step (correlated with z)
+            # corrects z as well
             H = np.zeros((1, NX))
             H[0, IGND] = 1.0
             self._gated_update(np.zeros(1), np.array([ekf.x[IGND]]), H, np.array([[1e-8]]), gate=False)
@@ -864,9 +874,26 @@ class Estimator:
         run.append(h - hx)
         if max(run) - min(run) > p.sonar_step:
             del run[:-1]
-        if len(run) >= p.sonar_reset_after:
-            # the surface has not changed (no edge) but the estimate disagrees with it: z restarts from the sonar,
-            # as uncertain as the ground level it is referenced to
+        if len(run) >= p.sonar_reset_after and not self._over_floor:
+            # over something (gnd > 0) the sonar agrees with itself but not with z - gnd: the surface's level
+            # is what is off (it was measured through a step, and a step the sonar's cone slides over is
+            # half-taken for a while), not z, which the IMU and UWB hold: the ground level restarts from the
+            # sonar, as uncertain as z; at the floor's level it is the floor
+            ekf = self._ekf
+            i = IP + 2
+            ekf.P[IGND, :] = 0.0
+            ekf.P[:, IGND] = 0.0
+            ekf.x[IGND] = ekf.x[i] - lag * ekf.x[IV + 2] - h
+            ekf.P[IGND, IGND] = p.sonar_sigma**2 + ekf.P[i, i]
+            ekf.P[i, IGND] = ekf.P[IGND, i] = ekf.P[i, i]
+            self.counters["sonar_ground_resets"] += 1
+            if float(ekf.x[IGND]) <= max(p.sonar_step, 3.0 * math.sqrt(float(ekf.P[IGND, IGND]))):
+                self._set_floor()
+            run.clear()
+            self._sonar_ref = (*sample[:3], float(ekf.x[IGND]))
+        elif len(run) >= p.sonar_reset_after:
+            # over the floor the surface has not changed (no edge) but the estimate disagrees with it: z
+            # restarts from the sonar
             ekf = self._ekf
             i = IP + 2
             ekf.P[i, :] = 0.0

@@ -158,7 +158,7 @@ class EstimatorParams:
                                      "after it began", "unit": "s", "min": 0.0, "max": 5.0})
     sonar_reset_after: int = field(default=10, metadata={"doc": "after this many gated sonar samples in a row "
                                    "that agree with each other while the surface has not changed, the altitude "
-                                   "restarts from the sonar (the estimate, not the ground, was off)", "unit": "",
+                                   "(over the floor) or the ground level (over something) restarts from the sonar", "unit": "",
                                    "min": 1, "max": 1000})
     # --- slam/pose -------------------------------------------------------------------------------------
     slam_max_latency: float = field(default=0.3, metadata={"doc": "an older slam/pose (relative to the last "

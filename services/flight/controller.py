@@ -118,6 +118,7 @@ class FlightController:
         # measured a range since the take-off) and since when the pose's vertical speed is ~0
         self._sonar_t: float | None = None
         self._sonar_min_since: float | None = None
+        self._sonar_range = math.inf  # m, the last reading (at least min_range)
         self._ranged = False
         self._still_since: float | None = None
         self._climb_blocked_since: float | None = None
@@ -148,6 +149,7 @@ class FlightController:
         if not all(isinstance(v, int | float) and math.isfinite(v) for v in vals):
             return
         self._sonar_t = float(stamp)
+        self._sonar_range = max(float(range_m), float(min_range))
         if range_m <= min_range:
             if self._sonar_min_since is None:
                 self._sonar_min_since = float(stamp)
@@ -371,8 +373,24 @@ class FlightController:
         return sum(math.dist(self._path[k], self._path[k + 1]) for k in range(i, len(self._path) - 1))
 
     def _altitude_setpoint(self, stamp: float) -> float:
+        """The height (m above the floor) to hold: the mission's or the navigator's, raised over anything that
+        comes nearer under the sonar than surface_clearance (desks, a counter): z + (clearance - range)."""
+        return max(self._commanded_altitude(stamp), self._over_surface(stamp))
+
+    def _commanded_altitude(self, stamp: float) -> float:
+        """The mission's or the navigator's height (m above the floor)."""
         req = self._fresh_velocity(stamp) if self.state in (fi.HOVERING, fi.FOLLOWING_VELOCITY) else None
         return req.altitude if req is not None and req.altitude is not None else self.target_altitude
+
+    def _over_surface(self, stamp: float) -> float:
+        """The least height (m) that keeps surface_clearance of sonar range, from a fresh reading in the air
+        (not landing, not on the ground); -inf when nothing is that near or the sonar is silent."""
+        p = self.p
+        if (self.state in (fi.GROUND_AT_REST, fi.LANDED, fi.LANDING) or not self._ranged or self._pose is None
+                or self._sonar_t is None or stamp - self._sonar_t > p.sonar_timeout
+                or self._sonar_range >= p.surface_clearance):
+            return -math.inf
+        return self._pose[3] + p.surface_clearance - self._sonar_range
 
     def _fresh_velocity(self, stamp: float) -> VelocityRequest | None:
         if self.mode != fi.MODE_NAVIGATION or self._vel is None:
@@ -461,7 +479,9 @@ class FlightController:
         if self.state in (fi.GROUND_AT_REST, fi.LANDED, fi.LANDING) or not self._ranged:
             self._climb_blocked_since = None
             return False
-        blocked = self._contact(stamp) and self._altitude_setpoint(stamp) - z > p.altitude_tolerance
+        # the commanded height, not the clearance over what is below: hovering just over a bench the sonar reads
+        # its minimum while the vehicle climbs away from it, which is no crash
+        blocked = self._contact(stamp) and self._commanded_altitude(stamp) - z > p.altitude_tolerance
         if not blocked:
             self._climb_blocked_since = None
             return False

@@ -111,6 +111,19 @@ class FlightParams:
             "min": 0.1,
         },
     )
+    # Vertical clearance over what is below (furniture): a sonar that reads less than this in the air raises
+    # the altitude setpoint until it reads this again; at its minimum range (something within ~0.15 m under
+    # it) the sonar measures nothing, the vehicle is near a collision and the estimator has lost its height
+    # reference, so it never flies there.
+    surface_clearance: float = field(
+        default=0.3,
+        metadata={
+            "doc": "the least sonar range (along its axis) kept in the air, except when landing: where the "
+            "surface below is nearer, the altitude setpoint rises by the difference",
+            "unit": "m",
+            "min": 0.0,
+        },
+    )
     # Safety: stopping-distance speed limit.
     max_deceleration: float = field(
         default=1.5,

@@ -203,3 +203,43 @@ def test_a_bench_passing_under_the_vehicle_is_not_the_ground(tmp_path):
     run = fly(est, flight)
     assert not run.on_ground.any() and est.counters["ground_entered"] == 0
     assert np.max(np.abs(run.z_error())) <= 0.05
+
+
+def _fly_with_a_wrong_ground_level(est: Estimator, flight, at: float, delta: float):
+    """fly(), but at sim time `at` the ground level is put `delta` (m) off: what a half-taken edge leaves (the
+    sonar's cone slid over the desk's side in pieces, and one of them was taken for the vehicle's motion)."""
+    from quadscout.services.estimator import ekf
+
+    events = flight.events
+    k = next(i for i, e in enumerate(events) if e[0] >= at)
+    flight.events = events[:k]
+    fly(est, flight)
+    assert est.ground_offset > 0.5, "the fault is meant for a moment over the desk"
+    est._ekf.x[ekf.IGND] += delta  # the fault injected (no public way to get a wrong ground level in)
+    flight.events = events[k:]
+    est.set_anchors = lambda *a: None  # fly() sets them again
+    return fly(est, flight)
+
+
+@pytest.mark.parametrize(("at", "delta", "why"), [
+    (7.0, 0.15, "mid-desk, measured too high: the sonar then disagrees with z - gnd for as long as it is over it"),
+    (7.0, -0.15, "mid-desk, measured too low"),
+    (8.0, -0.15, "just before the desk's end, too low: the step down leaves the ground level below the floor"),
+])
+def test_a_ground_level_measured_wrong_is_corrected_not_taken_out_on_z(tmp_path, at, delta, why):
+    """Over a 3 m desk at 1.2 m: with the ground level 0.15 m off, what the sonar says is the ground level's
+    error, not z's (the IMU and UWB hold z): the ground level restarts from the sonar, and at the desk's end the
+    step down brings it back to the floor, from below it as well (nothing stands lower than the floor)."""
+    world = furniture_world(tmp_path, [(7.0, 4.0, 3.0, 0.8, DESK)])
+
+    def path(t):
+        x = smooth_step(t, 1.0, 13.0, 1.0, 12.0)
+        return np.stack([x, np.full_like(t, 4.0), np.full_like(t, 1.2)], axis=-1)
+
+    flight = make_flight(world, path, 14.0, seed=5)
+    est = Estimator(EstimatorParams())
+    run = _fly_with_a_wrong_ground_level(est, flight, at, delta)
+    err = run.z_error()
+    assert np.max(np.abs(err)) <= 0.05, (why, np.max(np.abs(err)), run.t[np.argmax(np.abs(err))], est.counters)
+    assert est.counters["sonar_z_resets"] == 0, (why, est.counters)
+    assert est.ground_offset == 0.0 and abs(run.ground_level[-1]) < 1e-9, why

@@ -335,3 +335,38 @@ def test_repeated_goal_is_not_restarted_and_replanned_path_flies_on():
     assert st.state == fi.HOVERING and st.outcome == fi.DESTINATION_REACHED
     r.fc.on_goal(Goal(((5.0, 0.0),), goal_id=5))  # a new goal id, even to the same place: a new goal
     assert r.fc.outcome == fi.DESTINATION_NOT_REACHED
+
+
+@pytest.mark.parametrize("sonar", [0.2, SONAR_MIN])
+def test_something_near_under_the_sonar_raises_the_altitude(sonar):
+    """Hovering at the operating altitude (0.5 m) over a counter whose top comes within surface_clearance
+    (0.3 m of sonar range), or nearer than the sonar can measure: the altitude setpoint rises by the difference
+    and the vehicle climbs; over the floor again it holds its altitude. Landing, it keeps descending."""
+    r = Rig()
+    r.airborne()
+    r.sonar = 0.45  # the floor: nothing near
+    cmd, _, _ = r.step()
+    assert abs(cmd.vz) < 0.05
+    r.sonar = sonar
+    cmd, arm, st = r.step()
+    deficit = 0.3 - max(sonar, SONAR_MIN)
+    assert arm and st.state == fi.HOVERING
+    assert cmd.vz >= 0.8 * FlightParams().vertical.kp * deficit, (cmd.vz, deficit)
+    r.sonar = 0.45
+    for _ in range(3):
+        cmd, _, _ = r.step()
+    assert abs(cmd.vz) < 0.05
+    r.cmd("land")
+    r.sonar = sonar
+    cmd, arm, st = r.step()
+    assert st.state == fi.LANDING and cmd.vz < 0
+
+
+def test_no_surface_clearance_when_it_is_zero():
+    r = Rig(surface_clearance=0.0)
+    r.airborne()
+    r.sonar = 0.45
+    r.step()
+    r.sonar = 0.2
+    cmd, _, _ = r.step()
+    assert abs(cmd.vz) < 0.05
