@@ -28,6 +28,12 @@ class SmokeLocal:
     resumed: subprocess.CompletedProcess
 
 
+def _ctrl_c_reaches_it() -> None:
+    """In the child: SIGINT as a terminal's Ctrl-C gives it. A test runner started in the background (nohup,
+    `&`) has SIGINT ignored, every child inherits that, and Python then never raises KeyboardInterrupt."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.fixture(scope="session")
 def smoke_local(tmp_path_factory) -> SmokeLocal:
     """sweeps/smoke.toml on the local pool, one mission at a time: SIGINT (Ctrl-C) once the first mission
@@ -38,7 +44,7 @@ def smoke_local(tmp_path_factory) -> SmokeLocal:
                         "--work-dir", str(work))
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_ctrl_c_reaches_it)
     try:
         wait_until(lambda: (out / "runs" / SMOKE_RUNS[0] / "mission.json").exists(), 400, "the first mission")
         # the second mission's stack is up and flying
