@@ -720,7 +720,10 @@ class Estimator:
             H[k, IP + k] = 1.0
             H[k, IV + k] = -lag
         hx = x[IP:IP + n] - lag * x[IV:IV + n]
-        ok = self._gated_update(fix.position[:n].copy(), hx, H, fix.cov)
+        # the a-posteriori variance factor: ranges that fit worse than their sigmas say (an NLOS bias the screen
+        # let through, a multipath) loosen the fix by chi2 / dof; never tighten it
+        scale = max(1.0, fix.chi2 / fix.dof) if fix.dof > 0 else 1.0
+        ok = self._gated_update(fix.position[:n].copy(), hx, H, fix.cov * scale)
         if ok:
             self.counters["uwb_fix_used"] += 1
         elif ok is False:

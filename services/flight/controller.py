@@ -119,6 +119,7 @@ class FlightController:
         self._sonar_t: float | None = None
         self._sonar_min_since: float | None = None
         self._sonar_range = math.inf  # m, the last reading (at least min_range)
+        self._sonar_blind = False  # the sonar read its minimum in the air: keep surface_clearance until clear of it
         self._ranged = False
         self._still_since: float | None = None
         self._climb_blocked_since: float | None = None
@@ -150,6 +151,8 @@ class FlightController:
             return
         self._sonar_t = float(stamp)
         self._sonar_range = max(float(range_m), float(min_range))
+        if range_m <= min_range and self._ranged and self.state not in (fi.GROUND_AT_REST, fi.LANDED, fi.LANDING):
+            self._sonar_blind = True
         if range_m <= min_range:
             if self._sonar_min_since is None:
                 self._sonar_min_since = float(stamp)
@@ -373,8 +376,8 @@ class FlightController:
         return sum(math.dist(self._path[k], self._path[k + 1]) for k in range(i, len(self._path) - 1))
 
     def _altitude_setpoint(self, stamp: float) -> float:
-        """The height (m above the floor) to hold: the mission's or the navigator's, raised over anything that
-        comes nearer under the sonar than surface_clearance (desks, a counter): z + (clearance - range)."""
+        """The height (m above the floor) to hold: the mission's or the navigator's, raised over a surface the
+        sonar came too near to measure (a counter under the flight path): see _over_surface."""
         return max(self._commanded_altitude(stamp), self._over_surface(stamp))
 
     def _commanded_altitude(self, stamp: float) -> float:
@@ -383,14 +386,21 @@ class FlightController:
         return req.altitude if req is not None and req.altitude is not None else self.target_altitude
 
     def _over_surface(self, stamp: float) -> float:
-        """The least height (m) that keeps surface_clearance of sonar range, from a fresh reading in the air
-        (not landing, not on the ground); -inf when nothing is that near or the sonar is silent."""
+        """Once the sonar has read its minimum in the air (something nearer under it than it can measure), the
+        least height (m) that keeps surface_clearance of sonar range, z + clearance - range, until the
+        commanded height clears the surface again; -inf otherwise (also landing, on the ground, sonar silent)."""
         p = self.p
         if (self.state in (fi.GROUND_AT_REST, fi.LANDED, fi.LANDING) or not self._ranged or self._pose is None
-                or self._sonar_t is None or stamp - self._sonar_t > p.sonar_timeout
-                or self._sonar_range >= p.surface_clearance):
+                or self._sonar_t is None or stamp - self._sonar_t > p.sonar_timeout):
+            self._sonar_blind = False
             return -math.inf
-        return self._pose[3] + p.surface_clearance - self._sonar_range
+        if not self._sonar_blind:
+            return -math.inf
+        need = self._pose[3] + p.surface_clearance - self._sonar_range
+        if need <= self._commanded_altitude(stamp):
+            self._sonar_blind = False  # past the surface: back to the commanded height
+            return -math.inf
+        return need
 
     def _fresh_velocity(self, stamp: float) -> VelocityRequest | None:
         if self.mode != fi.MODE_NAVIGATION or self._vel is None:

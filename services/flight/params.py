@@ -111,15 +111,15 @@ class FlightParams:
             "min": 0.1,
         },
     )
-    # Vertical clearance over what is below (furniture): a sonar that reads less than this in the air raises
-    # the altitude setpoint until it reads this again; at its minimum range (something within ~0.15 m under
+    # Vertical clearance over what is below (furniture): at its minimum range (something within ~0.15 m under
     # it) the sonar measures nothing, the vehicle is near a collision and the estimator has lost its height
-    # reference, so it never flies there.
+    # reference. Only then, not over every desk: each climb over furniture is a ramp of sonar readings, and
+    # the estimator's ground-level track is at its weakest on ramps.
     surface_clearance: float = field(
         default=0.3,
         metadata={
-            "doc": "the least sonar range (along its axis) kept in the air, except when landing: where the "
-            "surface below is nearer, the altitude setpoint rises by the difference",
+            "doc": "once the sonar reads its minimum in the air (not landing), the altitude setpoint rises "
+            "to keep this much sonar range (along its axis) until the commanded height clears the surface",
             "unit": "m",
             "min": 0.0,
         },

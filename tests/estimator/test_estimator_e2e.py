@@ -71,11 +71,7 @@ def test_horizontal_rmse_through_nlos(mode):
     assert np.allclose(np.diff(lg.pose_t[1:]), 0.02)
 
 
-# A known regression (issue 23's ground-level work): trilateration's mean NEES went from 8.47 to 9.30 on this
-# flight (bound 9.27), its extra error at t = 2 s (z, take-off) and t = 10 s (x, y). Kept failing on purpose:
-# strict, so the day it passes again the mark must go.
-@pytest.mark.parametrize("mode", ["ranges", pytest.param("trilateration", marks=pytest.mark.xfail(
-    strict=True, reason="mean NEES 9.30 > 9.27 since the ground-level state (issue 23): overconfident at take-off"))])
+@pytest.mark.parametrize("mode", ["ranges", "trilateration"])
 def test_nees_within_95_percent_bounds(mode):
     lg = _flight(mode)
     e = nees(lg, every=NEES_EVERY)

@@ -337,27 +337,38 @@ def test_repeated_goal_is_not_restarted_and_replanned_path_flies_on():
     assert r.fc.outcome == fi.DESTINATION_NOT_REACHED
 
 
-@pytest.mark.parametrize("sonar", [0.2, SONAR_MIN])
-def test_something_near_under_the_sonar_raises_the_altitude(sonar):
-    """Hovering at the operating altitude (0.5 m) over a counter whose top comes within surface_clearance
-    (0.3 m of sonar range), or nearer than the sonar can measure: the altitude setpoint rises by the difference
-    and the vehicle climbs; over the floor again it holds its altitude. Landing, it keeps descending."""
+def test_a_sonar_too_near_to_measure_raises_the_altitude_until_past_the_surface():
+    """Hovering at the operating altitude (0.5 m) over a counter 0.4 m high: the sonar reads its minimum (the
+    counter is nearer than it can measure). The altitude setpoint rises to keep surface_clearance (0.3 m) of
+    range and the vehicle climbs; over the counter at that clearance it holds it (no descent back into the
+    blind zone); past the counter (the floor again) it returns to its altitude. A desk that the sonar still
+    measures (0.2 m) changes nothing, and landing it keeps descending."""
     r = Rig()
     r.airborne()
     r.sonar = 0.45  # the floor: nothing near
     cmd, _, _ = r.step()
     assert abs(cmd.vz) < 0.05
-    r.sonar = sonar
+    r.sonar = 0.2  # a desk in range: no climb
+    cmd, _, _ = r.step()
+    assert abs(cmd.vz) < 0.05
+    r.sonar = SONAR_MIN
     cmd, arm, st = r.step()
-    deficit = 0.3 - max(sonar, SONAR_MIN)
     assert arm and st.state == fi.HOVERING
-    assert cmd.vz >= 0.8 * FlightParams().vertical.kp * deficit, (cmd.vz, deficit)
-    r.sonar = 0.45
-    for _ in range(3):
+    assert cmd.vz >= 0.8 * FlightParams().vertical.kp * (0.3 - SONAR_MIN), cmd.vz
+    r.pose[2], r.sonar = 0.6, 0.25  # climbed 0.1 m, still short of the clearance: climbs on
+    for _ in range(5):
+        cmd, _, _ = r.step()
+    assert cmd.vz > 0.02
+    r.pose[2], r.sonar = 0.65, 0.3  # at the clearance over the counter: holds, does not sink back
+    for _ in range(5):
         cmd, _, _ = r.step()
     assert abs(cmd.vz) < 0.05
+    r.sonar = 0.6  # past the counter: back down to 0.5 m
+    for _ in range(5):
+        cmd, _, _ = r.step()
+    assert cmd.vz < -0.05
     r.cmd("land")
-    r.sonar = sonar
+    r.sonar = SONAR_MIN
     cmd, arm, st = r.step()
     assert st.state == fi.LANDING and cmd.vz < 0
 
@@ -367,6 +378,6 @@ def test_no_surface_clearance_when_it_is_zero():
     r.airborne()
     r.sonar = 0.45
     r.step()
-    r.sonar = 0.2
+    r.sonar = SONAR_MIN
     cmd, _, _ = r.step()
     assert abs(cmd.vz) < 0.05
