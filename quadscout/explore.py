@@ -14,8 +14,10 @@ mission's own word, failed by what only the metrics service sees (a floor impact
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -23,7 +25,7 @@ import time
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import zenoh
 
@@ -195,16 +197,42 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         cfg, algorithm, out, overrides = prepare_run(args)
+        lock = lock_run_folder(out)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    wall0 = time.monotonic()
-    ended, report, reason = fly(args, cfg, algorithm, out, overrides, wall0)
-    if report is None:  # the stack has stopped: metrics wrote its last report at shutdown, or a partial one is all
-        report = wait_for_report(out, 5.0) or wait_for_report(out, 0.5, final=False)
-    if report is not None and not args.no_oracle:
-        report = with_oracle(out, args.overrides, args.config) or report
-    return conclude(ended, report, reason, out, time.monotonic() - wall0)
+    with lock:
+        wall0 = time.monotonic()
+        ended, report, reason = fly(args, cfg, algorithm, out, overrides, wall0)
+        if report is None:  # the stack has stopped: metrics wrote its last report at shutdown, or a partial one is all
+            report = wait_for_report(out, 5.0) or wait_for_report(out, 0.5, final=False)
+        if report is not None and not args.no_oracle:
+            report = with_oracle(out, args.overrides, args.config) or report
+        return conclude(ended, report, reason, out, time.monotonic() - wall0)
+
+
+LOCK_FILE = ".explore.lock"
+
+
+def lock_run_folder(out: Path) -> IO[str]:
+    """An exclusive lock on the run folder, held while the returned file is open: two explores in one folder
+    would delete each other's credentials and state files and mix their logs. The kernel releases it when the
+    process ends, however it ends (SIGKILL too), so a dead run never leaves the folder locked. Raises
+    ConfigError, naming the holder's pid, when another run holds it."""
+    f = open(out / LOCK_FILE, "a+")  # noqa: SIM115 - returned, closed by the caller
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.seek(0)
+        holder = f.read().strip()
+        f.close()
+        raise ConfigError(f"--out {out}", "run folder", f"another quadscout explore{f' (pid {holder})' if holder else ''}"
+                          " is flying in it; give another --out") from None
+    f.seek(0)
+    f.truncate()
+    f.write(f"{os.getpid()}\n")
+    f.flush()
+    return f
 
 
 def prepare_run(args: argparse.Namespace) -> tuple[Config, str, Path, list[str]]:

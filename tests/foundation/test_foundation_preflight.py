@@ -4,6 +4,7 @@ refused run leaves no run folder."""
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -111,3 +112,18 @@ def test_a_state_folder_that_cannot_be_one_is_refused_before_the_start(tmp_path:
     assert f"stack.state_dir: {afile} is not a folder: expected a folder for the stack's state" in err
     err, _ = refused("explore", "--set", f"stack.state_dir={str(afile)!r}", "--out", str(tmp_path / "run"))
     assert "stack.state_dir" in err and not (tmp_path / "run").exists()
+
+
+def test_a_run_folder_another_explore_is_flying_in_is_refused(tmp_path: Path) -> None:
+    """Two explores in one --out folder would delete each other's credentials and state: the second is refused
+    while the first holds the folder's lock, with the holder's pid; once the holder has gone, the folder is
+    free again (the kernel drops the lock with the process)."""
+    from quadscout.explore import lock_run_folder
+
+    out = tmp_path / "run"
+    out.mkdir()
+    held = lock_run_folder(out)
+    err, _ = refused("explore", "--map", "map1", "--out", str(out))
+    assert f"error: --out {out}: run folder: another quadscout explore (pid {os.getpid()}) is flying in it" in err
+    held.close()
+    lock_run_folder(out).close()  # free again
