@@ -197,10 +197,16 @@ class World:
         h = int(math.ceil((ymax + m - y0) / resolution - 1e-9))
         return GridSpec(x0, y0, resolution, max(w, 1), max(h, 1))
 
-    def _solids_at(self, z: float) -> tuple[list[Box], list[Cylinder]]:
-        boxes = [b for b in self.solid_boxes() if b.z <= z <= b.z + b.height]
-        cyls = [c for c in self.cylinders if c.z <= z <= c.z + c.height]
-        return boxes, cyls
+    def _solids_at(self, z: float, z_hi: float | None = None) -> tuple[list[Box], list[Cylinder]]:
+        """The solids spanning height z (m), or with z_hi those reaching into the band [z, z_hi]."""
+        bi, ci = self._solid_indices(z, z_hi)
+        boxes = self.solid_boxes()
+        return [boxes[i] for i in bi], [self.cylinders[i] for i in ci]
+
+    def _solid_indices(self, z: float, z_hi: float | None = None) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        hi = z if z_hi is None else z_hi
+        return (tuple(i for i, b in enumerate(self.solid_boxes()) if b.z <= hi and z <= b.z + b.height),
+                tuple(i for i, c in enumerate(self.cylinders) if c.z <= hi and z <= c.z + c.height))
 
     def occupancy(self, resolution: float, z: float = 0.5) -> tuple[GridSpec, np.ndarray]:
         """Cells (bool, shape (height, width)) whose square touches a solid that spans height z (m)."""
@@ -219,15 +225,18 @@ class World:
         spec, occ = self._cache[key]
         return spec, occ.copy()
 
-    def distance_field(self, resolution: float, z: float = 0.5) -> tuple[GridSpec, np.ndarray]:
-        """Distance (m) from each cell centre to the nearest solid spanning z (0 inside one)."""
-        key = ("dist", float(resolution), float(z))
+    def distance_field(self, resolution: float, z: float = 0.5,
+                       z_hi: float | None = None) -> tuple[GridSpec, np.ndarray]:
+        """Distance (m) from each cell centre to the nearest solid spanning z (0 inside one); with z_hi, to the
+        nearest solid reaching into the band [z, z_hi] (a body that high)."""
+        # one field for each set of solids: the bands of a whole flight share a few
+        key = ("dist", float(resolution), self._solid_indices(z, z_hi))
         if key not in self._cache:
+            boxes, cyls = self._solids_at(z, z_hi)
             spec = self.grid_spec(resolution)
             xs, ys = spec.cell_to_world(np.arange(spec.width), np.arange(spec.height))
             px, py = np.meshgrid(xs, ys)
             d = np.full(spec.shape, np.inf)
-            boxes, cyls = self._solids_at(z)
             for b in boxes:
                 np.minimum(d, _dist_to_box(px, py, b), out=d)
             for c in cyls:

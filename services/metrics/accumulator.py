@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from array import array
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -43,6 +44,10 @@ class TruthGrids:
     clearance: np.ndarray | None = (
         None  # m from each cell centre to the nearest solid (None: from `occupied`)
     )
+    # the world, for the solids at the vehicle's own height (a desk it flies over is no obstacle), and the
+    # vehicle's half height (m): its body spans z +- that
+    world: Any = field(default=None, compare=False, repr=False)
+    body_half_height: float = 0.0
 
     def __post_init__(self) -> None:
         shapes = {self.occupied.shape, self.reachable.shape}
@@ -55,7 +60,8 @@ class TruthGrids:
 
     @classmethod
     def from_world(
-        cls, world, start_xy: tuple[float, float], params: MetricsParams | None = None
+        cls, world, start_xy: tuple[float, float], params: MetricsParams | None = None,
+        body_half_height: float = 0.0,
     ) -> TruthGrids:
         """From a common.world.World: occupancy() and reachable_free() at params.coverage_resolution."""
         p = params or MetricsParams()
@@ -84,6 +90,8 @@ class TruthGrids:
             float(world.floor_area),
             tuple(world.bounds),
             clearance,
+            world if hasattr(world, "distance_field") else None,
+            float(body_half_height),
         )
 
 
@@ -310,21 +318,42 @@ class MetricsAccumulator:
         """(stamps (N,), xy (N, 2)) of the truth in the mission window (all of it if no take-off)."""
         t = np.asarray(self._t)
         xy = np.column_stack([self._x, self._y]) if self._t else np.zeros((0, 2))
-        if self.takeoff_stamp is None:
-            return t, xy
-        end = self.landing_stamp if self.landing_stamp is not None else math.inf
-        m = (t >= self.takeoff_stamp) & (t <= end)
+        m = self._mission_window(t)
         return t[m], xy[m]
 
-    def min_clearance(self, xy: np.ndarray) -> float:
-        """Smallest distance (m) from the points to a truth obstacle: the world's exact distance field when
-        the truth has one, else the distance transform of the occupancy (within a cell)."""
+    def mission_heights(self) -> np.ndarray:
+        """z (m) of the truth in the mission window, row for row with mission_trajectory's."""
+        return np.asarray(self._z)[self._mission_window(np.asarray(self._t))]
+
+    def _mission_window(self, t: np.ndarray) -> np.ndarray:
+        """The samples from take-off to landing (all of them if no take-off)."""
+        if self.takeoff_stamp is None:
+            return np.ones(len(t), bool)
+        end = self.landing_stamp if self.landing_stamp is not None else math.inf
+        return (t >= self.takeoff_stamp) & (t <= end)
+
+    def min_clearance(self, xy: np.ndarray, z: np.ndarray | None = None) -> float:
+        """Smallest horizontal distance (m) from the points to a truth obstacle. With the points' heights z (m)
+        and the world, to the solids reaching into the body's height band z +- body_half_height at each point
+        (a vehicle over a desk is not touching it); else the world's exact distance field at truth_z, or the
+        distance transform of the occupancy (within a cell)."""
         tg = self.truth
-        if tg.clearance is None:
-            return trj.min_clearance(tg.spec, tg.occupied, xy)
         xy = np.asarray(xy, float).reshape(-1, 2)
         if len(xy) == 0:
             return float("nan")
+        if z is not None and tg.world is not None:
+            z = np.asarray(z, float).ravel()
+            h = tg.body_half_height
+            best = math.inf
+            # one field per height band, rounded to 5 cm (the world caches one per set of solids)
+            bands = np.round(z / 0.05).astype(int)
+            for band in np.unique(bands):
+                zc = band * 0.05
+                spec, d = tg.world.distance_field(self.params.coverage_resolution, max(zc - h, 0.0), zc + h)
+                best = min(best, float(np.min(trj.sample_field(spec, d, xy[bands == band]))))
+            return best
+        if tg.clearance is None:
+            return trj.min_clearance(tg.spec, tg.occupied, xy)
         return float(np.min(trj.sample_field(tg.spec, tg.clearance, xy)))
 
     def collision_count(self) -> int:
@@ -381,7 +410,7 @@ class MetricsAccumulator:
             "collisions": {"count": self.collision_count(), "events": self._collisions,
                            "floor_impacts": sum(1 for c in self._collisions if c.get("floor_impact"))},
             "landing": self._landing(),
-            "min_clearance_m": self.min_clearance(xy),
+            "min_clearance_m": self.min_clearance(xy, self.mission_heights()),
             "stops": stops,
             "n_stops": len(stops),
             "localisation": self._localisation(),

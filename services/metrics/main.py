@@ -85,7 +85,8 @@ class MetricsService:
             raise ValueError(f"stack.start {st.start}: {self.world.name} has only "
                              f"{len(self.world.starts)} start poses")
         start = self.world.starts[st.start]
-        self.truth = TruthGrids.from_world(self.world, (start.x, start.y), self.params)
+        self.truth = TruthGrids.from_world(self.world, (start.x, start.y), self.params,
+                                           body_half_height=node.cfg.vehicle.rest_height)
         self.acc = MetricsAccumulator(self.truth, self.params)
         self.out_dir = Path(self.params.out_dir).resolve() if self.params.out_dir else None
         self.written: str | None = None  # why the report was written ("mission ended", "shutdown")
