@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -101,10 +102,11 @@ def missions(maps: list[str], algorithms: list[str]) -> None:
     path = Path(__file__).resolve().parents[1] / "tests/navigation/ministack.py"
     spec = importlib.util.spec_from_file_location("ministack", path)
     ms = importlib.util.module_from_spec(spec)
+    sys.modules["ministack"] = ms  # dataclasses look their module up while the class is built
     spec.loader.exec_module(ms)
     print(f"| {'map':<15} | {'planner':<8} | {'steps':>6} | {'median ms':>9} | {'p99 ms':>7} | {'max ms':>7} | "
-          f"{'steps > 50 ms':>13} | {'d_explore m':>11} | {'coverage':>8} |")
-    print("|" + "|".join("-" * (n + 2) for n in (15, 8, 6, 9, 7, 7, 13, 11, 8)) + "|")
+          f"{'steps > 50 ms':>13} | {'d_explore m':>11} | {'d m':>6} | {'t s':>6} | {'coverage':>8} | done |")
+    print("|" + "|".join("-" * (n + 2) for n in (15, 8, 6, 9, 7, 7, 13, 11, 6, 6, 8, 4)) + "|")
     for m in maps:
         for alg in algorithms:
             r = ms.fly(m, alg, 0)
@@ -114,7 +116,8 @@ def missions(maps: list[str], algorithms: list[str]) -> None:
             d = r.report["d_explore"]
             print(f"| {m:<15} | {alg:<8} | {busy.size:6d} | {np.median(busy):9.2f} | {np.percentile(busy, 99):7.2f} | "
                   f"{busy.max():7.1f} | {int((busy > 50).sum()):13d} | {d if d is None else round(d, 1)!s:>11} | "
-                  f"{100 * cov:7.1f}% |", flush=True)
+                  f"{r.report['d']:6.1f} | {r.report['t']:6.1f} | {100 * cov:7.1f}% | {'yes' if r.success else 'no':>4} |",
+                  flush=True)
 
 
 def main() -> None:

@@ -21,7 +21,9 @@ from __future__ import annotations
 import heapq
 import logging
 import math
+import shutil
 import sys
+import tempfile
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -45,11 +47,12 @@ from quadscout.services.navigation import main as navigation_main
 from quadscout.services.sensors.raycast import Raycaster
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "flight"))
-from pointmass import PointMass  # noqa: E402
+from pointmass import SONAR_MAX, SONAR_MIN, PointMass, sonar_range  # noqa: E402
 
 TICK = 0.01  # s: the scheduler's step; every period below is a whole number of ticks
 SIM_EVERY = 2  # point mass, truth and state/pose at 50 Hz
 SCAN_EVERY = 3  # sensor/scan at 33 Hz (the Hokuyo's 40 Hz is not needed for planning)
+SONAR_EVERY = 5  # sensor/sonar at 20 Hz (the flight's touch-down and clearance over furniture)
 MAP_EVERY = 50  # map/grid every 0.5 s (the mapper's map_period)
 N_BEAMS = 1081
 ANGLE_MIN = math.radians(-135.0)
@@ -112,6 +115,12 @@ class _Node:
     def header(self, frame: str = "world", stamp: float | None = None) -> M.Header:
         return M.Header(self.now if stamp is None else stamp, 0, frame)
 
+    def retained(self, topic: str, timeout: float = 2.0) -> Any | None:
+        return None  # a mini stack is always a first start: nothing to take over
+
+    def is_restart(self) -> bool:
+        return False
+
 
 @dataclass
 class Result:
@@ -148,8 +157,9 @@ def fly(world_name: str, algorithm: str, start: int = 0, overrides: list[str] | 
     `overrides` (`--set` syntax). Ends when the mission has landed (or at t_max s of sim time)."""
     if log:
         logging.basicConfig(level=logging.INFO, format="%(message)s")
+    state_dir = tempfile.mkdtemp(prefix="quadscout-ministack-")  # the snapshots: never another stack's folder
     ov = [f'stack.map="{world_name}"', f"stack.start={start}", f"stack.seed={seed}",
-          f'navigation.algorithm="{algorithm}"', *overrides]
+          f'navigation.algorithm="{algorithm}"', f'stack.state_dir="{state_dir}"', *overrides]
     cfg = load_config(None, ov)
     world = load_world(world_name)
     sp = world.starts[start]
@@ -227,6 +237,14 @@ def fly(world_name: str, algorithm: str, start: int = 0, overrides: list[str] | 
                 in_contact = z > 0.2 and clear < CONTACT
                 node.publish(K.STATE_POSE, M.PoseEstimate(header=node.header(), position=np.array([x, y, z]),
                                                           velocity=veh.vel.copy(), yaw=float(veh.yaw)))
+            if name == "sim" and tick % SONAR_EVERY == 0:
+                x, y, z = (float(v) for v in veh.pos)
+                # the sonar 5 cm over the point mass's z (z = 0: standing on the floor); the first surface
+                # below it, the floor when the cast finds none
+                below = float(rc.cast(np.array([x, y, z + 0.05]), np.array([[0.0, 0.0, -1.0]]), SONAR_MAX)[0])
+                ground = z + 0.05 - below if math.isfinite(below) and below < z + 0.05 else 0.0
+                node.publish(K.SENSOR_SONAR, M.Range(header=node.header("sonar"), range=sonar_range(z, ground),
+                                                     min_range=SONAR_MIN, max_range=SONAR_MAX, field_of_view=0.0))
             if name == "sim" and tick % SCAN_EVERY == 0:
                 x, y, z = (float(v) for v in veh.pos)
                 zl = z + lidar_dz
@@ -257,6 +275,7 @@ def fly(world_name: str, algorithm: str, start: int = 0, overrides: list[str] | 
                 planner_wall.append((time.perf_counter() - t0) * 1e3)
         tick += 1
     report = acc.report()
+    shutil.rmtree(state_dir, ignore_errors=True)
     return Result(report, mission_state.get("reason", ""), bool(mission_state.get("success")),
                   mission_state.get("phase", ""), dict(nodes["navigation"].counters), time.monotonic() - wall0,
                   planner_ms, planner_wall, np.asarray(traj), goals, contacts, nav_svc)
