@@ -174,7 +174,10 @@ def cluster_views(nav: NavGrid, labels: np.ndarray, n_labels: int, radius: float
     if len(cand_y) == 0 or n_labels == 0:
         return np.zeros(len(cand_y)), np.zeros((len(cand_y), n_labels), np.int32)
     return _cluster_kernel(cls, unseen_weight(nav, seen_well_fraction), labels.astype(np.int64), int(n_labels),
-                           np.asarray(cand_y, np.int64), np.asarray(cand_x, np.int64), float(r), float(rc),
+                           # contiguous: the signature warm_up compiled (a column of an (n, 2) array is not,
+                           # and would compile a second kernel, ~1.7 s, inside the first plan)
+                           np.ascontiguousarray(cand_y, np.int64), np.ascontiguousarray(cand_x, np.int64),
+                           float(r), float(rc),
                            n_rays(max(r, rc)))
 
 
