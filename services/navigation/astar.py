@@ -17,6 +17,7 @@ import heapq
 import math
 
 import numpy as np
+from numba import njit
 
 SQRT2 = math.sqrt(2.0)
 _STRAIGHT = ((1, 0), (-1, 0), (0, 1), (0, -1))
@@ -40,42 +41,74 @@ def astar(
 
     Returns (cells from start to goal inclusive, length in cells), or None if there is no path (or none
     shorter than max_cost). The start cell need not be passable (the vehicle may stand in an inflated cell);
-    the goal must.
+    the goal must. `cell_cost` (height, width) multiplies each step's length by the cost of the cell entered.
     """
     h, w = passable.shape
-    sx, sy = start
-    gx, gy = goal
+    sx, sy = int(start[0]), int(start[1])
+    gx, gy = int(goal[0]), int(goal[1])
     if not (0 <= sx < w and 0 <= sy < h and 0 <= gx < w and 0 <= gy < h) or not passable[gy, gx]:
         return None
-    if start == goal:
+    if (sx, sy) == (gx, gy):
         return [start], 0.0
-    moves = [(dx, dy, 1.0) for dx, dy in _STRAIGHT]
-    if diagonal:
-        moves += [(dx, dy, SQRT2) for dx, dy in _DIAGONAL]
+    found, g, parent = _astar_kernel(*_kernel_grids(passable, cell_cost), sx, sy, gx, gy, bool(diagonal),
+                                     float(max_cost))
+    if not found:
+        return None
+    return _unwind(parent, w, (sx, sy), (gx, gy)), float(g)
+
+
+def _kernel_grids(passable: np.ndarray, cell_cost: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The kernels' one signature: C-contiguous bool passable and float64 costs (no cost: 1 everywhere, and
+    step * 1.0 is step exactly, so the lengths are the same)."""
+    cost = np.ones(passable.shape) if cell_cost is None else np.ascontiguousarray(cell_cost, np.float64)
+    return np.ascontiguousarray(passable, np.bool_), cost
+
+
+# The moves, in the order they are tried (the heap's ties then break as they always have): straight, diagonal.
+_DX = np.array([dx for dx, _ in _STRAIGHT + _DIAGONAL], np.int64)
+_DY = np.array([dy for _, dy in _STRAIGHT + _DIAGONAL], np.int64)
+_STEP = np.array([1.0] * 4 + [SQRT2] * 4)
+
+
+@njit(cache=True, inline="always")
+def _air(dx, dy):
+    """air_distance in the kernel: the square root of an exact integer sum, correctly rounded, so the same
+    float as math.hypot's (checked for every offset of a 1500-cell grid)."""
+    return math.sqrt(float(dx * dx + dy * dy))
+
+
+@njit(cache=True)
+def _astar_kernel(passable, cell_cost, sx, sy, gx, gy, diagonal, max_cost):
+    """A* (module docstring) from (sx, sy) to (gx, gy): (found, length in cells, parent as flat indices). The
+    open list is a binary heap of (F, G, x, y) tuples, so ties break by G, then x, then y."""
+    h, w = passable.shape
+    n_moves = 8 if diagonal else 4
     g_cost = np.full((h, w), np.inf)
-    parent = np.full((h, w), -1, dtype=np.int64)
-    closed = np.zeros((h, w), dtype=bool)
+    parent = np.full((h, w), -1, np.int64)
+    closed = np.zeros((h, w), np.bool_)
     g_cost[sy, sx] = 0.0
-    heap = [(air_distance(start, goal), 0.0, sx, sy)]
-    while heap:
+    heap = [(_air(sx - gx, sy - gy), 0.0, sx, sy)]
+    while len(heap) > 0:
         f, g, x, y = heapq.heappop(heap)
         if closed[y, x]:
             continue
         closed[y, x] = True
         if x == gx and y == gy:
-            return _unwind(parent, w, start, goal), g
-        for dx, dy, step in moves:
+            return True, g, parent
+        for m in range(n_moves):
+            dx, dy = _DX[m], _DY[m]
             nx, ny = x + dx, y + dy
             if not (0 <= nx < w and 0 <= ny < h) or closed[ny, nx] or not passable[ny, nx]:
                 continue
-            if dx and dy and not (passable[y, nx] and passable[ny, x]):
+            if dx != 0 and dy != 0 and not (passable[y, nx] and passable[ny, x]):
                 continue  # no corner cutting
-            ng = g + (step if cell_cost is None else step * cell_cost[ny, nx])
-            if ng < g_cost[ny, nx] and ng + air_distance((nx, ny), goal) <= max_cost:
+            ng = g + _STEP[m] * cell_cost[ny, nx]
+            hn = _air(nx - gx, ny - gy)
+            if ng < g_cost[ny, nx] and ng + hn <= max_cost:
                 g_cost[ny, nx] = ng
                 parent[ny, nx] = y * w + x
-                heapq.heappush(heap, (ng + air_distance((nx, ny), goal), ng, nx, ny))
-    return None
+                heapq.heappush(heap, (ng + hn, ng, nx, ny))
+    return False, 0.0, parent
 
 
 def _unwind(
@@ -111,34 +144,46 @@ def dijkstra(
     """Path length (cells) from `start` to every cell with the same moves as astar (inf where unreachable),
     and the parent of each cell as a flat index iy * width + ix (-1 for the start and unreachable cells)."""
     h, w = passable.shape
-    sx, sy = start
-    dist = np.full((h, w), np.inf)
-    parent = np.full((h, w), -1, dtype=np.int64)
+    sx, sy = int(start[0]), int(start[1])
     if not (0 <= sx < w and 0 <= sy < h):
-        return dist, parent
-    moves = [(dx, dy, 1.0) for dx, dy in _STRAIGHT]
-    if diagonal:
-        moves += [(dx, dy, SQRT2) for dx, dy in _DIAGONAL]
+        return np.full((h, w), np.inf), np.full((h, w), -1, dtype=np.int64)
+    return _dijkstra_kernel(*_kernel_grids(passable, cell_cost), sx, sy, bool(diagonal))
+
+
+@njit(cache=True)
+def _dijkstra_kernel(passable, cell_cost, sx, sy, diagonal):
+    h, w = passable.shape
+    n_moves = 8 if diagonal else 4
+    dist = np.full((h, w), np.inf)
+    parent = np.full((h, w), -1, np.int64)
     dist[sy, sx] = 0.0
-    closed = np.zeros((h, w), dtype=bool)
+    closed = np.zeros((h, w), np.bool_)
     heap = [(0.0, sx, sy)]
-    while heap:
+    while len(heap) > 0:
         g, x, y = heapq.heappop(heap)
         if closed[y, x]:
             continue
         closed[y, x] = True
-        for dx, dy, step in moves:
+        for m in range(n_moves):
+            dx, dy = _DX[m], _DY[m]
             nx, ny = x + dx, y + dy
             if not (0 <= nx < w and 0 <= ny < h) or closed[ny, nx] or not passable[ny, nx]:
                 continue
-            if dx and dy and not (passable[y, nx] and passable[ny, x]):
+            if dx != 0 and dy != 0 and not (passable[y, nx] and passable[ny, x]):
                 continue
-            ng = g + (step if cell_cost is None else step * cell_cost[ny, nx])
+            ng = g + _STEP[m] * cell_cost[ny, nx]
             if ng < dist[ny, nx]:
                 dist[ny, nx] = ng
                 parent[ny, nx] = y * w + x
                 heapq.heappush(heap, (ng, nx, ny))
     return dist, parent
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) both kernels before the first map arrives."""
+    grid = np.ones((3, 3), bool)
+    astar(grid, (0, 0), (2, 2))
+    dijkstra(grid, (0, 0))
 
 
 def path_from_parents(

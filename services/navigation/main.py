@@ -45,7 +45,7 @@ from quadscout.common.grids import GridSpec
 from quadscout.common.mapio import atomic_write
 from quadscout.common.node import Node, run_service, start_control_loop
 from quadscout.common.snapshot import load_snapshot
-from quadscout.services.navigation import make_navigator, visibility
+from quadscout.services.navigation import astar, make_navigator, visibility
 from quadscout.services.navigation.navgrid import NavGrid, build_navgrid
 from quadscout.services.navigation.params import NavigationParams, TargetParams
 from quadscout.services.navigation.target import NOT_REACHED, plan_home
@@ -85,6 +85,7 @@ class NavigationService:
         self.params: NavigationParams = node.cfg.service("navigation")
         grids.warm_up()  # numba: the map's class counts, compiled (or loaded) before going alive
         visibility.warm_up()  # and the line-of-sight kernels of the map-based planners
+        astar.warm_up()  # and A* and Dijkstra (the way home, target's and frontier's selection)
         self.algorithm = self.params.algorithm
         self.map_based = self.algorithm in MAP_BASED
         if self.map_based:
