@@ -152,3 +152,27 @@ def test_the_clearance_ladder_ends_at_the_safety_radius():
     # gaps too narrow for the vehicle (1.0 m between pillars): no way home, rather than one through them
     spec, occ = pillars(1.5)
     assert plan_home(p, build_navgrid(spec, occ), (3.0, 5.0), (17.0, 5.0)) is None
+
+
+def test_kernels_keep_the_one_signature_their_warm_up_compiled():
+    """A call with another array layout or dtype would compile a second numba kernel (1-2 s) inside a planner
+    step: the first plan of a mission would block navigation's loop. Column slices, int32 cells, a non-bool
+    grid and no cell costs must all reach the signatures warm_up compiled."""
+    from quadscout.common.grids import GridSpec
+    from quadscout.services.navigation import astar as astar_mod
+
+    visibility.warm_up()
+    astar_mod.warm_up()
+    kernels = (visibility._cluster_kernel, astar_mod._astar_kernel, astar_mod._dijkstra_kernel)
+    before = [len(k.signatures) for k in kernels]
+    occ = np.zeros((40, 40), np.int8)
+    occ[:, 20] = 100
+    nav = build_navgrid(GridSpec(0.0, 0.0, 0.05, 40, 40), occ, 0.5)
+    cells = np.array([[1, 1], [2, 3]], np.int64)  # a column of it is a strided view
+    labels = np.full(nav.spec.shape, -1)
+    labels[0, 0] = 0
+    visibility.cluster_views(nav, labels, 1, 1.0, 1.0, 0.9, cells[:, 0], cells[:, 1])
+    grid = np.ones((6, 9), np.uint8)[:, ::2]  # not bool, not contiguous
+    astar_mod.astar(grid, (np.int32(0), 0), (4, 5))
+    astar_mod.dijkstra(grid, (0, 0), True, np.ones((6, 9))[:, ::2])
+    assert [len(k.signatures) for k in kernels] == before == [1, 1, 1]
