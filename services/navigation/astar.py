@@ -77,6 +77,16 @@ def _air(dx, dy):
     return math.sqrt(float(dx * dx + dy * dy))
 
 
+@njit(cache=True, inline="always")
+def _open_move(passable, closed, x, y, nx, ny):
+    """Whether the move from cell (x, y) to its neighbour (nx, ny) is open: inside the grid, passable, not
+    closed yet, and a diagonal one cuts no corner (both cells beside it passable)."""
+    h, w = passable.shape
+    if not (0 <= nx < w and 0 <= ny < h) or closed[ny, nx] or not passable[ny, nx]:
+        return False
+    return nx == x or ny == y or (passable[y, nx] and passable[ny, x])
+
+
 @njit(cache=True)
 def _astar_kernel(passable, cell_cost, sx, sy, gx, gy, diagonal, max_cost):
     """A* (module docstring) from (sx, sy) to (gx, gy): (found, length in cells, parent as flat indices). The
@@ -96,12 +106,9 @@ def _astar_kernel(passable, cell_cost, sx, sy, gx, gy, diagonal, max_cost):
         if x == gx and y == gy:
             return True, g, parent
         for m in range(n_moves):
-            dx, dy = _DX[m], _DY[m]
-            nx, ny = x + dx, y + dy
-            if not (0 <= nx < w and 0 <= ny < h) or closed[ny, nx] or not passable[ny, nx]:
+            nx, ny = x + _DX[m], y + _DY[m]
+            if not _open_move(passable, closed, x, y, nx, ny):
                 continue
-            if dx != 0 and dy != 0 and not (passable[y, nx] and passable[ny, x]):
-                continue  # no corner cutting
             ng = g + _STEP[m] * cell_cost[ny, nx]
             hn = _air(nx - gx, ny - gy)
             if ng < g_cost[ny, nx] and ng + hn <= max_cost:
@@ -165,11 +172,8 @@ def _dijkstra_kernel(passable, cell_cost, sx, sy, diagonal):
             continue
         closed[y, x] = True
         for m in range(n_moves):
-            dx, dy = _DX[m], _DY[m]
-            nx, ny = x + dx, y + dy
-            if not (0 <= nx < w and 0 <= ny < h) or closed[ny, nx] or not passable[ny, nx]:
-                continue
-            if dx != 0 and dy != 0 and not (passable[y, nx] and passable[ny, x]):
+            nx, ny = x + _DX[m], y + _DY[m]
+            if not _open_move(passable, closed, x, y, nx, ny):
                 continue
             ng = g + _STEP[m] * cell_cost[ny, nx]
             if ng < dist[ny, nx]:
