@@ -838,11 +838,9 @@ class Estimator:
         self._over_floor = False
         self.counters["sonar_steps"] += 1
         self._gated_run.clear()
-        if float(ekf.x[IGND]) <= max(thr, 3.0 * math.sqrt(float(ekf.P[IGND, IGND]))):
-            # back at the floor's height, or below it: the step has ended (nothing stands lower than the floor;
-            # a ground level below it is what a step down measured across a sloped or half-seen edge leaves).
-            # The floor is known exactly, and what the filter learnt about gnd over the step (correlated with z)
-            # corrects z as well
+        if self._at_floor_level(thr):
+            # back at the floor's height: the step has ended. The floor is known exactly, and what the filter
+            # learnt about gnd over the step (correlated with z) corrects z as well
             H = np.zeros((1, NX))
             H[0, IGND] = 1.0
             self._gated_update(np.zeros(1), np.array([ekf.x[IGND]]), H, np.array([[1e-8]]), gate=False)
@@ -877,37 +875,44 @@ class Estimator:
         run.append(h - hx)
         if max(run) - min(run) > p.sonar_step:
             del run[:-1]
-        if len(run) >= p.sonar_reset_after and not self._over_floor:
+        if len(run) < p.sonar_reset_after:
+            return False
+        ekf = self._ekf
+        iz = IP + 2
+        if self._over_floor:
+            # over the floor the surface has not changed (no edge) but the estimate disagrees with it: z
+            # restarts from the sonar
+            self._restart_from_sonar(iz, IGND, float(h + ekf.x[IGND] + lag * ekf.x[IV + 2]))
+            self.counters["sonar_z_resets"] += 1
+        else:
             # over something (gnd > 0) the sonar agrees with itself but not with z - gnd: the surface's level
             # is what is off (it was measured through a step, and a step the sonar's cone slides over is
             # half-taken for a while), not z, which the IMU and UWB hold: the ground level restarts from the
-            # sonar, as uncertain as z; at the floor's level it is the floor
-            ekf = self._ekf
-            i = IP + 2
-            ekf.P[IGND, :] = 0.0
-            ekf.P[:, IGND] = 0.0
-            ekf.x[IGND] = ekf.x[i] - lag * ekf.x[IV + 2] - h
-            ekf.P[IGND, IGND] = p.sonar_sigma**2 + ekf.P[i, i]
-            ekf.P[i, IGND] = ekf.P[IGND, i] = ekf.P[i, i]
+            # sonar; at the floor's level it is the floor
+            self._restart_from_sonar(IGND, iz, float(ekf.x[iz] - lag * ekf.x[IV + 2] - h))
             self.counters["sonar_ground_resets"] += 1
-            if float(ekf.x[IGND]) <= max(p.sonar_step, 3.0 * math.sqrt(float(ekf.P[IGND, IGND]))):
+            if self._at_floor_level(p.sonar_step):
                 self._set_floor()
-            run.clear()
-            self._sonar_ref = (*sample[:3], float(ekf.x[IGND]))
-        elif len(run) >= p.sonar_reset_after:
-            # over the floor the surface has not changed (no edge) but the estimate disagrees with it: z
-            # restarts from the sonar
-            ekf = self._ekf
-            i = IP + 2
-            ekf.P[i, :] = 0.0
-            ekf.P[:, i] = 0.0
-            ekf.P[i, i] = p.sonar_sigma**2 + ekf.P[IGND, IGND]
-            ekf.P[i, IGND] = ekf.P[IGND, i] = ekf.P[IGND, IGND]
-            ekf.x[i] = h + ekf.x[IGND] + lag * ekf.x[IV + 2]
-            self.counters["sonar_z_resets"] += 1
-            run.clear()
-            self._sonar_ref = (*sample[:3], float(ekf.x[IGND]))
+        run.clear()
+        self._sonar_ref = (*sample[:3], float(ekf.x[IGND]))
         return False
+
+    def _restart_from_sonar(self, i: int, j: int, value: float) -> None:
+        """State i (z or gnd) restarts at `value`, read off the sonar (h = z - gnd) against state j (the other
+        one): uncorrelated with the rest, as uncertain as j and the sonar together, and correlated with j by
+        j's variance."""
+        P = self._ekf.P
+        P[i, :] = 0.0
+        P[:, i] = 0.0
+        self._ekf.x[i] = value
+        P[i, i] = self.params.sonar_sigma**2 + P[j, j]
+        P[i, j] = P[j, i] = P[j, j]
+
+    def _at_floor_level(self, thr: float) -> bool:
+        """The ground level is within max(thr, 3 sigma) of the floor, or below it (nothing stands lower than the
+        floor: a level below it is what a step down measured across a sloped or half-seen edge leaves)."""
+        P = self._ekf.P
+        return float(self._ekf.x[IGND]) <= max(thr, 3.0 * math.sqrt(float(P[IGND, IGND])))
 
     def _set_floor(self) -> None:
         """The surface under the sonar is the floor: gnd = 0 (to FLOOR_SIGMA, uncorrelated with the rest)."""

@@ -111,11 +111,13 @@ class HeightRun:
         return self.z - self.true_pos[:, 2]
 
 
-def fly(est: Estimator, flight: HeightFlight) -> HeightRun:
-    """Feed the flight's events to the estimator; the estimate after every IMU sample once initialised."""
+def fly(est: Estimator, flight: HeightFlight, events: slice = slice(None)) -> HeightRun:
+    """Feed the flight's events (or the slice `events` of them, to fly it in parts) to the estimator; the
+    estimate after every IMU sample once initialised."""
     est.set_anchors(ANCHOR_IDS, ANCHORS)
-    rec, idx, k = [], [], -1
-    for _, _, kind, payload in flight.events:
+    rec, idx = [], []
+    k = len([e for e in flight.events[:events.start or 0] if e[2] == "imu"]) - 1
+    for _, _, kind, payload in flight.events[events]:
         if kind == "imu":
             k += 1
             if est.on_imu(*payload):

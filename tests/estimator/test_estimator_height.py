@@ -210,15 +210,11 @@ def _fly_with_a_wrong_ground_level(est: Estimator, flight, at: float, delta: flo
     sonar's cone slid over the desk's side in pieces, and one of them was taken for the vehicle's motion)."""
     from quadscout.services.estimator import ekf
 
-    events = flight.events
-    k = next(i for i, e in enumerate(events) if e[0] >= at)
-    flight.events = events[:k]
-    fly(est, flight)
+    k = next(i for i, e in enumerate(flight.events) if e[0] >= at)
+    fly(est, flight, slice(None, k))
     assert est.ground_offset > 0.5, "the fault is meant for a moment over the desk"
     est._ekf.x[ekf.IGND] += delta  # the fault injected (no public way to get a wrong ground level in)
-    flight.events = events[k:]
-    est.set_anchors = lambda *a: None  # fly() sets them again
-    return fly(est, flight)
+    return fly(est, flight, slice(k, None))
 
 
 @pytest.mark.parametrize(("at", "delta", "why"), [
@@ -227,9 +223,9 @@ def _fly_with_a_wrong_ground_level(est: Estimator, flight, at: float, delta: flo
     (8.0, -0.15, "just before the desk's end, too low: the step down leaves the ground level below the floor"),
 ])
 def test_a_ground_level_measured_wrong_is_corrected_not_taken_out_on_z(tmp_path, at, delta, why):
-    """Over a 3 m desk at 1.2 m: with the ground level 0.15 m off, what the sonar says is the ground level's
-    error, not z's (the IMU and UWB hold z): the ground level restarts from the sonar, and at the desk's end the
-    step down brings it back to the floor, from below it as well (nothing stands lower than the floor)."""
+    """Over a 3 m desk at 1.2 m, the ground level put 0.15 m off: the error stays the ground level's, not z's
+    (z within 5 cm of the truth, never restarted from the sonar), and at the desk's end the step down brings the
+    ground level back to the floor, from above it or below it."""
     world = furniture_world(tmp_path, [(7.0, 4.0, 3.0, 0.8, DESK)])
 
     def path(t):
