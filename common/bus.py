@@ -15,6 +15,7 @@ import math
 import os
 import re
 import threading
+import time
 from collections import defaultdict
 from collections.abc import Callable
 from typing import Any
@@ -239,6 +240,20 @@ class Bus:
         if cpu:
             cpu.switch(prev)
         self.msgs_out[topic] += 1
+
+    def wait_subscribed(self, topics: list[str], timeout: float) -> list[str]:
+        """Declare the publishers of `topics` and wait (at most `timeout` s of wall time) until each has a
+        subscriber that Zenoh routes to; returns the topics still without one. A put from a publisher whose
+        session has not yet learnt of a subscriber is not sent, so a producer's first messages can be lost to
+        a consumer that is alive and subscribed: on a loaded machine the metrics of a run missed its first
+        1.5 s of truth and took the vehicle's height in the air for the floor."""
+        pubs = {t: self.publisher(self._data_key(t), messages.TOPIC_TYPES[t].ENCODING) for t in topics}
+        deadline = time.monotonic() + timeout
+        while True:
+            missing = [t for t, pub in pubs.items() if not pub.matching_status.matching]
+            if not missing or time.monotonic() >= deadline:
+                return missing
+            time.sleep(0.01)
 
     def declare_batches(self, topics: list[str]) -> None:
         """Batch topics this bus publishes at every report (flush with a progress), samples or not."""

@@ -32,6 +32,7 @@ from quadscout.services.sim.simulation import STATE_SIZE, Simulation
 from quadscout.services.sim.snapshot import SimSnapshot
 
 log = logging.getLogger("quadscout.sim")
+SUBSCRIBED_TIMEOUT = 5.0  # s of wall time: after every consumer is alive, for Zenoh to route to it
 
 
 class SimService:
@@ -104,6 +105,13 @@ def loop(node: Node, svc: SimService) -> None:
     missing = node.wait_alive(others, node.cfg.supervisor.start_timeout)
     if missing:
         log.warning("starting without %s (not alive)", ", ".join(missing))
+    # alive is not yet routed to: the first truth would be lost to a consumer Zenoh has not matched yet
+    takers = [t for t, who in ((K.SIM_TRUTH, {"sensors", "metrics"}), (K.SIM_CLOCK, set(others)))
+              if who & (set(others) - set(missing))]
+    unmatched = node.bus.wait_subscribed(takers, SUBSCRIBED_TIMEOUT)
+    if unmatched:
+        log.warning("starting with no subscriber routed to %s after %.0f s", ", ".join(unmatched),
+                    SUBSCRIBED_TIMEOUT)
     sim, period = svc.sim, svc.sim.truth_period
     clock_every = max(1, round(svc.params.physics_hz / svc.params.clock_hz))  # in physics steps
     rtf = st.rtf_value()

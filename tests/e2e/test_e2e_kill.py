@@ -75,7 +75,9 @@ def bombs(payload: bytes):
         run.rss_before = {s: rss_mb(p) for s, p in pids.items()}
         s = _client(run, "mapper")
         for _ in range(3):
-            s.put("quadscout/uav1/map/grid", payload, encoding=zenoh.Encoding(M.OccupancyGrid.ENCODING))
+            # BLOCK: a put's default (DROP) lost one of the three on a loaded machine, and the count came out 2
+            s.put("quadscout/uav1/map/grid", payload, encoding=zenoh.Encoding(M.OccupancyGrid.ENCODING),
+                  congestion_control=zenoh.CongestionControl.BLOCK)
         time.sleep(3.0)
         run.rss_after = {s: rss_mb(p) for s, p in pids.items()}
         s.close()

@@ -252,3 +252,23 @@ def test_the_default_order_puts_one_feedback_edge_on_the_control_loop() -> None:
     assert edge_delay(st, "mapper", "estimator") == 0.0  # a scan's prior is the pose of its own stamp
     assert edge_delay(st, "flight", "mission") == d and edge_delay(st, "navigation", "flight") == d
     assert edge_delay(st, "sim", "metrics") == st.lag["metrics"]
+
+
+def test_wait_subscribed_returns_once_a_subscriber_is_routed_to(stack) -> None:
+    producer, consumer = Node("sim", stack), Node("flight", stack)
+    try:
+        t0 = time.monotonic()
+        assert producer.bus.wait_subscribed([K.SIM_TRUTH], 0.3) == [K.SIM_TRUTH]  # nobody takes it yet
+        assert time.monotonic() - t0 < 5.0
+        got = []
+        consumer.bus.subscribe_raw(K.Keys("uav1").data(K.SIM_TRUTH), lambda *sample: got.append(sample))
+        assert producer.bus.wait_subscribed([K.SIM_TRUTH], 10.0) == []
+        producer.publish(K.SIM_TRUTH, M.Truth(producer.header(), np.zeros(3)))
+        producer.report_progress(0.0)  # in lockstep a sample goes out with the next progress report
+        end = time.monotonic() + 10.0
+        while not got and time.monotonic() < end:
+            time.sleep(0.01)
+        assert got  # the first message after it returned arrives
+    finally:
+        consumer.close()
+        producer.close()

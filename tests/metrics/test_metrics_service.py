@@ -94,7 +94,7 @@ def play(cfg, until: float, events: dict, deadline: float = 60.0) -> None:
     sim.start()
     try:
         assert sim.wait_alive(["metrics"], 60.0) == []
-        time.sleep(0.3)
+        assert sim.bus.wait_subscribed([K.SIM_TRUTH], 10.0) == []
         def publish(t: float) -> None:
             sim.now = t
             q = np.asarray(rpy_to_quat(0.0, 0.0, start.yaw), float)
