@@ -94,29 +94,37 @@ def find_open_spaces(
 ) -> list[XY]:
     """Algorithm 5: the new points to add to PointsToBeVisited (world x, y of cell centres), row by row.
 
-    A point qualifies if its cell and every cell within clearance_for_open_space are free, it is at least
-    min_discover_distance from every visited, to-be-visited, dropped and already added point that it can
-    see (a point on the far side of a wall does not make it redundant: it sees none of what this one sees),
-    and it is worth visiting (information gain >= worth_threshold, when min_worth_cells > 0).
+    A point qualifies if its cell and every cell within clearance_for_open_space are free, it is worth visiting
+    (information gain >= worth_threshold, when min_worth_cells > 0), and no visited, to-be-visited, dropped or
+    already added point makes it redundant. A point makes the cells redundant that are closer than
+    min_discover_distance and in its line of sight (a point on the far side of a wall sees none of what this
+    one sees), except, under the worth rule, a cell that would see worth_threshold of what is still to see
+    where the point cannot: round a corner, into the dead end beside a corridor. The thesis's rule (distance
+    alone) let a point at a corridor's bend stand for the side passage it cannot see into, and exploring
+    ended with a maze's other half unseen.
     """
     spec = nav.spec
     worth = np.ones(spec.shape, dtype=bool)
+    threshold = None
     if params.min_worth_cells > 0:
         if gain is None:
             gain = information_gain(nav, params.worth_radius, params.seen_well_fraction)
-        worth = gain >= worth_threshold(nav, params)
-    classes = visibility.cell_classes(nav)
-    blocked = np.zeros(spec.shape, dtype=bool)
-    d = params.min_discover_distance
-    for x, y in (*visited, *to_visit, *dropped):
-        _block_near(blocked, nav, classes, x, y, d)
-    added: list[XY] = []
+        threshold = worth_threshold(nav, params)
+        worth = gain >= threshold
     # the thesis's clearance first; then, for what is left, smaller ones (corridors narrower than the square)
     low = min(params.min_clearance_for_open_space, params.clearance_for_open_space)
+    levels = []
     for a in range(params.clearance_for_open_space, low - 1, -1):
         candidate = nav.all_free_within(a) & worth
         if a < params.clearance_for_open_space:  # relaxed: only where the vehicle keeps its safety radius
             candidate &= nav.clearance_m() >= params.safety_radius - 1e-9
+        levels.append(candidate)
+    redundancy = _Redundancy(nav, params, threshold, np.logical_or.reduce(levels))
+    for x, y in (*visited, *to_visit, *dropped):
+        redundancy.block_near(x, y)
+    blocked = redundancy.blocked
+    added: list[XY] = []
+    for candidate in levels:
         iy_all, ix_all = np.nonzero(candidate & ~blocked)  # row-major: "each grid point"
         if params.open_space_order == "information" and gain is not None and iy_all.size:
             # the most informative first (stable: row-major among equals), so that a point stands where it
@@ -128,16 +136,37 @@ def find_open_spaces(
                 continue
             x, y = nav.centre_of(int(ix), int(iy))
             added.append((x, y))
-            _block_near(blocked, nav, classes, x, y, d)
+            redundancy.block_near(x, y)
     return added
 
 
-def _block_near(blocked: np.ndarray, nav: NavGrid, classes: np.ndarray, x: float, y: float,
-                radius: float) -> None:
-    """Block the cells closer than `radius` (m) to the point (x, y) that are in its line of sight."""
-    disk = np.zeros_like(blocked)
-    _mark_disk(disk, nav.spec, x, y, radius)
-    blocked |= disk & visibility.visible_within(nav, x, y, radius + nav.spec.resolution, classes)
+class _Redundancy:
+    """The cells that some point already stands for (find_open_spaces): `blocked`, grown by block_near."""
+
+    def __init__(self, nav: NavGrid, params: TargetParams, threshold: float | None,
+                 candidates: np.ndarray) -> None:
+        self.nav, self.params, self.threshold, self.candidates = nav, params, threshold, candidates
+        self.classes = visibility.cell_classes(nav)
+        self.blocked = np.zeros(nav.spec.shape, dtype=bool)
+
+    def block_near(self, x: float, y: float) -> None:
+        """Block the cells closer than min_discover_distance to the point (x, y) that are in its line of sight,
+        but (with a threshold) not the candidates that would see at least the threshold of what is still to see
+        where the point cannot (their own information, what is outside the point's line of sight)."""
+        nav, p = self.nav, self.params
+        d, res = p.min_discover_distance, nav.spec.resolution
+        near = np.zeros_like(self.blocked)
+        _mark_disk(near, nav.spec, x, y, d)
+        near &= visibility.visible_within(nav, x, y, d + res, self.classes)
+        if self.threshold is not None:
+            maybe = near & self.candidates & ~self.blocked
+            if maybe.any():
+                # what the point sees: every cell a candidate within d could see within worth_radius
+                seen = visibility.visible_within(nav, x, y, d + p.worth_radius + res, self.classes)
+                own = visibility.expected_information(nav, p.worth_radius, p.seen_well_fraction, maybe,
+                                                      self.classes, excluding=seen)
+                near &= own < self.threshold
+        self.blocked |= near
 
 
 def _mark_disk(blocked: np.ndarray, spec: GridSpec, x: float, y: float, radius: float) -> None:

@@ -182,9 +182,12 @@ def cluster_views(nav: NavGrid, labels: np.ndarray, n_labels: int, radius: float
 
 
 def expected_information(nav: NavGrid, radius: float, seen_well_fraction: float,
-                         candidates: np.ndarray | None = None, classes: np.ndarray | None = None) -> np.ndarray:
+                         candidates: np.ndarray | None = None, classes: np.ndarray | None = None,
+                         excluding: np.ndarray | None = None) -> np.ndarray:
     """float64 (height, width): per candidate cell (bool mask; default every free cell), the weighted count of
-    cells still to see within `radius` m in its line of sight (module docstring); 0 elsewhere."""
+    cells still to see within `radius` m in its line of sight (module docstring); 0 elsewhere. With
+    `excluding` (bool mask) only the cells outside it count: what a viewpoint would see that another does
+    not."""
     spec = nav.spec
     out = np.zeros(spec.shape)
     r = radius / spec.resolution
@@ -195,7 +198,10 @@ def expected_information(nav: NavGrid, radius: float, seen_well_fraction: float,
     if iy.size == 0:
         return out
     cls = cell_classes(nav) if classes is None else classes
-    out[iy, ix] = _gain_kernel(cls, unseen_weight(nav, seen_well_fraction), iy.astype(np.int64),
+    weight = unseen_weight(nav, seen_well_fraction)
+    if excluding is not None:
+        weight[excluding] = 0.0
+    out[iy, ix] = _gain_kernel(cls, weight, iy.astype(np.int64),
                                ix.astype(np.int64), float(r), n_rays(r))
     return out
 

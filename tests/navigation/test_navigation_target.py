@@ -162,6 +162,41 @@ def test_a_wall_hides_what_is_behind_it():
     assert any(nav.cell_of(x, y)[0] >= 6 and math.dist((x, y), nav.centre_of(3, 11)) < 4.0 for x, y in pts)
 
 
+def corridor_with_pocket(pocket_from: int) -> tuple[list[str], tuple[int, int]]:
+    """A corridor (5 cells, 2.5 m, across) with an unseen pocket off its south side, 5 cells wide from ix
+    pocket_from, 9 deep; and the visited cell (ix, iy) in the corridor at ix 9."""
+    rows = ["#" * 20] + ["#" + "." * 18 + "#"] * 5
+    pocket = "#" * (pocket_from - 1) + "#" + "?" * 5 + "#" * (20 - pocket_from - 5)
+    rows += [pocket] * 9 + ["#" * 20]
+    return rows, (9, 12)
+
+
+def test_a_point_at_a_bend_does_not_stand_for_the_passage_it_cannot_see_into():
+    # visited at ix 9 in the corridor; the pocket's mouth 1.5 m east of it, its inside hidden behind the
+    # pocket's west wall. A point over the mouth sees into it: added, though 2-3 m from the visited point.
+    # With the pocket right below the visited point, the visited point sees into it, and stands for it.
+    p = TargetParams(clearance_for_open_space=1, min_clearance_for_open_space=1, safety_radius=0.5)
+    rows, v = corridor_with_pocket(pocket_from=12)
+    spec, occ = fine_grid(rows)
+    nav = build_navgrid(spec, occ)
+    visited = nav.centre_of(*v)
+    seen_from_visited = visibility.visible_within(nav, *visited, 8.0)
+    assert nav.unknown[3, 14] and not seen_from_visited[3, 14]  # the pocket's far end is out of its sight
+    pts = find_open_spaces(nav, p, [visited], [])
+    near = [xy for xy in pts if math.dist(xy, visited) < p.min_discover_distance]
+    assert near  # by the mouth (east of the visited point), and each sees into the pocket where it cannot
+    for xy in near:
+        assert xy[0] >= visited[0] + 0.5
+        own = visibility.visible_within(nav, *xy, p.worth_radius) & nav.unknown & ~seen_from_visited
+        assert own.sum() >= 8
+    rows, v = corridor_with_pocket(pocket_from=7)  # the pocket ix 7..11, below the visited point
+    spec, occ = fine_grid(rows)
+    nav = build_navgrid(spec, occ)
+    visited = nav.centre_of(*v)
+    pts = find_open_spaces(nav, p, [visited], [])
+    assert not [xy for xy in pts if math.dist(xy, visited) < p.min_discover_distance]
+
+
 def test_expected_information_counts_each_cell_once_and_stops_at_walls():
     spec, occ = fine_grid(["#######", "#?????#", "#.....#", "#.....#", "#######"])
     nav = build_navgrid(spec, occ)
