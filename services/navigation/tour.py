@@ -207,6 +207,9 @@ class TourNavigator(TargetNavigator):
         self._graph = None
         self._tries: dict[tuple[int, int], tuple[int, float]] = {}  # cell → (failed tries, last try stamp)
         self._tour: list[XY] = []
+        self._maps = 0  # maps taken in: a plan on the same map is the same plan
+        # the viewpoint reached last: (cell, maps then, whether a plan since sent the vehicle back to it)
+        self._at_viewpoint: tuple[tuple[int, int], int, bool] | None = None
         self.last_plan: dict = {}  # what the last plan saw (clusters, viewpoints, tour), for tests and views
         self.history: list[tuple] = []  # (stamp, pose xy, first viewpoint, its information, tour length)
 
@@ -220,6 +223,7 @@ class TourNavigator(TargetNavigator):
     def _set_map(self, grid_spec, occupancy) -> None:
         super()._set_map(grid_spec, occupancy)
         self._graph = None
+        self._maps += 1
 
     def _relaxed(self) -> Level:
         """The ladder's last level (every cell that keeps the safety radius, costed by missing clearance)."""
@@ -291,8 +295,9 @@ class TourNavigator(TargetNavigator):
         near_frontier = ndimage.distance_transform_edt(~frontier) <= p.view_radius / res
         lattice = np.zeros(nav.spec.shape, bool)
         lattice[:: p.viewpoint_stride, :: p.viewpoint_stride] = True
-        cand = stand & reach & near_frontier & lattice & ~self._blocked_by_failures()
-        cand[start[1], start[0]] |= stand[start[1], start[0]]  # where the vehicle is counts too
+        usable = stand & ~self._blocked_by_failures()  # not near a dropped viewpoint
+        cand = usable & reach & near_frontier & lattice
+        cand[start[1], start[0]] |= usable[start[1], start[0]]  # where the vehicle is counts too
         cy_, cx_ = np.nonzero(cand)
         if cy_.size == 0:
             return out
@@ -370,6 +375,9 @@ class TourNavigator(TargetNavigator):
 
     def _plan(self, xy: XY, stamp: float | None) -> Decision:
         self._pose = xy
+        here = self._at_viewpoint
+        if here is not None and here[2] and here[1] == self._maps:
+            return Decision("wait", None, self.status(), "at the viewpoint: waiting for a map of what it sees")
         plan = self.plan_tour(xy)
         self.last_plan = plan
         self._tour = plan["tour"]
@@ -379,6 +387,17 @@ class TourNavigator(TargetNavigator):
             self.s.done_reason = (f"no frontier worth a visit: {len(self.s.visited)} viewpoints visited, "
                                   f"{len(self.s.dropped)} dropped")
             return Decision("done", None, self.status(), self.s.done_reason)
+        if here is not None and tuple(plan["tour_cells"][0]) == here[0]:
+            # The tour sends the vehicle to where it is. On the map of its arrival that is the map's lag; on a
+            # newer one, what it was to see cannot be seen from there (below the scan plane, in the blind
+            # sector, beyond a gap finer than a cell): a failed try per map, dropped after max_tries. Before,
+            # the vehicle was sent 0 m to the same viewpoint at every tick until the mission's time limit.
+            if here[1] != self._maps:
+                self._failed(self._tour[0], "reached, and what it was to see still unseen", stamp,
+                             count_always=True)
+            self._at_viewpoint = (here[0], self._maps, True)
+            return Decision("wait", None, self.status(), "at the viewpoint: waiting for a map of what it sees")
+        self._at_viewpoint = None
         goal = self._goal_to(xy, plan["tour_cells"][0], plan["start"])
         self.history.append((stamp, xy, self._tour[0], plan["info"][0], len(self._tour)))
         if goal is None:
@@ -482,6 +501,7 @@ class TourNavigator(TargetNavigator):
 
     def _reached(self, goal: Goal) -> None:
         self._replans = 0
+        self._at_viewpoint = (self.nav.cell_of(*goal.destination), self._maps, False)
         super()._reached(goal)
 
     def _failed(self, xy: XY, reason: str, stamp: float | None, count_always: bool = False) -> None:

@@ -104,6 +104,36 @@ def test_tour_replans_when_its_viewpoint_is_seen_and_ends_when_nothing_is_worth_
     assert nav.status().state == "done"
 
 
+def test_a_viewpoint_that_sees_nothing_new_once_reached_is_dropped_not_flown_to_for_ever():
+    # The map never changes (what the viewpoints were to see cannot be seen from them): a reached viewpoint
+    # is not flown to again at every update; after max_tries newer maps it is dropped, the next goal is
+    # min_discover_distance / 2 from every dropped one, and the exploration ends in a bounded number of goals.
+    spec, occ = fine_grid(two_openings())
+    p = TourParams()
+    nav = make_navigator("tour", p)
+    d = nav.update(spec, occ, (15.25, 4.25, 0.0), None, 0.0)
+    stamp, goals = 0.0, []
+    for _ in range(400):
+        if d.action == "done":
+            break
+        if d.action == "goal":
+            dest = d.goal.destination
+            assert all(math.dist(dest, xy) >= p.min_discover_distance / 2 for xy, _ in nav.dropped)
+            goals.append(dest)
+            stamp += 1.0  # flown there
+            d = nav.update(None, None, (*dest, 0.0), "DestinationReached", stamp, d.goal.id)
+            if d.action == "wait":
+                assert "at the viewpoint" in d.reason  # the map of its arrival is not yet in
+                stamp += 0.1
+                assert nav.update(None, None, (*dest, 0.0), None, stamp).action == "wait"  # no plan between maps
+            continue
+        stamp += 0.5
+        d = nav.update(spec, occ, (*goals[-1], 0.0), None, stamp)  # a newer map, the same as before
+    assert d.action == "done", (d, goals)
+    assert len(goals) < 60 and len(nav.dropped) >= 2  # both openings' viewpoints, each dropped
+    assert max(goals.count(g) for g in goals) <= p.max_tries + 1
+
+
 def test_worth_threshold_is_relative_to_what_is_mapped():
     spec, occ = fine_grid(box_room(40, 40))
     nav = build_navgrid(spec, occ)
