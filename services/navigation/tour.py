@@ -385,7 +385,7 @@ class TourNavigator(TargetNavigator):
         self.s.to_visit = [Point(v) for v in self._tour]
         if not self._tour:
             self.s.done_reason = (f"no frontier worth a visit: {len(self.s.visited)} viewpoints visited, "
-                                  f"{len(self.s.dropped)} dropped")
+                                  f"{self.s.pruned} seen from the way, {len(self.s.dropped)} dropped")
             return Decision("done", None, self.status(), self.s.done_reason)
         if here is not None and tuple(plan["tour_cells"][0]) == here[0]:
             # The tour sends the vehicle to where it is. On the map of its arrival that is the map's lag; on a
@@ -472,8 +472,8 @@ class TourNavigator(TargetNavigator):
                 return self._issue(self._new_goal(g.destination, [g.destination], "shortcut", xy), stamp)
             return None
         self._replans += 1
-        if reason == "viewpoint seen":  # nothing left to see there: not a failure
-            self.s.visited.append(g.destination)
+        if reason == "viewpoint seen":  # seen from the way there: not a failure, and not a visit
+            self.s.pruned += 1
             self.goal = None
             self._replans = 0
         elif self._replans > MAX_REPLANS:
