@@ -39,6 +39,8 @@ MISSION_STATUS = "mission/status"
 METRICS_SUMMARY = "metrics/summary"
 STATUS_GROUP = "status"
 SYNC_GROUP = "sync"
+# the only services that take the sim's ground truth (sim/truth, sim/collision): the sensors and the metrics
+TRUTH_READERS = ("sensors", "metrics")
 
 # The service that normally publishes each topic. The lockstep runtime uses it to know whose progress an
 # input depends on; a stack that swaps a producer (bridge_mavlink for sim + sensors) maps it in the config.

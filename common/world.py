@@ -199,11 +199,14 @@ class World:
 
     def _solids_at(self, z: float, z_hi: float | None = None) -> tuple[list[Box], list[Cylinder]]:
         """The solids spanning height z (m), or with z_hi those reaching into the band [z, z_hi]."""
-        bi, ci = self._solid_indices(z, z_hi)
+        return self._solids_of(*self._solid_indices(z, z_hi))
+
+    def _solids_of(self, bi: tuple[int, ...], ci: tuple[int, ...]) -> tuple[list[Box], list[Cylinder]]:
         boxes = self.solid_boxes()
         return [boxes[i] for i in bi], [self.cylinders[i] for i in ci]
 
     def _solid_indices(self, z: float, z_hi: float | None = None) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """Indices into solid_boxes() and cylinders of the solids _solids_at returns."""
         hi = z if z_hi is None else z_hi
         return (tuple(i for i, b in enumerate(self.solid_boxes()) if b.z <= hi and z <= b.z + b.height),
                 tuple(i for i, c in enumerate(self.cylinders) if c.z <= hi and z <= c.z + c.height))
@@ -230,9 +233,10 @@ class World:
         """Distance (m) from each cell centre to the nearest solid spanning z (0 inside one); with z_hi, to the
         nearest solid reaching into the band [z, z_hi] (a body that high)."""
         # one field for each set of solids: the bands of a whole flight share a few
-        key = ("dist", float(resolution), self._solid_indices(z, z_hi))
+        solids = self._solid_indices(z, z_hi)
+        key = ("dist", float(resolution), solids)
         if key not in self._cache:
-            boxes, cyls = self._solids_at(z, z_hi)
+            boxes, cyls = self._solids_of(*solids)
             spec = self.grid_spec(resolution)
             xs, ys = spec.cell_to_world(np.arange(spec.width), np.arange(spec.height))
             px, py = np.meshgrid(xs, ys)

@@ -12,11 +12,12 @@ import difflib
 import os
 from pathlib import Path
 
+from quadscout.common import keys as K
 from quadscout.common.config import REPO_ROOT, Config, ConfigError
 from quadscout.common.world import MAPS_DIR, World, WorldError, load_world, resolve_world_path
 
 # The services that load the world file of `stack.map` and pick its start pose `stack.start`.
-WORLD_READERS = ("sim", "sensors", "metrics")
+WORLD_READERS = ("sim", *K.TRUTH_READERS)
 
 
 def map_names() -> list[str]:

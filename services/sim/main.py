@@ -106,7 +106,7 @@ def loop(node: Node, svc: SimService) -> None:
     if missing:
         log.warning("starting without %s (not alive)", ", ".join(missing))
     # alive is not yet routed to: the first truth would be lost to a consumer Zenoh has not matched yet
-    takers = [t for t, who in ((K.SIM_TRUTH, {"sensors", "metrics"}), (K.SIM_CLOCK, set(others)))
+    takers = [t for t, who in ((K.SIM_TRUTH, set(K.TRUTH_READERS)), (K.SIM_CLOCK, set(others)))
               if who & (set(others) - set(missing))]
     unmatched = node.bus.wait_subscribed(takers, SUBSCRIBED_TIMEOUT)
     if unmatched:
