@@ -172,6 +172,7 @@ class Estimator:
         # the ground-level track (docs/estimator.md, "Sonar"): the last sonar sample fused, (stamp, h, D_z, gnd)
         self._sonar_ref: tuple[float, float, float, float] | None = None
         self._pending: list[tuple[float, float, float, float]] = []  # samples of a jump, until the range settles
+        self._surface: deque[tuple[float, float]] = deque()  # (stamp, gnd) since the surface last moved
         self._gated_run: list[float] = []  # innovations of consecutive gated samples the ground does not explain
         self._over_floor = True  # the surface under the sonar is the floor (gnd = 0): a vehicle starts over it
         # (stamp, D_x, D_y, D_yaw) after each prediction: the motion integrated so far (m, m, rad unwrapped)
@@ -601,9 +602,12 @@ class Estimator:
             hist.popleft()
         return True
 
-    def _gated_update(self, z, hx, H, R, angle_row: int | None = None, gate: bool = True) -> bool | None:
+    def _gated_update(self, z, hx, H, R, angle_row: int | None = None, gate: bool = True,
+                      only: int | None = None) -> bool | None:
         """Mahalanobis-gated EKF update through filterpy. True used, False gated, None numerical failure.
-        gate=False: a constraint decided elsewhere, always applied."""
+        gate=False: a constraint decided elsewhere, always applied. only=i: a Schmidt ('consider') update that
+        corrects state i alone, the others' uncertainty taken into account but their values left as they are
+        (the gain's other rows zero; the Joseph form keeps P consistent for any gain)."""
         ekf = self._ekf
         y = z - hx
         if angle_row is not None:
@@ -620,7 +624,13 @@ class Estimator:
         if gate and d2 > self._gate[len(y)]:
             return False
         x0, P0 = ekf.x.copy(), ekf.P.copy()
-        if angle_row is None:
+        if only is not None:
+            K = np.zeros((NX, len(y)))
+            K[only] = (P0 @ H.T)[only] @ np.linalg.inv(S)
+            IKH = _EYE - K @ H
+            ekf.x = x0 + K @ y
+            ekf.P = IKH @ P0 @ IKH.T + K @ R @ K.T
+        elif angle_row is None:
             ekf.update(z, lambda _x: H, lambda _x: hx, R=R)
         else:
             # the residual is the wrapped one computed above
@@ -783,12 +793,12 @@ class Estimator:
         then a settled u that is still beyond the noise is an edge of the surface below: gnd += u, and the
         sample becomes the reference. An edge that brings gnd back to within the noise of 0, or below it, is
         the floor again (gnd = 0 fused, which also corrects z through their correlation). Then the sample is
-        fused as h = pz - gnd.
+        fused as h = pz - gnd (_fuse_sonar).
 
         The reference is the last sample fused (or the edge's): measured from an older one, an error of the
         estimated vertical speed would add up to false edges (a ratchet of the ground level). So an edge the
-        sonar's cone slides over in pieces each short of sonar_step is partly taken for the vehicle's motion;
-        what that leaves in gnd is corrected later (the ground-level restart in _fuse_sonar, the floor test)."""
+        sonar's cone slides over in pieces each short of sonar_step is not seen as one here; over anything but
+        the floor _fuse_sonar gives such pieces to the ground level, not to z."""
         x = self._ekf.x
         lag = self._lag(stamp)
         sample = (stamp, h, self._dz_sum - lag * float(x[IV + 2]), float(x[IGND]))
@@ -836,21 +846,44 @@ class Estimator:
         ekf.x[IGND] += u
         ekf.P[IGND, IGND] += sigma * sigma
         self._over_floor = False
+        self._surface.clear()
         self.counters["sonar_steps"] += 1
         self._gated_run.clear()
         if self._at_floor_level(thr):
-            # back at the floor's height: the step has ended. The floor is known exactly, and what the filter
-            # learnt about gnd over the step (correlated with z) corrects z as well
-            H = np.zeros((1, NX))
-            H[0, IGND] = 1.0
-            self._gated_update(np.zeros(1), np.array([ekf.x[IGND]]), H, np.array([[1e-8]]), gate=False)
-            self._set_floor()
-            self.counters["sonar_floor_returns"] += 1
+            self._floor_return()
+
+    def _surface_flat(self, stamp: float) -> bool:
+        """Whether the surface under the sonar (not the floor) has stayed within sonar_step / 2 for the last
+        sonar_flat_time s: it is then a flat top (a desk's), not an edge the cone is sliding over. (The history
+        is cut where it stops being within that band of the present level.)"""
+        hist = self._surface
+        lo = hi = float(self._ekf.x[IGND])
+        for k in range(len(hist) - 1, -1, -1):
+            lo, hi = min(lo, hist[k][1]), max(hi, hist[k][1])
+            if hi - lo > 0.5 * self.params.sonar_step:
+                for _ in range(k + 1):
+                    hist.popleft()
+                break
+        return bool(hist) and stamp - hist[0][0] >= self.params.sonar_flat_time
+
+    def _floor_return(self) -> None:
+        """Back at the floor's height: the step has ended. The floor is known exactly, and what the filter learnt
+        about gnd over the step (correlated with z) corrects z as well."""
+        H = np.zeros((1, NX))
+        H[0, IGND] = 1.0
+        self._gated_update(np.zeros(1), np.array([self._ekf.x[IGND]]), H, np.array([[1e-8]]), gate=False)
+        self._set_floor()
+        self.counters["sonar_floor_returns"] += 1
 
     def _fuse_sonar(self, sample: tuple, lag: float) -> bool:
-        """h = pz - gnd (with the sample's lag), gated. A run of gated samples that agree with each other while
-        the ground track says the surface has not changed means the altitude estimate is off: after
-        sonar_reset_after of them it restarts from the sonar."""
+        """h = pz - gnd (with the sample's lag), gated. Over the floor (gnd = 0 exactly) it
+        corrects the altitude and what is correlated with it. Over something else it corrects the ground level
+        alone (a Schmidt update: z's uncertainty is in the innovation's, z is left to the IMU and UWB): the
+        sonar's cone sliding over an edge in pieces each short of an edge then moves the ground level, not z
+        and v_z, and a ground level that comes back to the floor's is the floor (with what gnd learnt over
+        the surface correcting z through their correlation, as at an edge). A run of gated samples that agree
+        with each other while the ground track says the surface has not changed means the altitude estimate
+        is off: after sonar_reset_after of them it restarts from the sonar."""
         p = self.params
         x = self._ekf.x
         h = sample[1]
@@ -860,10 +893,16 @@ class Estimator:
         if not self._over_floor:  # over the floor gnd is exactly 0: nothing may move it
             H[0, IGND] = -1.0
         hx = float(x[IP + 2] - lag * x[IV + 2] - x[IGND])
-        ok = self._gated_update(np.array([h]), np.array([hx]), H, np.array([[p.sonar_sigma**2]]))
+        only = None if self._over_floor or self._surface_flat(sample[0]) else IGND
+        ok = self._gated_update(np.array([h]), np.array([hx]), H, np.array([[p.sonar_sigma**2]]), only=only)
         if ok:
             self.counters["sonar_used"] += 1
             self._gated_run.clear()
+            if not self._over_floor:
+                if self._at_floor_level(p.sonar_step):
+                    self._floor_return()
+                else:
+                    self._surface.append((sample[0], float(self._ekf.x[IGND])))
             self._sonar_ref = (*sample[:3], float(self._ekf.x[IGND]))
             return True
         if ok is None:
@@ -899,14 +938,14 @@ class Estimator:
 
     def _restart_from_sonar(self, i: int, j: int, value: float) -> None:
         """State i (z or gnd) restarts at `value`, read off the sonar (h = z - gnd) against state j (the other
-        one): uncorrelated with the rest, as uncertain as j and the sonar together, and correlated with j by
-        j's variance."""
+        one): x_i = x_j +/- h, so it is correlated with everything as x_j is, and as uncertain as x_j and the
+        sonar together. (Correlated with x_j alone and the rest zeroed, P need not stay positive semi-definite:
+        a later update then drove a variance negative.)"""
         P = self._ekf.P
-        P[i, :] = 0.0
-        P[:, i] = 0.0
         self._ekf.x[i] = value
+        P[i, :] = P[j, :]
+        P[:, i] = P[:, j]
         P[i, i] = self.params.sonar_sigma**2 + P[j, j]
-        P[i, j] = P[j, i] = P[j, j]
 
     def _at_floor_level(self, thr: float) -> bool:
         """The ground level is within max(thr, 3 sigma) of the floor, or below it (nothing stands lower than the
@@ -922,6 +961,7 @@ class Estimator:
         P[:, IGND] = 0.0
         P[IGND, IGND] = FLOOR_SIGMA**2
         self._over_floor = True
+        self._surface.clear()
 
     def _imu_ground_evidence(self, stamp: float, w: list[float]) -> None:
         """After each prediction: whether the IMU is at rest (for a landing), and lift-off from the ground."""

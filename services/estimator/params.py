@@ -156,6 +156,11 @@ class EstimatorParams:
                                       "min": 0.5, "max": 20.0})
     sonar_settle_time: float = field(default=0.5, metadata={"doc": "a jump is decided at the latest this long "
                                      "after it began", "unit": "s", "min": 0.0, "max": 5.0})
+    sonar_flat_time: float = field(default=0.5, metadata={"doc": "over something other than the floor, the "
+                                   "sonar corrects the ground level alone until the surface has been flat for "
+                                   "this long (the ground level within sonar_step / 2), and then the altitude "
+                                   "too: while the cone slides over an edge, the altitude is left to the IMU "
+                                   "and UWB", "unit": "s", "min": 0.0, "max": 10.0})
     sonar_reset_after: int = field(default=10, metadata={"doc": "after this many gated sonar samples in a row "
                                    "that agree with each other while the surface has not changed, the altitude "
                                    "(over the floor) or the ground level (over something) restarts from the sonar", "unit": "",

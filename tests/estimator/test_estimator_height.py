@@ -52,6 +52,34 @@ def test_a_row_of_desks_under_the_sonar_leaves_the_altitude_alone(tmp_path, spee
     assert est.ground_offset == 0.0 and c["sonar_floor_returns"] >= 5
 
 
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_slow_pass_past_the_desks_keeps_the_altitude_within_limits(tmp_path, seed):
+    """At 0.15 m/s (a wall follower's pace along a desk) the cone's 20° rim slides over each desk's side for
+    about a second: the range falls in one-inch pieces, each short of an edge. Over the floor the first pieces
+    are still fused as motion; once over anything else the sonar moves the ground level alone until the surface
+    is flat again (sonar_flat_time), so the pieces cannot bend z and v_z. Measured: max |z error| 0.043, 0.104,
+    0.092 m for seeds 1-3 (before: 1.08 m on seed 1, the vehicle believing it had sunk 1 m)."""
+    world = furniture_world(tmp_path, DESKS)
+    path, duration = _along_the_row(0.15)
+    est = Estimator(EstimatorParams())
+    run = fly(est, make_flight(world, path, duration, seed=seed))
+    assert np.max(np.abs(run.z_error())) <= 0.15
+    assert np.sqrt(np.mean(run.z_error() ** 2)) <= 0.05
+    assert est.ground_offset == 0.0 and est.counters["sonar_floor_returns"] >= 5, est.counters
+
+
+def test_a_slower_pass_keeps_the_covariance_positive_and_the_altitude_bounded(tmp_path):
+    """At 0.08 m/s the ground level restarts from the sonar over a desk. That restart once made P indefinite
+    (the restarted state correlated with its partner alone), a later update drove gnd's variance negative and
+    the estimator raised on sqrt of it: the service's sonar handler died on a flight over desks."""
+    world = furniture_world(tmp_path, DESKS)
+    path, duration = _along_the_row(0.08)
+    est = Estimator(EstimatorParams())
+    run = fly(est, make_flight(world, path, duration, seed=1))
+    assert np.linalg.eigvalsh(est._ekf.P).min() >= -1e-12
+    assert np.max(np.abs(run.z_error())) <= 0.15 and est.counters["numerical"] == 0, est.counters
+
+
 def test_a_real_climb_of_the_same_size_is_followed(tmp_path):
     """The same change of range (0.75 m) made by the vehicle: it climbs from 0.45 to 1.2 m in 2 s over the floor
     while flying at 0.5 m/s. The IMU sees the climb, so nothing of it is a step: z follows it."""
