@@ -71,7 +71,8 @@ def test_a_slow_pass_past_the_desks_keeps_the_altitude_within_limits(tmp_path, s
 def test_a_slower_pass_keeps_the_covariance_positive_and_the_altitude_bounded(tmp_path):
     """At 0.08 m/s the ground level restarts from the sonar over a desk. That restart once made P indefinite
     (the restarted state correlated with its partner alone), a later update drove gnd's variance negative and
-    the estimator raised on sqrt of it: the service's sonar handler died on a flight over desks."""
+    the estimator raised on its square root at every later sonar sample (the service counts those as handler
+    errors and lives on, with the sonar lost and P indefinite)."""
     world = furniture_world(tmp_path, DESKS)
     path, duration = _along_the_row(0.08)
     est = Estimator(EstimatorParams())
