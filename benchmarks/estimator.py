@@ -3,11 +3,16 @@ the real stack.
 
     python benchmarks/estimator.py [--seeds 4 5 6] [--duration 60]        # timings + synthetic flights
     python benchmarks/estimator.py --stack [--stack-seeds 0 1]            # + the real sim/sensors/estimator
+    python benchmarks/estimator.py --desk-row [--seeds 1 2 3 4 5]         # only the altitude over desks
 
 `--stack` flies tests/estimator/estimator_flight.py's scripted path through map2_obstacles with the real sim,
 sensors and estimator processes (lockstep, rtf max), both UWB modes, with and without the sensors' NLOS model
 (without: nlos_bias = 0 and sigma_nlos = sigma_los, the blocked ranges are as good as the clear ones), and
 with the synthetic slam/pose (truth + 3 cm / 0.5 deg at 40 Hz). It takes ~1.5 min of wall time per flight.
+
+`--desk-row` flies tests/estimator/height_flight.py's row of five 0.75 m desks (the sensors' sonar model, IMU,
+UWB) at three heights and five speeds and prints the largest |z error| of each flight: slow passes are where
+the sonar's cone slides over a desk's side in one-inch pieces (docs/estimator.md, "Sonar").
 
 Timings are medians of many calls (the machine is shared; medians are what is stable). The accuracy table
 runs the synthetic flights of tests/estimator/estimator_synthetic.py (60 s, 6 anchors, sigma_uwb = 0.1 m)
@@ -28,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "estimato
 
 from estimator_flight import horizontal_rmse, nees, run_flight, yaw_rmse  # noqa: E402
 from estimator_synthetic import ANCHOR_IDS, ANCHORS, ScenarioConfig, make_scenario, run  # noqa: E402
+from height_flight import DESKS, along_the_row, fly, furniture_world, make_flight  # noqa: E402
 
 from quadscout.services.estimator.ekf import Estimator  # noqa: E402
 from quadscout.services.estimator.params import EstimatorParams  # noqa: E402
@@ -146,6 +152,30 @@ def stack_accuracy(seeds: list[int]):
     return rows
 
 
+DESK_ROW_HEIGHTS = (1.2, 1.0, 0.9)  # m: the body origin; 0.9 m puts the sonar ~0.15 m over the desks
+DESK_ROW_SPEEDS = (1.0, 0.3, 0.15, 0.08, 0.04)  # m/s
+
+
+def desk_row(seeds: list[int]) -> None:
+    """Largest |z error| (m) of each flight along the desk row, per height and speed, one column per seed."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        world = furniture_world(Path(tmp), DESKS)
+        print(f"desk row (0.75 m desks), max |z error| (m), seeds {seeds}")
+        print("| height (m) | " + " | ".join(f"{v} m/s" for v in DESK_ROW_SPEEDS) + " |")
+        print("|---|" + "---:|" * len(DESK_ROW_SPEEDS))
+        for z in DESK_ROW_HEIGHTS:
+            cells = []
+            for speed in DESK_ROW_SPEEDS:
+                path, duration = along_the_row(speed, z)
+                errs = [float(np.max(np.abs(fly(Estimator(EstimatorParams()),
+                                                make_flight(world, path, duration, seed=s)).z_error())))
+                        for s in seeds]
+                cells.append(" / ".join(f"{e:.3f}" for e in errs))
+            print(f"| {z} | " + " | ".join(cells) + " |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, nargs="+", default=[4, 5, 6])
@@ -154,7 +184,11 @@ def main() -> None:
     ap.add_argument("--stack", action="store_true", help="also fly the real sim + sensors + estimator")
     ap.add_argument("--stack-only", action="store_true", help="only the real-stack table")
     ap.add_argument("--stack-seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--desk-row", action="store_true", help="only the altitude over a row of desks")
     a = ap.parse_args()
+    if a.desk_row:
+        desk_row(a.seeds)
+        return
     if a.stack_only:
         _print_stack(a.stack_seeds)
         return

@@ -858,12 +858,14 @@ class Estimator:
         is cut where it stops being within that band of the present level.)"""
         hist = self._surface
         lo = hi = float(self._ekf.x[IGND])
-        for k in range(len(hist) - 1, -1, -1):
-            lo, hi = min(lo, hist[k][1]), max(hi, hist[k][1])
+        keep = 0  # the newest entries within the band
+        for _, g in reversed(hist):
+            lo, hi = min(lo, g), max(hi, g)
             if hi - lo > 0.5 * self.params.sonar_step:
-                for _ in range(k + 1):
-                    hist.popleft()
                 break
+            keep += 1
+        while len(hist) > keep:
+            hist.popleft()
         return bool(hist) and stamp - hist[0][0] >= self.params.sonar_flat_time
 
     def _floor_return(self) -> None:

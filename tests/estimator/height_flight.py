@@ -51,6 +51,23 @@ def smooth_step(t, t0: float, t1: float, a: float, b: float):
     return a + (b - a) * s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
 
 
+DESK = 0.75  # m
+# a row of five desks along y = 4: 1.2 m long, 0.6 m deep, 0.6 m apart (x 2.0 .. 10.4)
+DESKS = [(2.6 + 1.8 * k, 4.0, 1.2, 0.6, DESK) for k in range(5)]
+
+
+def along_the_row(speed: float, z: float = 1.2) -> tuple[Callable[[np.ndarray], np.ndarray], float]:
+    """Hold z (m) and fly from x = 0.5 to 12 along DESKS at `speed` (m/s, starting and stopping smoothly):
+    (path, duration in s)."""
+    t_end = 1.0 + 11.5 / speed + 1.0
+
+    def path(t):
+        x = smooth_step(t, 1.0, t_end - 1.0, 0.5, 12.0)
+        return np.stack([x, np.full_like(t, 4.0), np.full_like(t, z)], axis=-1)
+
+    return path, t_end + 1.0
+
+
 @dataclass
 class HeightFlight:
     events: list  # (stamp, order, kind, payload), sorted

@@ -9,25 +9,10 @@ import math
 
 import numpy as np
 import pytest
-from height_flight import REST, fly, furniture_world, make_flight, smooth_step
+from height_flight import DESK, DESKS, REST, along_the_row, fly, furniture_world, make_flight, smooth_step
 
 from quadscout.services.estimator.ekf import Estimator
 from quadscout.services.estimator.params import EstimatorParams
-
-DESK = 0.75  # m
-# a row of five desks along y = 4: 1.2 m long, 0.6 m deep, 0.6 m apart (x 2.0 .. 10.4)
-DESKS = [(2.6 + 1.8 * k, 4.0, 1.2, 0.6, DESK) for k in range(5)]
-
-
-def _along_the_row(speed: float, z: float = 1.2):
-    """Hold z (m) and fly from x = 0.5 to 12 along the desks at `speed` (m/s, starting and stopping smoothly)."""
-    t_end = 1.0 + 11.5 / speed + 1.0
-
-    def path(t):
-        x = smooth_step(t, 1.0, t_end - 1.0, 0.5, 12.0)
-        return np.stack([x, np.full_like(t, 4.0), np.full_like(t, z)], axis=-1)
-
-    return path, t_end + 1.0
 
 
 @pytest.mark.parametrize("speed", [1.0, 0.3])
@@ -36,7 +21,7 @@ def test_a_row_of_desks_under_the_sonar_leaves_the_altitude_alone(tmp_path, spee
     surface's (the vehicle's own motion explains none of it), so z stays within 5 cm of the truth. At 0.3 m/s
     the cone's rim sweeps each desk's side over several samples: the step is still the desk's."""
     world = furniture_world(tmp_path, DESKS)
-    path, duration = _along_the_row(speed)
+    path, duration = along_the_row(speed)
     flight = make_flight(world, path, duration, seed=1)
     # the trace really steps by the desks' height (so a plain sonar update would put z 0.75 m low)
     assert flight.sonar[:, 1].max() - flight.sonar[:, 1].min() > DESK - 0.05
@@ -60,7 +45,7 @@ def test_a_slow_pass_past_the_desks_keeps_the_altitude_within_limits(tmp_path, s
     is flat again (sonar_flat_time), so the pieces cannot bend z and v_z. Measured: max |z error| 0.043, 0.104,
     0.092 m for seeds 1-3 (before: 1.08 m on seed 1, the vehicle believing it had sunk 1 m)."""
     world = furniture_world(tmp_path, DESKS)
-    path, duration = _along_the_row(0.15)
+    path, duration = along_the_row(0.15)
     est = Estimator(EstimatorParams())
     run = fly(est, make_flight(world, path, duration, seed=seed))
     assert np.max(np.abs(run.z_error())) <= 0.15
@@ -74,7 +59,7 @@ def test_a_slower_pass_keeps_the_covariance_positive_and_the_altitude_bounded(tm
     the estimator raised on its square root at every later sonar sample (the service counts those as handler
     errors and lives on, with the sonar lost and P indefinite)."""
     world = furniture_world(tmp_path, DESKS)
-    path, duration = _along_the_row(0.08)
+    path, duration = along_the_row(0.08)
     est = Estimator(EstimatorParams())
     run = fly(est, make_flight(world, path, duration, seed=1))
     assert np.linalg.eigvalsh(est._ekf.P).min() >= -1e-12
