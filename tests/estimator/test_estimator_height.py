@@ -62,7 +62,7 @@ def test_a_slower_pass_keeps_the_covariance_positive_and_the_altitude_bounded(tm
     path, duration = along_the_row(0.08)
     est = Estimator(EstimatorParams())
     run = fly(est, make_flight(world, path, duration, seed=1))
-    assert np.linalg.eigvalsh(est._ekf.P).min() >= -1e-12
+    assert np.linalg.eigvalsh(est.state().covariance).min() >= -1e-12
     assert np.max(np.abs(run.z_error())) <= 0.15 and est.counters["numerical"] == 0, est.counters
 
 
