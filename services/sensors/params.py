@@ -118,6 +118,14 @@ class SonarParams:
     cone_rays: int = field(
         default=8, metadata={"doc": "rays on the cone's rim (plus the axis)", "min": 0, "max": 64}
     )
+    side_echoes: bool = field(
+        default=False,
+        metadata={
+            "doc": "vertical faces (a desk's side, a wall, a column) echo too, as if every surface scattered "
+            "sound back; false: only horizontal surfaces do (a smooth face met at grazing incidence reflects "
+            "the pulse away, specularly)",
+        },
+    )
 
 
 @dataclass

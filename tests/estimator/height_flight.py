@@ -1,6 +1,6 @@
 """Vertical flights for the height tests (test_estimator_height.py): a path over furniture in a world, the
 sensors service's own sonar model over it (the 20° cone, the nearest echo, 1-inch quantisation, noise, the
-6-inch minimum), an exact IMU for a level vehicle with the sensors' white noise and a constant bias, and UWB
+6-inch minimum; every face echoing, a desk's side too: `side_echoes`), an exact IMU for a level vehicle with the sensors' white noise and a constant bias, and UWB
 ranges (σ 0.1 m) to the anchors of estimator_synthetic (0.3–2.5 m high).
 
 The vehicle stays level (roll = pitch = 0, yaw 0): the IMU measures f = a + g e_z in the body frame, which is
@@ -97,7 +97,7 @@ def make_flight(world: World, path: Callable[[np.ndarray], np.ndarray], duration
     f = acc + np.array([0.0, 0.0, GRAVITY]) + np.asarray(accel_bias) + rng.normal(0, 0.004 * math.sqrt(rate), (n, 3))
     w = np.array([0.0, 0.0, 0.003]) + rng.normal(0, 3.4e-4 * math.sqrt(rate), (n, 3))
     events = [(t[k], 0, "imu", (t[k], f[k], w[k], 0.0, 0.0, 0.0)) for k in range(n)]
-    sonar = Sonar(Raycaster(world), SonarParams())
+    sonar = Sonar(Raycaster(world), SonarParams(side_echoes=True))  # the harsher model: desks' sides echo
     q = np.array([0.0, 0.0, 0.0, 1.0])
     son = []
     for k in range(0, n, 10):  # 20 Hz

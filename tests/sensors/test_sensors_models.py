@@ -128,6 +128,27 @@ def test_sonar_floor_obstacle_tilt_and_limits(world):
     assert sonar.measure(np.array([3.5, 4.0, 9.0]), LEVEL, rng).range == pytest.approx(p.max_range)
 
 
+def test_sonar_a_face_beside_the_vehicle_echoes_only_in_the_harsher_model(world):
+    """0.1 m north of the crate's north face (y = 2.5; top 0.6 m) at 1 m: the cone's rim ray toward the crate
+    meets the face at grazing incidence, 0.43 m up, at 0.1 / sin 10° = 0.576 m. A smooth face sends that pulse
+    away (specular reflection), so the sonar reads the floor; with side_echoes it reads the face."""
+    rng = np.random.default_rng(0)
+    beside = np.array([2.0, 2.6, 1.0])
+    specular = Sonar(Raycaster(world), SonarParams(sigma=0.0, resolution=0.0), mount=[0.0, 0.0, 0.0])
+    harsh = Sonar(Raycaster(world), SonarParams(sigma=0.0, resolution=0.0, side_echoes=True), mount=[0.0, 0.0, 0.0])
+    assert harsh.measure(beside, LEVEL, rng).range == pytest.approx(0.1 / math.sin(math.radians(10)), abs=1e-6)
+    assert specular.measure(beside, LEVEL, rng).range == pytest.approx(1.0, abs=1e-6)
+    # over the crate's edge (its top under the rim) both read the top: horizontal surfaces echo
+    edge = np.array([2.0, 2.55, 1.0])
+    top = 0.4 / math.cos(math.radians(10))
+    assert specular.measure(edge, LEVEL, rng).range == pytest.approx(top, abs=1e-6)
+    assert harsh.measure(edge, LEVEL, rng).range == pytest.approx(top, abs=1e-6)
+    # beside a wall (the north wall's inner face at y = 8 - 0.1 for 0.2 m walls): the floor, not the wall
+    by_the_wall = np.array([3.0, 7.8, 1.0])
+    assert harsh.measure(by_the_wall, LEVEL, rng).range < 0.9
+    assert specular.measure(by_the_wall, LEVEL, rng).range == pytest.approx(1.0, abs=1e-6)
+
+
 def test_sonar_noise_and_quantisation(world):
     sonar = Sonar(Raycaster(world), SonarParams(), mount=[0.0, 0.0, 0.0])
     rng = np.random.default_rng(2)
