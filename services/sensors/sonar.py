@@ -8,13 +8,14 @@ tilts with the vehicle: over a flat floor at height h and tilt φ the axis reads
 side (h/cos(φ − fov/2)) is shorter; over an obstacle the top of the obstacle is read.
     r = quantise(min_k t_k + N(0, σ²)),  clipped to [min_range, max_range]
 
-Sound reflects specularly off smooth surfaces (its wavelength, 8 mm at 42 kHz, is long against their roughness):
-a plane echoes back to the transducer only when met near its normal, while corners, where a face meets the
-floor, send it back from any angle (Kuc & Siegel 1987, "Physically based simulation model for acoustic
-sensor robot navigation"; Leonard & Durrant-Whyte 1992, "Directed Sonar Sensing for Mobile Robot Navigation"). A downward cone meets the floor and furniture tops near their normal
-and a desk's side or a wall at grazing incidence: a ray that ends on a vertical face has no echo of its own
-(the face-floor corner returns it at about the floor's range, which the cone's other rays read anyway).
-`side_echoes = true` counts every face, the harsher model the estimator's tests fly.
+Sound reflects specularly off smooth surfaces (its wavelength, 8 mm at 42 kHz, is long against their
+roughness): a plane echoes back to the transducer only when met near its normal, while corners, where a face
+meets the floor, send it back from any angle (Kuc & Siegel 1987, "Physically based simulation model for
+acoustic sensor robot navigation"; Leonard & Durrant-Whyte 1992, "Directed Sonar Sensing for Mobile Robot
+Navigation"). A downward cone meets the floor and furniture tops near their normal and a desk's side or a wall
+at grazing incidence: a ray that ends on a vertical face has no echo of its own (the face-floor corner returns
+it at about the floor's range, which the cone's other rays read anyway). `side_echoes = true` counts every
+face, the harsher model the estimator's tests fly.
 """
 
 from __future__ import annotations

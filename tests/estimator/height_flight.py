@@ -1,7 +1,8 @@
 """Vertical flights for the height tests (test_estimator_height.py): a path over furniture in a world, the
 sensors service's own sonar model over it (the 20° cone, the nearest echo, 1-inch quantisation, noise, the
-6-inch minimum; every face echoing, a desk's side too: `side_echoes`), an exact IMU for a level vehicle with the sensors' white noise and a constant bias, and UWB
-ranges (σ 0.1 m) to the anchors of estimator_synthetic (0.3–2.5 m high).
+6-inch minimum) in its harsher form, every face echoing, a desk's side too (`side_echoes`); an exact IMU for a
+level vehicle with the sensors' white noise and a constant bias, and UWB ranges (σ 0.1 m) to the anchors of
+estimator_synthetic (0.3–2.5 m high).
 
 The vehicle stays level (roll = pitch = 0, yaw 0): the IMU measures f = a + g e_z in the body frame, which is
 what a level IMU on any vehicle measures; the height logic under test does not depend on how the vehicle tilts.
